@@ -1,0 +1,149 @@
+"""Atomic, pickle-free checkpoints: flax msgpack for the learner, npz for replay, JSON metadata.
+
+Layout: RUN_DIR/checkpoints/step_<env_steps>/{learner.msgpack, meta.json[, replay.npz]}.
+Each is written into a temporary sibling directory, fsynced, then renamed into place,
+so a kill at any moment leaves every earlier checkpoint whole. `latest` is found by
+listing complete directories, never by a pointer file that could lag behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+from flax import serialization
+
+from jax_ddqn.learner import LearnerState
+from jax_ddqn.replay import ReplayState
+
+FORMAT_VERSION = 1
+KEEP = 2  # complete checkpoints kept; older ones are removed after a newer one lands
+
+
+class CheckpointError(RuntimeError):
+    """A missing, truncated, corrupt or mismatched checkpoint."""
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _shapes(tree) -> dict:
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(k): list(np.shape(v)) for k, v in flat}
+
+
+def save(run_dir: str | Path, env_steps: int, learner_state: LearnerState, meta: dict,
+         buffer: ReplayState | None = None) -> Path:
+    """Write checkpoint `step_<env_steps>` atomically and prune old ones; returns its path."""
+    root = Path(run_dir) / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{env_steps:012d}"
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-step_{env_steps:012d}-", dir=root))
+    try:
+        host_state = jax.device_get(learner_state)
+        _write(tmp / "learner.msgpack", serialization.msgpack_serialize(serialization.to_state_dict(host_state)))
+        if buffer is not None:
+            with open(tmp / "replay.npz", "wb") as f:
+                np.savez(f, **{name: np.asarray(x) for name, x in buffer._asdict().items()})
+                f.flush()
+                os.fsync(f.fileno())
+        full_meta = dict(meta, format_version=FORMAT_VERSION, env_steps=env_steps,
+                         param_shapes=_shapes(host_state.params), has_replay=buffer is not None)
+        _write(tmp / "meta.json", json.dumps(full_meta, indent=1).encode())
+        _fsync_dir(tmp)
+        if final.exists():  # same step saved twice (e.g. final save right after a periodic one)
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for old in list_checkpoints(run_dir)[:-KEEP]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    root = Path(run_dir) / "checkpoints"
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step_"))
+
+
+def resolve(path: str | Path) -> Path:
+    """A checkpoint directory, given it or a run directory (then its latest checkpoint)."""
+    path = Path(path)
+    if (path / "meta.json").is_file():
+        return path
+    found = list_checkpoints(path)
+    if not found:
+        raise CheckpointError(f"no checkpoint at {path}: expected a run directory with checkpoints/step_*/ "
+                              f"or a checkpoint directory holding meta.json")
+    return found[-1]
+
+
+def read_meta(ckpt: str | Path) -> dict:
+    ckpt = resolve(ckpt)
+    try:
+        meta = json.loads((ckpt / "meta.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {ckpt} has an unreadable meta.json ({e})") from e
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {ckpt} has format_version {meta.get('format_version')!r}, "
+                              f"this jax-ddqn reads {FORMAT_VERSION}")
+    return meta
+
+
+def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
+    """Load into the structure of `template`; refuses a different network, input size or action count."""
+    ckpt = resolve(ckpt)
+    meta = read_meta(ckpt)
+    expected = _shapes(jax.device_get(template.params))
+    if meta["param_shapes"] != expected:
+        diff = [k for k in sorted(set(expected) | set(meta["param_shapes"]))
+                if expected.get(k) != meta["param_shapes"].get(k)]
+        k = diff[0]
+        raise CheckpointError(
+            f"checkpoint {ckpt} holds a different network: parameter {k} has shape "
+            f"{meta['param_shapes'].get(k)} there but {expected.get(k)} for this config "
+            f"(check architecture, screen_size, frame_stack and the game's action count)")
+    try:
+        raw = serialization.msgpack_restore((ckpt / "learner.msgpack").read_bytes())
+        restored = serialization.from_state_dict(jax.device_get(template), raw)
+    except Exception as e:  # msgpack raises several types on truncated or corrupt bytes
+        raise CheckpointError(f"checkpoint {ckpt} has a corrupt learner.msgpack ({type(e).__name__}: {e})") from e
+    for got, want in zip(jax.tree.leaves(restored), jax.tree.leaves(template)):
+        if np.shape(got) != np.shape(want):
+            raise CheckpointError(f"checkpoint {ckpt} learner state does not match this config's shapes")
+    return jax.tree.map(jax.numpy.asarray, restored)
+
+
+def restore_replay(ckpt: str | Path, template: ReplayState) -> ReplayState:
+    ckpt = resolve(ckpt)
+    try:
+        with np.load(ckpt / "replay.npz", allow_pickle=False) as data:
+            arrays = {name: data[name] for name in ReplayState._fields}
+    except Exception as e:
+        raise CheckpointError(f"checkpoint {ckpt} has a missing or corrupt replay.npz ({e})") from e
+    for name, want in template._asdict().items():
+        if arrays[name].shape != want.shape or arrays[name].dtype != want.dtype:
+            raise CheckpointError(f"checkpoint {ckpt} replay field {name} is {arrays[name].dtype}{list(arrays[name].shape)}, "
+                                  f"this config needs {want.dtype}{list(want.shape)}")
+    return ReplayState(**{k: jax.numpy.asarray(v) for k, v in arrays.items()})

@@ -1,0 +1,241 @@
+"""Typed, validated training configuration and the named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Annotated, Literal
+
+import tyro
+
+ARCHITECTURES = ("nature", "seed-text", "tiny")
+EPS_SCHEDULES = ("linear", "per-episode")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Every setting of a run. Field docstrings are the `--help` text.
+
+    Schedules carry their unit in the name: `_env_steps` counts agent steps summed
+    over all envs (one agent step = `frame_skip` emulator frames), `_updates`
+    counts gradient updates.
+    """
+
+    # --- run -------------------------------------------------------------------
+    preset: str = "default"
+    """Named preset the other defaults came from (default, seed, cleanrl, tiny)."""
+    game: str = "pong"
+    """ALE game, snake_case ROM name (pong, breakout, ms_pacman, ...)."""
+    seed: int = 0
+    """Root seed: network init, exploration and env no-op starts all derive from it."""
+    total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 1_000_000
+    """Agent steps to train for, summed over all envs."""
+    run_dir: str = ""
+    """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
+    overwrite: bool = False
+    """Allow writing into a run directory that already holds a different run."""
+
+    # --- environment -----------------------------------------------------------
+    num_envs: int = 8
+    """Parallel emulators in the training AtariVectorEnv (one replay lane each)."""
+    num_env_threads: int = 2
+    """C++ threads ALE steps the envs on."""
+    screen_size: int = 42
+    """Square side of the grayscale, resized observation (42 as the report, 84 as DQN)."""
+    frame_stack: int = 4
+    """Frames per observation."""
+    frame_skip: int = 4
+    """Emulator frames per agent step (max-pooled over the last two)."""
+    noop_max: int = 30
+    """Up to this many no-op actions at episode start."""
+    sticky_action_prob: float = 0.0
+    """ALE repeat_action_probability (0.25 is the Machado et al. protocol; 0 is NoFrameskip-v4)."""
+    max_episode_frames: int = 108_000
+    """Truncate an episode after this many emulator frames (30 min of play)."""
+    terminal_on_life_loss: bool = True
+    """In training only: a lost life ends bootstrapping (the game itself goes on)."""
+    clip_rewards: bool = True
+    """Learn from sign-clipped rewards; raw game scores are logged either way."""
+
+    # --- network ---------------------------------------------------------------
+    architecture: Literal["nature", "seed-text", "tiny"] = "nature"
+    """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text); tiny: for tests."""
+    conv_impl: Literal["im2col", "xla"] = "im2col"
+    """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
+
+    # --- replay ----------------------------------------------------------------
+    replay_capacity: int = 100_000
+    """Transitions held (a multiple of num_envs: each env owns capacity/num_envs slots)."""
+    warmup_env_steps: int = 10_000
+    """Random-action transitions collected before learning starts."""
+    batch_size: int = 32
+    """Transitions per gradient update."""
+
+    # --- learner ---------------------------------------------------------------
+    gamma: float = 0.99
+    """Discount factor."""
+    learning_rate: float = 1e-4
+    """Adam learning rate at update 0."""
+    lr_decay_every_updates: int = 100_000
+    """Staircase decay period (the report's StepLR step_size), in updates."""
+    lr_decay_factor: float = 1.0
+    """Multiply the learning rate by this every period (1.0 = constant)."""
+    adam_eps: float = 1.5e-4
+    """Adam epsilon (Dopamine/Rainbow value)."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    huber_delta: float = 1.0
+    """Huber loss threshold."""
+    env_steps_per_update: int = 4
+    """Replay ratio: one gradient update per this many agent steps."""
+    target_tau: float = 1.0
+    """Polyak factor applied every target_update_every_updates (1.0 = hard copy)."""
+    target_update_every_updates: int = 1000
+    """Period of the tau target update, in updates (1 = soft update each step)."""
+    target_hard_copy_every_updates: int = 0
+    """Extra hard copy every this many updates (0 = never; the report's code uses both)."""
+
+    # --- exploration -----------------------------------------------------------
+    eps_schedule: Literal["linear", "per-episode"] = "linear"
+    """linear: anneal over eps_decay_env_steps; per-episode: multiply by eps_decay_factor per finished episode (report)."""
+    eps_start: float = 1.0
+    """Initial exploration rate (after warm-up, which is uniformly random)."""
+    eps_end: float = 0.01
+    """Final exploration rate."""
+    eps_decay_env_steps: int = 100_000
+    """Linear schedule: agent steps (after warm-up) to go from eps_start to eps_end."""
+    eps_decay_factor: float = 0.995
+    """Per-episode schedule: eps <- max(eps_end, eps * factor) after each training episode."""
+
+    # --- evaluation, logging, checkpoints ---------------------------------------
+    eval_every_env_steps: Annotated[int, tyro.conf.arg(aliases=("--eval-every",))] = 50_000
+    """Evaluate on separate envs (no life-loss terminals) every this many agent steps (0 = never)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation."""
+    eval_eps: float = 0.01
+    """Exploration rate during evaluation."""
+    log_every_env_steps: int = 5_000
+    """Write learner metrics every this many agent steps."""
+    checkpoint_every_env_steps: Annotated[int, tyro.conf.arg(aliases=("--checkpoint-every",))] = 50_000
+    """Checkpoint every this many agent steps (and always at the end)."""
+    checkpoint_buffer: bool = False
+    """Also save the replay buffer, so a resumed run needs no refill."""
+    stop_on_nonfinite: bool = True
+    """Stop with the last good checkpoint kept when the loss or Q turns NaN/inf (else skip and go on)."""
+    progress: bool = True
+    """Show a live progress bar."""
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        return (self.frame_stack, self.screen_size, self.screen_size)
+
+
+class ConfigError(ValueError):
+    """An impossible or inconsistent setting, named by its field."""
+
+
+def _require(ok: bool, field: str, value, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(f"invalid {field}={value!r}: {allowed}")
+
+
+def validate(c: Config) -> None:
+    """Fail before any work starts, naming the field and what is allowed."""
+    _require(c.preset in PRESET_NAMES, "preset", c.preset, f"must be one of {PRESET_NAMES}")
+    _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
+    _require(c.conv_impl in ("im2col", "xla"), "conv_impl", c.conv_impl, "must be 'im2col' or 'xla'")
+    _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
+    for name in ("total_env_steps", "num_envs", "num_env_threads", "frame_stack", "frame_skip",
+                 "replay_capacity", "batch_size", "lr_decay_every_updates", "env_steps_per_update",
+                 "target_update_every_updates", "eval_episodes", "log_every_env_steps",
+                 "max_episode_frames"):
+        _require(getattr(c, name) > 0, name, getattr(c, name), "must be > 0")
+    for name in ("noop_max", "warmup_env_steps", "eps_decay_env_steps", "eval_every_env_steps",
+                 "checkpoint_every_env_steps", "target_hard_copy_every_updates"):
+        _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
+    _require(c.screen_size >= 36, "screen_size", c.screen_size, "must be >= 36 (the conv stack needs it)")
+    _require(0.0 <= c.gamma <= 1.0, "gamma", c.gamma, "must be in [0, 1]")
+    _require(0.0 < c.target_tau <= 1.0, "target_tau", c.target_tau, "must be in (0, 1]")
+    for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta"):
+        v = getattr(c, name)
+        _require(math.isfinite(v) and v > 0, name, v, "must be a finite number > 0")
+    _require(0.0 < c.lr_decay_factor <= 1.0, "lr_decay_factor", c.lr_decay_factor, "must be in (0, 1]")
+    _require(0.0 <= c.sticky_action_prob < 1.0, "sticky_action_prob", c.sticky_action_prob, "must be in [0, 1)")
+    for name in ("eps_start", "eps_end", "eval_eps"):
+        _require(0.0 <= getattr(c, name) <= 1.0, name, getattr(c, name), "must be in [0, 1]")
+    _require(c.eps_end <= c.eps_start, "eps_end", c.eps_end, f"must be <= eps_start={c.eps_start}")
+    _require(0.0 < c.eps_decay_factor <= 1.0, "eps_decay_factor", c.eps_decay_factor, "must be in (0, 1]")
+    _require(c.replay_capacity % c.num_envs == 0, "replay_capacity", c.replay_capacity,
+             f"must be a multiple of num_envs={c.num_envs} (each env owns an equal lane)")
+    slots_per_lane = c.replay_capacity // c.num_envs
+    _require(slots_per_lane >= c.frame_stack + 2, "replay_capacity", c.replay_capacity,
+             f"must leave each of the {c.num_envs} lanes at least frame_stack+2={c.frame_stack + 2} slots")
+    _require(c.warmup_env_steps <= c.replay_capacity, "warmup_env_steps", c.warmup_env_steps,
+             f"must be <= replay_capacity={c.replay_capacity}")
+    # Each lane must hold a few valid transitions per sampled batch before learning starts.
+    _require(c.batch_size <= max(c.warmup_env_steps, c.num_envs * (c.frame_stack + 2)), "batch_size",
+             c.batch_size, f"must be <= warmup_env_steps={c.warmup_env_steps}")
+    _require(c.num_envs % c.env_steps_per_update == 0 or c.env_steps_per_update % c.num_envs == 0,
+             "env_steps_per_update", c.env_steps_per_update,
+             f"must divide num_envs={c.num_envs} or be a multiple of it (one env step moves all envs)")
+
+
+def updates_per_iteration(c: Config) -> tuple[int, int]:
+    """(updates per learning call, env iterations between calls) for the replay ratio."""
+    if c.num_envs >= c.env_steps_per_update:
+        return c.num_envs // c.env_steps_per_update, 1
+    return 1, c.env_steps_per_update // c.num_envs
+
+
+def default_run_dir(c: Config) -> str:
+    return c.run_dir or f"runs/{c.game}-{c.preset}-s{c.seed}"
+
+
+PRESETS: dict[str, dict] = {
+    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md).
+    "default": {},
+    # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
+    "seed": dict(
+        replay_capacity=50_000, batch_size=32, learning_rate=2.5e-4, lr_decay_every_updates=5000,
+        lr_decay_factor=0.95, env_steps_per_update=4, target_tau=0.01, target_update_every_updates=1,
+        target_hard_copy_every_updates=1000, eps_schedule="per-episode", eps_decay_factor=0.995,
+        adam_eps=1e-8, num_envs=8,
+    ),
+    # CleanRL's dqn_atari settings, for like-for-like speed comparisons.
+    "cleanrl": dict(
+        screen_size=84, replay_capacity=1_000_000, batch_size=32, learning_rate=1e-4, adam_eps=1e-8,
+        env_steps_per_update=4, target_tau=1.0, target_update_every_updates=250,
+        warmup_env_steps=80_000, eps_decay_env_steps=1_000_000, num_envs=4, total_env_steps=10_000_000,
+    ),
+    # Seconds-scale runs for tests and notebooks.
+    "tiny": dict(
+        architecture="tiny", num_envs=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
+        total_env_steps=2_000, eps_decay_env_steps=1_000, target_update_every_updates=50,
+        eval_every_env_steps=0, eval_episodes=2, log_every_env_steps=500, checkpoint_every_env_steps=1_000,
+        max_episode_frames=2_000,
+    ),
+}
+PRESET_NAMES = tuple(PRESETS)
+
+
+def preset(name: str, **overrides) -> Config:
+    """The named preset, with field overrides; raises ConfigError for unknown names or fields."""
+    if name not in PRESETS:
+        raise ConfigError(f"invalid preset={name!r}: must be one of {PRESET_NAMES}")
+    fields = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ConfigError(f"unknown config field(s) {unknown}")
+    return Config(**{"preset": name, **PRESETS[name], **overrides})
+
+
+def to_dict(c: Config) -> dict:
+    return dataclasses.asdict(c)
+
+
+def from_dict(d: dict) -> Config:
+    fields = {f.name for f in dataclasses.fields(Config)}
+    return Config(**{k: v for k, v in d.items() if k in fields})

@@ -1,0 +1,143 @@
+"""Evaluation (report sections 6.2-6.3): score mean +- std, min/max, episode length, action distribution.
+
+    python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --episodes 10 --eps 0.01 [--video agent.gif]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jax_ddqn import checkpoint
+from jax_ddqn.config import Config, from_dict
+from jax_ddqn.envs import AtariEnvs, make_vector_env
+from jax_ddqn.learner import make_learner
+
+
+def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_max: int | None = None,
+             sticky_action_prob: float | None = None) -> dict:
+    """Play `episodes` episodes in parallel (one per lane, no life-loss terminals) and summarise them."""
+    envs = AtariEnvs(c, episodes, seed, training=False, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
+    learner = make_learner(c, envs.n_actions)
+    act = jax.jit(learner.act)
+    key = jax.random.PRNGKey(seed)
+    obs = envs.reset()
+    returns = np.full(episodes, np.nan)
+    lengths = np.zeros(episodes, np.int64)
+    action_counts = np.zeros(envs.n_actions, np.int64)
+    step = 0
+    while np.isnan(returns).any():
+        actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
+        playing = np.isnan(returns) & ~envs.obs_is_final
+        action_counts += np.bincount(actions[playing], minlength=envs.n_actions)
+        obs, _, finished = envs.step(actions)
+        first_time = np.isnan(returns[finished.lanes])
+        returns[finished.lanes[first_time]] = finished.returns[first_time]
+        lengths[finished.lanes[first_time]] = finished.lengths[first_time]
+        step += 1
+    envs.close()
+    total = max(action_counts.sum(), 1)
+    return dict(
+        game=c.game, episodes=episodes, eps=eps, seed=seed,
+        noop_max=c.noop_max if noop_max is None else noop_max,
+        sticky_action_prob=c.sticky_action_prob if sticky_action_prob is None else sticky_action_prob,
+        mean=float(returns.mean()), std=float(returns.std()), min=float(returns.min()), max=float(returns.max()),
+        returns=returns.tolist(), mean_length=float(lengths.mean()), lengths=lengths.tolist(),
+        action_distribution={name: float(n / total) for name, n in zip(envs.action_meanings, action_counts)},
+    )
+
+
+def record_video(c: Config, params, path: str | Path, *, eps: float, seed: int, max_steps: int = 27_000,
+                 fps: int = 30) -> dict:
+    """One episode at native 210x160 RGB: a second env in lockstep (same seed, same actions) renders it."""
+    import imageio.v2 as imageio
+
+    agent_env = AtariEnvs(c, 1, seed, training=False)
+    screen_env = make_vector_env(c, 1, rgb_native=True)
+    learner = make_learner(c, agent_env.n_actions)
+    act = jax.jit(learner.act)
+    key = jax.random.PRNGKey(seed)
+    obs = agent_env.reset()
+    screen, _ = screen_env.reset(seed=seed)
+    frames = [screen[0, -1]]
+    score = 0.0
+    for step in range(max_steps):
+        actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
+        obs, _, finished = agent_env.step(actions)
+        screen, *_ = screen_env.step(actions)
+        frames.append(screen[0, -1])
+        if len(finished.lanes):
+            score = float(finished.returns[0])
+            break
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Every other agent step keeps gifs small; the game still reads clearly at 15 agent steps/s.
+    imageio.mimsave(path, frames[::2], **({"duration": 2000 / fps, "loop": 0} if path.suffix == ".gif" else {"fps": fps // 2}))
+    agent_env.close()
+    screen_env.close()
+    return dict(video=str(path), score=score, steps=len(frames) - 1)
+
+
+def load_agent(path: str | Path):
+    """(config, params) from a checkpoint or run directory, e.g. pretrained/pong."""
+    ckpt = checkpoint.resolve(path)
+    meta = checkpoint.read_meta(ckpt)
+    c = from_dict(meta["config"])
+    learner = make_learner(c, meta["n_actions"])
+    state = checkpoint.restore_learner(ckpt, learner.init(jax.random.PRNGKey(0)))
+    return c, state.params, ckpt
+
+
+@dataclasses.dataclass
+class EvalArgs:
+    path: str
+    """Checkpoint directory, or a run directory (its latest checkpoint is used)."""
+    episodes: int = 10
+    """Episodes to play (in parallel, one per env)."""
+    eps: float = 0.01
+    """Exploration rate."""
+    seed: int = 1000
+    """Seed of the evaluation envs and exploration (apart from training seeds)."""
+    noop_max: int | None = None
+    """Override the run's no-op starts."""
+    sticky_action_prob: float | None = None
+    """Override the run's sticky-action probability (0.25 for the Machado et al. protocol)."""
+    json_out: str = ""
+    """Where to write the JSON summary (default: <checkpoint>/eval.json)."""
+    video: str = ""
+    """Also record one episode to this .gif or .mp4 path."""
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import tyro
+
+    args = tyro.cli(EvalArgs, args=argv, description=__doc__)
+    if not 0.0 <= args.eps <= 1.0 or args.episodes < 1:
+        raise SystemExit(f"error: need eps in [0, 1] and episodes >= 1, got eps={args.eps}, episodes={args.episodes}")
+    try:
+        c, params, ckpt = load_agent(args.path)
+    except checkpoint.CheckpointError as e:
+        raise SystemExit(f"error: {e}")
+    result = evaluate(c, params, episodes=args.episodes, eps=args.eps, seed=args.seed, noop_max=args.noop_max,
+                      sticky_action_prob=args.sticky_action_prob)
+    result["checkpoint"] = str(ckpt)
+    if args.video:
+        result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
+    out = Path(args.json_out) if args.json_out else ckpt / "eval.json"
+    out.write_text(json.dumps(result, indent=1))
+    dist = ", ".join(f"{k} {v:.1%}" for k, v in sorted(result["action_distribution"].items(), key=lambda kv: -kv[1]))
+    print(f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
+          f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}")
+    print(f"actions: {dist}")
+    print(f"wrote {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,276 @@
+"""The training loop: host envs in, actions out; add, sample and update stay jitted on the device.
+
+Per iteration (one step of every env):
+  1. dispatch `act` on the newest obs with the newest params;
+  2. dispatch `add` of the previous step's row (donated buffer, in place) and, past
+     warm-up, `learn` (K updates sampled inside jit);
+  3. fetch the actions (waits only for `act`) and step the envs on the host, while
+     XLA runs the updates: JAX's async dispatch overlaps env and learner.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import signal
+import subprocess
+import time
+from importlib import metadata
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jax_ddqn import checkpoint, replay
+from jax_ddqn.config import Config, default_run_dir, from_dict, to_dict, updates_per_iteration
+from jax_ddqn.envs import AtariEnvs
+from jax_ddqn.evaluate import evaluate
+from jax_ddqn.learner import make_learner
+from jax_ddqn.run_log import RunLogger, truncate_metrics
+
+# Fields that may differ between a run directory's config and a resumed or extended run.
+_RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "overwrite", "progress"}
+
+
+class NonFiniteError(RuntimeError):
+    pass
+
+
+class RunDirError(RuntimeError):
+    pass
+
+
+def run_info() -> dict:
+    versions = {name: metadata.version(name) for name in ("jax", "jaxlib", "flax", "optax", "ale-py", "numpy")}
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                                cwd=Path(__file__).parent).stdout.strip()
+    except OSError:
+        commit = ""
+    return dict(versions=versions, git_commit=commit or None)
+
+
+def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
+    """Exploration rate; 1.0 (uniform random) during warm-up."""
+    if env_steps < c.warmup_env_steps:
+        return 1.0
+    if c.eps_schedule == "per-episode":
+        return max(c.eps_end, c.eps_start * c.eps_decay_factor**episodes_learning)
+    progress = min(1.0, (env_steps - c.warmup_env_steps) / max(c.eps_decay_env_steps, 1))
+    return c.eps_start + (c.eps_end - c.eps_start) * progress
+
+
+def prepare_run_dir(c: Config, resume: bool) -> Path:
+    """Create the run directory, or check that it holds this same run; writes config.json."""
+    run_dir = Path(default_run_dir(c))
+    config_path = run_dir / "config.json"
+    if config_path.exists() and not resume and not c.overwrite:
+        old = json.loads(config_path.read_text())["config"]
+        differing = sorted(k for k, v in to_dict(c).items() if k not in _RESUMABLE_FIELDS and old.get(k) != v)
+        if differing or checkpoint.list_checkpoints(run_dir):
+            raise RunDirError(
+                f"run directory {run_dir} already holds a run ({'settings differ: ' + ', '.join(differing) if differing else 'it has checkpoints'}); "
+                f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it")
+    if c.overwrite and not resume and run_dir.exists():
+        for ckpt in checkpoint.list_checkpoints(run_dir):
+            import shutil
+            shutil.rmtree(ckpt)
+        (run_dir / "metrics.jsonl").unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = config_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(dict(config=to_dict(c), **run_info()), indent=1))
+    tmp.replace(config_path)
+    return run_dir
+
+
+def load_run_config(run_dir: str | Path, **overrides) -> Config:
+    """The config a run directory was started with (for --resume), with explicit overrides."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise RunDirError(f"cannot resume {run_dir}: it has no config.json (is it a run directory?)")
+    saved = json.loads(path.read_text())["config"]
+    saved.update(run_dir=str(run_dir), **overrides)
+    return from_dict(saved)
+
+
+@dataclasses.dataclass
+class Counters:
+    """Host-side loop state that a checkpoint carries besides the learner."""
+
+    env_steps: int = 0
+    iteration: int = 0
+    episodes: int = 0
+    episodes_learning: int = 0  # episodes finished after warm-up (per-episode epsilon decay)
+    recent_returns: list = dataclasses.field(default_factory=list)  # last 100 raw scores
+    last_eval_mean: float | None = None
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM ask the loop to checkpoint and leave at the next iteration."""
+
+    def __init__(self):
+        self.signal = None
+        self._previous = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _progress_bar(c: Config, start: int):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=c.total_env_steps, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
+                disable=not c.progress, desc=c.game, smoothing=0.05)
+
+
+def train(c: Config, *, resume: bool = False) -> dict:
+    """Train per `c`; with `resume`, continue from the run directory's latest checkpoint."""
+    run_dir = prepare_run_dir(c, resume)
+    num_updates, learn_every = updates_per_iteration(c)
+
+    root = jax.random.PRNGKey(c.seed)
+    init_key, act_key = jax.random.split(root)
+    probe = AtariEnvs(c, 1, c.seed, training=True)  # action count for the network; cheap to build
+    n_actions = probe.n_actions
+    probe.close()
+    learner = make_learner(c, n_actions)
+    state = learner.init(init_key)
+    buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
+    counters = Counters()
+    rows_in_buffer = 0  # host mirror of buffer.size, so the hot loop never waits on the device for it
+    logger_note = "fresh run"
+
+    if resume:
+        ckpts = checkpoint.list_checkpoints(run_dir)
+        if ckpts:
+            meta = checkpoint.read_meta(ckpts[-1])
+            state = checkpoint.restore_learner(ckpts[-1], state)
+            counters = Counters(**meta["counters"])
+            if meta["has_replay"]:
+                buffer = checkpoint.restore_replay(ckpts[-1], buffer)
+                rows_in_buffer = int(buffer.size)
+                logger_note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
+            else:
+                logger_note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
+            truncate_metrics(run_dir, counters.env_steps)
+        else:
+            logger_note = "resume asked, but no checkpoint yet: starting fresh"
+            truncate_metrics(run_dir, 0)
+
+    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
+    envs = AtariEnvs(c, c.num_envs, c.seed + 7919 * counters.iteration, training=True)
+    act = jax.jit(learner.act)
+    add = jax.jit(replay.add, donate_argnums=0)
+    learn = jax.jit(learner.learn)
+    log = RunLogger(run_dir)
+    log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions,
+              updates_per_call=num_updates, iterations_per_learn_call=learn_every)
+    print(f"[jax-ddqn] {c.game} ({n_actions} actions), run dir {run_dir}: {logger_note}", flush=True)
+
+    def save():
+        meta = dict(config=to_dict(c), n_actions=n_actions, counters=dataclasses.asdict(counters), **run_info())
+        checkpoint.save(run_dir, counters.env_steps, state, meta, buffer if c.checkpoint_buffer else None)
+
+    slots_per_lane = c.replay_capacity // c.num_envs
+    obs = envs.reset()
+    prev_row = None
+    last_good_state = state
+    device_metrics = None
+    next_log = counters.env_steps + c.log_every_env_steps
+    next_eval = counters.env_steps + c.eval_every_env_steps if c.eval_every_env_steps else math.inf
+    next_ckpt = counters.env_steps + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf
+    bar = _progress_bar(c, counters.env_steps)
+    t_window, steps_window = time.perf_counter(), counters.env_steps
+    stop_reason = "done"
+    with _StopFlag() as stop:
+        while counters.env_steps < c.total_env_steps:
+            eps = epsilon(c, counters.env_steps, counters.episodes_learning)
+            actions_dev = act(state.params, obs, jax.random.fold_in(act_key, counters.iteration), eps)
+            if prev_row is not None:
+                buffer = add(buffer, prev_row)
+                rows_in_buffer = min(rows_in_buffer + 1, slots_per_lane)
+                learning = (counters.env_steps >= c.warmup_env_steps
+                            and rows_in_buffer * c.num_envs >= c.warmup_env_steps)
+                if learning and counters.iteration % learn_every == 0:
+                    state, device_metrics = learn(state, buffer)
+            obs, prev_row, finished = envs.step(np.asarray(actions_dev))
+            counters.iteration += 1
+            counters.env_steps += c.num_envs
+            bar.update(c.num_envs)
+
+            for score, length in zip(finished.returns.tolist(), finished.lengths.tolist()):
+                counters.episodes += 1
+                counters.episodes_learning += counters.env_steps > c.warmup_env_steps
+                counters.recent_returns = (counters.recent_returns + [score])[-100:]
+                log.write("episode", counters.env_steps, score=score, length=length, episode=counters.episodes,
+                          rolling100=float(np.mean(counters.recent_returns)), epsilon=eps)
+
+            if counters.env_steps >= next_log:
+                next_log += c.log_every_env_steps
+                now = time.perf_counter()
+                sps = (counters.env_steps - steps_window) / (now - t_window)
+                t_window, steps_window = now, counters.env_steps
+                record = dict(epsilon=eps, steps_per_s=sps, episodes=counters.episodes,
+                              buffer_fill=rows_in_buffer * c.num_envs,
+                              updates=int(state.update_count))
+                if device_metrics is not None:
+                    host = {k: float(v) for k, v in jax.device_get(device_metrics).items()}
+                    if not all(math.isfinite(v) for v in host.values()):
+                        if c.stop_on_nonfinite:
+                            stop_reason = "nonfinite"
+                            log.write("error", counters.env_steps, message=f"non-finite learner metrics {host}")
+                            break
+                        state = last_good_state  # skip: roll back to the last finite learner state
+                        log.write("warning", counters.env_steps, message="non-finite metrics; rolled back learner")
+                    else:
+                        last_good_state = state
+                    record.update(host, lr=host["lr"])
+                log.write("train", counters.env_steps, **record)
+                rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
+                bar.set_postfix(sps=f"{sps:.0f}", ep=counters.episodes, score=(counters.recent_returns or [float('nan')])[-1],
+                                avg100=f"{rolling:.1f}", eps=f"{eps:.2f}", refresh=False)
+
+            if counters.env_steps >= next_eval:
+                next_eval += c.eval_every_env_steps
+                result = evaluate(c, state.params, episodes=c.eval_episodes, eps=c.eval_eps,
+                                  seed=c.seed + 100_000 + counters.iteration)
+                counters.last_eval_mean = result["mean"]
+                log.write("eval", counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
+                          wall_s=bar.format_dict["elapsed"])
+                bar.write(f"[eval @ {counters.env_steps}] {result['mean']:.2f} +- {result['std']:.2f} "
+                          f"(min {result['min']:.0f}, max {result['max']:.0f})")
+
+            if counters.env_steps >= next_ckpt:
+                next_ckpt += c.checkpoint_every_env_steps
+                save()
+            if stop.signal:
+                stop_reason = stop.signal
+                break
+    bar.close()
+    if stop_reason == "nonfinite":
+        kept = checkpoint.list_checkpoints(run_dir)
+        log.close()
+        envs.close()
+        raise NonFiniteError(f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
+                             f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}")
+    save()
+    log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
+    log.close()
+    envs.close()
+    print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in {run_dir}/checkpoints",
+          flush=True)
+    return dict(run_dir=str(run_dir), env_steps=counters.env_steps, episodes=counters.episodes,
+                reason=stop_reason, last_eval_mean=counters.last_eval_mean,
+                rolling100=float(np.mean(counters.recent_returns)) if counters.recent_returns else None)

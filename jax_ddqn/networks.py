@@ -1,0 +1,78 @@
+"""The Q-network: a flax module used as a pure function of its params."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# (features, kernel, stride) per conv layer, then the hidden dense width.
+_ARCHITECTURES: dict[str, tuple[Sequence[tuple[int, int, int]], int]] = {
+    "nature": (((32, 8, 4), (64, 4, 2), (64, 3, 1)), 512),
+    "seed-text": (((64, 8, 4), (128, 4, 2), (128, 3, 1)), 1024),
+    "tiny": (((8, 8, 4), (8, 4, 2)), 32),
+}
+
+
+CONV_IMPLS = ("im2col", "xla")
+
+
+class Im2ColConv(nn.Module):
+    """VALID strided conv as strided slices + one matmul; same params and outputs as `nn.Conv`.
+
+    XLA's CPU convolutions are slow for these small Atari layers; a single
+    [B*H'*W', k*k*C] x [k*k*C, F] matmul is 1.5-2x faster forward and backward
+    (benchmarks/throughput.py), and the kernel layout [kh, kw, C, F] is nn.Conv's.
+    """
+
+    features: int
+    kernel_size: int
+    stride: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        k, s = self.kernel_size, self.stride
+        _, h, w, c = x.shape
+        out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        columns = [x[:, i:i + s * (out_h - 1) + 1:s, j:j + s * (out_w - 1) + 1:s, :]
+                   for i in range(k) for j in range(k)]
+        patches = jnp.concatenate(columns, axis=-1)  # [B, H', W', k*k*C], ordered as the kernel's (kh, kw, C)
+        return jnp.dot(patches, kernel.reshape(k * k * c, self.features)) + bias
+
+
+class QNetwork(nn.Module):
+    """uint8 frame stacks [B, C, H, W] in, Q-values [B, n_actions] float32 out."""
+
+    n_actions: int
+    architecture: str = "nature"
+    conv_impl: str = "im2col"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        chex.assert_rank(obs, 4)
+        chex.assert_type(obs, jnp.uint8)
+        convs, hidden = _ARCHITECTURES[self.architecture]
+        # Scaling inside the net keeps the replay buffer and host transfers in uint8.
+        x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
+        for i, (features, kernel, stride) in enumerate(convs):
+            if self.conv_impl == "xla":
+                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding="VALID", name=f"conv_{i}")
+            else:
+                conv = Im2ColConv(features, kernel, stride, name=f"conv_{i}")
+            x = nn.relu(conv(x))
+        x = x.reshape((x.shape[0], -1))
+        x = nn.relu(nn.Dense(hidden, name="hidden")(x))
+        return nn.Dense(self.n_actions, name="q")(x)
+
+
+def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col") -> QNetwork:
+    if architecture not in _ARCHITECTURES:
+        raise ValueError(f"unknown architecture {architecture!r}: must be one of {tuple(_ARCHITECTURES)}")
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
+    return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl)

@@ -1,0 +1,51 @@
+"""Train a Double DQN agent on an ALE game.
+
+    python train.py                                # Pong, default preset
+    python train.py --game breakout --preset seed  # the report's settings on Breakout
+    python train.py --resume runs/pong-default-s0  # continue a run from its latest checkpoint
+    python train.py --preset tiny --help           # every setting, with that preset's defaults
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import tyro
+
+from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, preset
+from jax_ddqn.envs import UnknownGameError, check_game
+from jax_ddqn.checkpoint import CheckpointError
+from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, train
+
+
+def parse(argv: list[str]) -> tuple[Config, bool]:
+    """(config, resume?): --preset picks the defaults, every other flag overrides one field."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="default")
+    pre.add_argument("--resume", default=None)
+    known, rest = pre.parse_known_args(argv)
+    if known.resume:
+        overrides = tyro.cli(Config, args=rest, default=load_run_config(known.resume), description=__doc__)
+        # Only the step budget and display may change on resume; the rest comes from the run directory.
+        base = load_run_config(known.resume, total_env_steps=overrides.total_env_steps, progress=overrides.progress)
+        return base, True
+    base = preset(known.preset)
+    help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{known.preset}')."
+    config = tyro.cli(Config, args=["--preset", known.preset, *rest], default=base, description=help_text)
+    check_game(config.game)
+    return config, False
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        config, resume = parse(sys.argv[1:] if argv is None else argv)
+        train(config, resume=resume)
+    except (ConfigError, UnknownGameError, RunDirError, CheckpointError, NonFiniteError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
