@@ -68,13 +68,15 @@ class AtariEnvs:
     """Steps a batch of ALE envs and turns each step into a replay row, with no per-env Python loop."""
 
     def __init__(self, c: Config, num_envs: int, seed: int, *, training: bool,
-                 sticky_action_prob: float | None = None, noop_max: int | None = None):
+                 sticky_action_prob: float | None = None, noop_max: int | None = None, env=None):
+        """`env` replaces the ALE vector env (tests drive the bookkeeping with a scripted one)."""
         self.config = c
         self.num_envs = num_envs
         self.training = training
-        self.env = make_vector_env(c, num_envs, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
+        self.env = env or make_vector_env(c, num_envs, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
         self.n_actions = int(self.env.single_action_space.n)
-        self.action_meanings = [a.name for a in self.env.ale.get_action_set()]
+        self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if env is None
+                                else [str(i) for i in range(self.n_actions)])
         self.seed = seed
 
     def reset(self) -> np.ndarray:

@@ -42,6 +42,11 @@ def huber(x: jax.Array, delta: float) -> jax.Array:
     return 0.5 * quadratic**2 + delta * (abs_x - quadratic)
 
 
+def global_norm(tree) -> jax.Array:
+    """L2 norm over all leaves (optax renames its helper between releases we support)."""
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
+
+
 def lr_schedule(c: Config) -> optax.Schedule:
     """Staircase step decay, as torch's StepLR: lr * factor ** (update // period)."""
     return optax.exponential_decay(c.learning_rate, c.lr_decay_every_updates, c.lr_decay_factor, staircase=True)
@@ -105,7 +110,7 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
-        metrics = dict(loss=loss, grad_norm=optax.global_norm(grads), lr=schedule(state.update_count), **aux)
+        metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
         return LearnerState(params, target_params, opt_state, update_count, state.rng), metrics
 
     def act(params, obs, key, eps):

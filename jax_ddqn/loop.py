@@ -106,6 +106,7 @@ class Counters:
     episodes_learning: int = 0  # episodes finished after warm-up (per-episode epsilon decay)
     recent_returns: list = dataclasses.field(default_factory=list)  # last 100 raw scores
     last_eval_mean: float | None = None
+    wall_s: float = 0.0  # training wall-clock so far, summed over resumed segments
 
 
 class _StopFlag:
@@ -180,6 +181,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
     print(f"[jax-ddqn] {c.game} ({n_actions} actions), run dir {run_dir}: {logger_note}", flush=True)
 
     def save():
+        counters.wall_s = time.perf_counter() - t_start
         meta = dict(config=to_dict(c), n_actions=n_actions, counters=dataclasses.asdict(counters), **run_info())
         checkpoint.save(run_dir, counters.env_steps, state, meta, buffer if c.checkpoint_buffer else None)
 
@@ -193,6 +195,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
     next_ckpt = counters.env_steps + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf
     bar = _progress_bar(c, counters.env_steps)
     t_window, steps_window = time.perf_counter(), counters.env_steps
+    t_start = time.perf_counter() - counters.wall_s
     stop_reason = "done"
     with _StopFlag() as stop:
         while counters.env_steps < c.total_env_steps:
@@ -222,7 +225,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
                 now = time.perf_counter()
                 sps = (counters.env_steps - steps_window) / (now - t_window)
                 t_window, steps_window = now, counters.env_steps
-                record = dict(epsilon=eps, steps_per_s=sps, episodes=counters.episodes,
+                record = dict(epsilon=eps, steps_per_s=sps, wall_s=now - t_start, episodes=counters.episodes,
                               buffer_fill=rows_in_buffer * c.num_envs,
                               updates=int(state.update_count))
                 if device_metrics is not None:
@@ -248,7 +251,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
                                   seed=c.seed + 100_000 + counters.iteration)
                 counters.last_eval_mean = result["mean"]
                 log.write("eval", counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
-                          wall_s=bar.format_dict["elapsed"])
+                          wall_s=time.perf_counter() - t_start)
                 bar.write(f"[eval @ {counters.env_steps}] {result['mean']:.2f} +- {result['std']:.2f} "
                           f"(min {result['min']:.0f}, max {result['max']:.0f})")
 

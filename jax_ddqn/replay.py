@@ -143,8 +143,13 @@ def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: 
     pick = jnp.argmax(ok, axis=0)  # first valid draw (0 when none is)
     t = jnp.take_along_axis(ts, pick[None], axis=0)[0]  # [B]
     lane = jnp.take_along_axis(lanes_drawn, pick[None], axis=0)[0]  # [B]
-    mask = _is_sampleable(state, t, lane, frame_stack)
+    return transitions_at(state, t, lane, frame_stack)
 
+
+def transitions_at(state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int) -> Batch:
+    """The transitions starting at slots `t` [B] of lanes `lane` [B], stacks rebuilt; mask marks the valid ones."""
+    slots = state.action.shape[0]
+    mask = _is_sampleable(state, t, lane, frame_stack)
     offsets = jnp.arange(-(frame_stack - 1), 2)  # [C + 1]: the stack and its successor frame
     rows = (t[:, None] + offsets[None, :]) % slots  # [B, C + 1]
     window = state.frames[rows, lane[:, None]]  # [B, C + 1, H, W]

@@ -1,0 +1,91 @@
+"""Train Pong with a preset and seed, evaluating at intervals; write the curve and a summary.
+
+    python benchmarks/pong_solve.py --preset default --seed 0 --total-steps 400000 [--set key=value ...]
+
+Writes RUN_DIR (runs/solve-<preset>-s<seed> unless --run-dir) with the usual run files, plus
+summary.json (time and agent steps to eval mean >= 18 and >= 20) and curve.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+from jax_ddqn.config import preset
+from jax_ddqn.loop import run_info, train
+from jax_ddqn.run_log import read_metrics
+
+
+def _value(text: str):
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def summarise(run_dir: Path, wall_s: float) -> dict:
+    evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
+    summary = dict(wall_s=wall_s, evals=[dict(env_step=e["env_step"], wall_s=e["wall_s"], mean=e["mean"], std=e["std"])
+                                         for e in evals])
+    for bar in (18, 20):
+        hit = next((e for e in evals if e["mean"] >= bar), None)
+        summary[f"first_eval_ge_{bar}"] = None if hit is None else dict(env_step=hit["env_step"], wall_s=hit["wall_s"])
+    summary["best_eval"] = max((e["mean"] for e in evals), default=None)
+    return summary
+
+
+def plot(run_dir: Path, summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    episodes = [r for r in read_metrics(run_dir) if r["kind"] == "episode"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    ev = summary["evals"]
+    for ax, key, label in ((axes[0], "env_step", "agent steps"), (axes[1], "wall_s", "wall-clock seconds")):
+        ax.errorbar([e[key] for e in ev], [e["mean"] for e in ev], yerr=[e["std"] for e in ev], marker="o",
+                    capsize=3, label="eval mean +- std (10 ep, eps 0.01)")
+        ax.axhline(18, ls="--", c="gray")
+        ax.axhline(20, ls=":", c="gray")
+        ax.set_xlabel(label)
+        ax.set_ylabel("score")
+    axes[0].plot([r["env_step"] for r in episodes], [r["rolling100"] for r in episodes], alpha=0.6,
+                 label="training rolling-100 mean")
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(run_dir.name)
+    fig.tight_layout()
+    fig.savefig(run_dir / "curve.png", dpi=90)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="default")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--total-steps", type=int, default=400_000)
+    ap.add_argument("--eval-every", type=int, default=25_000)
+    ap.add_argument("--run-dir", default="")
+    ap.add_argument("--set", nargs="*", default=[], help="extra config overrides, key=value")
+    args = ap.parse_args()
+    overrides = dict(kv.split("=", 1) for kv in args.set)
+    run_dir = args.run_dir or f"runs/solve-{args.preset}-s{args.seed}"
+    c = preset(args.preset, game="pong", seed=args.seed, total_env_steps=args.total_steps,
+               eval_every_env_steps=args.eval_every, run_dir=run_dir, overwrite=True, progress=False,
+               **{k: _value(v) for k, v in overrides.items()})
+    t0 = time.perf_counter()
+    train(c)
+    wall = time.perf_counter() - t0
+    summary = dict(preset=args.preset, seed=args.seed, overrides=overrides, machine=platform.processor() or platform.machine(),
+                   cpus=__import__("os").cpu_count(), **run_info(), **summarise(Path(run_dir), wall))
+    (Path(run_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
+    plot(Path(run_dir), summary)
+    print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "wall_s")}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""Shared test fixtures: a scripted vector env with ALE's NEXT_STEP auto-reset semantics."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+import numpy as np
+import pytest
+from gymnasium.spaces import Discrete
+
+from jax_ddqn.config import preset
+
+
+def frame_id(lane: int, episode: int, t: int, shape=(4, 4)) -> np.ndarray:
+    """A frame whose pixels spell (lane, episode, t): every frame the scripted env shows is unique."""
+    f = np.full(shape, 7, np.uint8)
+    f[0, 0], f[0, 1], f[0, 2], f[0, 3] = lane + 1, episode + 1, t // 250 + 1, t % 250 + 1
+    return f
+
+
+class ScriptedVectorEnv:
+    """Lane i plays episodes of lengths `lengths[i]` (cycled); frame stacks are zero-padded at reset, like ALE.
+
+    NEXT_STEP auto-reset: the step that ends an episode returns its final obs; the next step ignores
+    the action and returns the first obs of a new episode with reward 0.
+    """
+
+    def __init__(self, lengths: list[list[int]], frame_stack: int, lives_lost_at: dict | None = None, n_actions=4):
+        self.lengths, self.frame_stack = lengths, frame_stack
+        self.num_envs = len(lengths)
+        self.single_action_space = Discrete(n_actions)
+        self.lives_lost_at = lives_lost_at or {}
+        self.emitted = {}  # newest frame bytes -> the full obs stack shown
+        self.log = []  # (lane, episode, t) of every obs shown, in order
+
+    def _show(self, lane):
+        f = frame_id(lane, self.episode[lane], self.t[lane])
+        self.stack[lane] = np.concatenate([self.stack[lane][1:], f[None]])
+        self.emitted[f.tobytes()] = self.stack[lane].copy()
+        self.log.append((lane, int(self.episode[lane]), int(self.t[lane])))
+
+    def _start(self, lane):
+        self.t[lane] = 0
+        self.stack[lane] = np.zeros((self.frame_stack, 4, 4), np.uint8)
+        self._show(lane)
+
+    def _lives(self):
+        return np.array([3 - sum(1 for t in self.lives_lost_at.get(i, []) if t <= self.t[i]) for i in range(self.num_envs)])
+
+    def reset(self, seed=None):
+        self.episode = np.zeros(self.num_envs, int)
+        self.t = np.zeros(self.num_envs, int)
+        self.ended = np.zeros(self.num_envs, bool)
+        self.stack = [None] * self.num_envs
+        for lane in range(self.num_envs):
+            self._start(lane)
+        return np.stack(self.stack), {"lives": self._lives()}
+
+    def step(self, actions):
+        reward = np.zeros(self.num_envs, np.float32)
+        terminated = np.zeros(self.num_envs, bool)
+        for lane in range(self.num_envs):
+            if self.ended[lane]:
+                self.episode[lane] += 1
+                self._start(lane)
+                self.ended[lane] = False
+                continue
+            self.t[lane] += 1
+            self._show(lane)
+            reward[lane] = 5.0 * ((self.t[lane] % 3) - 1)  # raw scores beyond [-1, 1], to see clipping
+            lengths = self.lengths[lane]
+            terminated[lane] = self.t[lane] >= lengths[self.episode[lane] % len(lengths)]
+            self.ended[lane] = terminated[lane]
+        return np.stack(self.stack), reward, terminated, np.zeros(self.num_envs, bool), {"lives": self._lives()}
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def tiny_config():
+    return preset("tiny")
