@@ -133,7 +133,7 @@ class Config:
         return (self.frame_stack, self.screen_size, self.screen_size)
 
 
-class ConfigError(ValueError):
+class ConfigError(Exception):
     """An impossible or inconsistent setting, named by its field."""
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tyro
 
 from jax_ddqn import checkpoint
 from jax_ddqn.config import Config, from_dict
@@ -96,7 +97,7 @@ def load_agent(path: str | Path):
 
 @dataclasses.dataclass
 class EvalArgs:
-    path: str
+    path: tyro.conf.Positional[str]
     """Checkpoint directory, or a run directory (its latest checkpoint is used)."""
     episodes: int = 10
     """Episodes to play (in parallel, one per env)."""
@@ -115,8 +116,6 @@ class EvalArgs:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    import tyro
-
     args = tyro.cli(EvalArgs, args=argv, description=__doc__)
     if not 0.0 <= args.eps <= 1.0 or args.episodes < 1:
         raise SystemExit(f"error: need eps in [0, 1] and episodes >= 1, got eps={args.eps}, episodes={args.episodes}")

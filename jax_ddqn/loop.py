@@ -16,6 +16,7 @@ import json
 import math
 import signal
 import subprocess
+import sys
 import time
 from importlib import metadata
 from pathlib import Path
@@ -25,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn import checkpoint, replay
+from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import Config, default_run_dir, from_dict, to_dict, updates_per_iteration
 from jax_ddqn.envs import AtariEnvs
 from jax_ddqn.evaluate import evaluate
@@ -176,14 +178,25 @@ def train(c: Config, *, resume: bool = False) -> dict:
     add = jax.jit(replay.add, donate_argnums=0)
     learn = jax.jit(learner.learn)
     log = RunLogger(run_dir)
+    versions = run_info()
     log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
     print(f"[jax-ddqn] {c.game} ({n_actions} actions), run dir {run_dir}: {logger_note}", flush=True)
 
-    def save():
+    def save() -> bool:
+        """Checkpoint now; a failed write (full disk, say) is reported and the previous one kept."""
         counters.wall_s = time.perf_counter() - t_start
-        meta = dict(config=to_dict(c), n_actions=n_actions, counters=dataclasses.asdict(counters), **run_info())
-        checkpoint.save(run_dir, counters.env_steps, state, meta, buffer if c.checkpoint_buffer else None)
+        meta = dict(config=to_dict(c), n_actions=n_actions, counters=dataclasses.asdict(counters), **versions)
+        try:
+            checkpoint.save(run_dir, counters.env_steps, state, meta, buffer if c.checkpoint_buffer else None)
+            return True
+        except OSError as e:
+            kept = checkpoint.list_checkpoints(run_dir)
+            message = (f"checkpoint at {counters.env_steps} env steps failed ({e}); "
+                       f"previous checkpoint kept: {kept[-1] if kept else 'none'}")
+            print(f"[jax-ddqn] warning: {message}", file=sys.stderr, flush=True)
+            log.write("warning", counters.env_steps, message=message)
+            return False
 
     slots_per_lane = c.replay_capacity // c.num_envs
     obs = envs.reset()
@@ -193,6 +206,23 @@ def train(c: Config, *, resume: bool = False) -> dict:
     next_log = counters.env_steps + c.log_every_env_steps
     next_eval = counters.env_steps + c.eval_every_env_steps if c.eval_every_env_steps else math.inf
     next_ckpt = counters.env_steps + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf
+
+    def learner_health() -> dict | None:
+        """Host copy of the latest learner metrics; None (run must stop) if they are non-finite."""
+        nonlocal state, last_good_state
+        if device_metrics is None:
+            return {}
+        host = {k: float(v) for k, v in jax.device_get(device_metrics).items()}
+        if all(math.isfinite(v) for v in host.values()):
+            last_good_state = state
+            return host
+        if c.stop_on_nonfinite:
+            log.write("error", counters.env_steps, message=f"non-finite learner metrics {host}")
+            return None
+        state = last_good_state  # skip-and-continue: roll back to the last finite learner state
+        log.write("warning", counters.env_steps, message="non-finite learner metrics; rolled back the learner")
+        return {}
+
     bar = _progress_bar(c, counters.env_steps)
     t_window, steps_window = time.perf_counter(), counters.env_steps
     t_start = time.perf_counter() - counters.wall_s
@@ -228,18 +258,11 @@ def train(c: Config, *, resume: bool = False) -> dict:
                 record = dict(epsilon=eps, steps_per_s=sps, wall_s=now - t_start, episodes=counters.episodes,
                               buffer_fill=rows_in_buffer * c.num_envs,
                               updates=int(state.update_count))
-                if device_metrics is not None:
-                    host = {k: float(v) for k, v in jax.device_get(device_metrics).items()}
-                    if not all(math.isfinite(v) for v in host.values()):
-                        if c.stop_on_nonfinite:
-                            stop_reason = "nonfinite"
-                            log.write("error", counters.env_steps, message=f"non-finite learner metrics {host}")
-                            break
-                        state = last_good_state  # skip: roll back to the last finite learner state
-                        log.write("warning", counters.env_steps, message="non-finite metrics; rolled back learner")
-                    else:
-                        last_good_state = state
-                    record.update(host, lr=host["lr"])
+                host = learner_health()
+                if host is None:
+                    stop_reason = "nonfinite"
+                    break
+                record.update(host)
                 log.write("train", counters.env_steps, **record)
                 rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
                 bar.set_postfix(sps=f"{sps:.0f}", ep=counters.episodes, score=(counters.recent_returns or [float('nan')])[-1],
@@ -257,6 +280,9 @@ def train(c: Config, *, resume: bool = False) -> dict:
 
             if counters.env_steps >= next_ckpt:
                 next_ckpt += c.checkpoint_every_env_steps
+                if learner_health() is None:  # never checkpoint a learner that has gone non-finite
+                    stop_reason = "nonfinite"
+                    break
                 save()
             if stop.signal:
                 stop_reason = stop.signal
@@ -268,10 +294,12 @@ def train(c: Config, *, resume: bool = False) -> dict:
         envs.close()
         raise NonFiniteError(f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
                              f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}")
-    save()
+    saved = save()
     log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
     log.close()
     envs.close()
+    if not saved:
+        raise CheckpointError(f"the final checkpoint could not be written; see the warning above")
     print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in {run_dir}/checkpoints",
           flush=True)
     return dict(run_dir=str(run_dir), env_steps=counters.env_steps, episodes=counters.episodes,

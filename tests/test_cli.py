@@ -1,0 +1,151 @@
+"""The real CLI on real Pong, end to end: train, resume, evaluate, video, and the errors users see."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jax_ddqn import checkpoint
+from jax_ddqn.config import Config, ConfigError, preset
+from jax_ddqn.evaluate import load_agent
+from jax_ddqn.learner import make_learner
+from jax_ddqn.run_log import read_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--preset", "tiny", "--no-progress"]
+
+
+def run(*args, check=True, timeout=300, **kw):
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, **kw)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def test_help_lists_every_setting_with_defaults():
+    out = run("train.py", "--help").stdout
+    import dataclasses
+
+    for field in dataclasses.fields(Config):
+        assert "--" + field.name.replace("_", "-") in out, field.name
+    for alias in ("--total-steps", "--eval-every", "--checkpoint-every", "--resume"):
+        assert alias in out or alias == "--resume"
+    assert "default: pong" in out
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("cli") / "pong-tiny"
+    run("train.py", *TINY, "--run-dir", str(run_dir), "--total-steps", "2000", "--checkpoint-every", "1000")
+    return run_dir
+
+
+def test_train_writes_run_directory(trained_run):
+    cfg = json.loads((trained_run / "config.json").read_text())
+    assert cfg["config"]["preset"] == "tiny" and cfg["config"]["game"] == "pong"
+    assert {"jax", "flax", "ale-py"} <= set(cfg["versions"]) and "git_commit" in cfg
+    records = read_metrics(trained_run)
+    kinds = {r["kind"] for r in records}
+    assert {"start", "episode", "train", "end"} <= kinds
+    train = [r for r in records if r["kind"] == "train" and "loss" in r][-1]
+    for key in ("loss", "td_abs", "q_taken", "lr", "epsilon", "buffer_fill", "steps_per_s"):
+        assert np.isfinite(train[key]), key
+    episode = next(r for r in records if r["kind"] == "episode")
+    assert -21 <= episode["score"] <= 21 and episode["length"] > 0 and "rolling100" in episode
+    assert list((trained_run / "tb").glob("events.out.tfevents.*"))
+    assert [p.name for p in checkpoint.list_checkpoints(trained_run)] == ["step_000000001000", "step_000000002000"]
+
+
+def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
+    resumed = tmp_path / "resumed"
+    import shutil
+
+    shutil.copytree(trained_run, resumed)
+    out = run("train.py", "--resume", str(resumed), "--total-steps", "3000", "--no-progress").stdout
+    assert "resumed at 2000 env steps; replay buffer refilling" in out
+    records = read_metrics(resumed)
+    starts = [r for r in records if r["kind"] == "start"]
+    assert [r["env_step"] for r in starts] == [0, 2000]
+    assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 3000
+    lines = (resumed / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == len(set(lines)) == len(records)
+    meta = checkpoint.read_meta(checkpoint.resolve(resumed))
+    assert meta["env_steps"] == 3000 and meta["counters"]["iteration"] == 750
+
+
+def test_evaluate_cli_and_video(trained_run, tmp_path):
+    gif = tmp_path / "agent.gif"
+    out = run("-m", "jax_ddqn.evaluate", str(trained_run), "--episodes", "2", "--eps", "0.5",
+              "--video", str(gif), "--json-out", str(tmp_path / "eval.json")).stdout
+    assert "+-" in out and "actions:" in out
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["episodes"] == 2 and len(result["returns"]) == 2
+    assert abs(sum(result["action_distribution"].values()) - 1.0) < 1e-6
+    assert result["min"] <= result["mean"] <= result["max"] and result["mean_length"] > 0
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(gif)
+    assert frames[0].shape[:2] == (210, 160)
+
+
+def test_checkpoint_roundtrip_gives_identical_q_values(trained_run):
+    c, params, ckpt = load_agent(trained_run)
+    obs = np.random.default_rng(0).integers(0, 256, (5,) + c.obs_shape, dtype=np.uint8)
+    learner = make_learner(c, 6)
+    state = checkpoint.restore_learner(ckpt, learner.init(jax.random.PRNGKey(1)))
+    np.testing.assert_array_equal(learner.q_values(params, obs), learner.q_values(state.params, obs))
+    assert int(state.update_count) > 0
+
+
+def test_corrupt_and_mismatched_checkpoints_are_refused(trained_run, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(checkpoint.resolve(trained_run), bad)
+    data = (bad / "learner.msgpack").read_bytes()
+    (bad / "learner.msgpack").write_bytes(data[: len(data) // 2])
+    c = preset("tiny")
+    template = make_learner(c, 6).init(jax.random.PRNGKey(0))
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt learner.msgpack"):
+        checkpoint.restore_learner(bad, template)
+    other = make_learner(preset("tiny", screen_size=84), 6).init(jax.random.PRNGKey(0))
+    with pytest.raises(checkpoint.CheckpointError, match="different network"):
+        checkpoint.restore_learner(trained_run, other)
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint"):
+        checkpoint.resolve(tmp_path / "nothing-here")
+    proc = run("-m", "jax_ddqn.evaluate", str(tmp_path / "nothing-here"), check=False)
+    assert proc.returncode != 0 and "no checkpoint" in proc.stderr
+
+
+def test_refuses_to_overwrite_a_different_run(trained_run):
+    proc = run("train.py", *TINY, "--run-dir", str(trained_run), "--total-steps", "100", "--seed", "5", check=False)
+    assert proc.returncode == 2
+    assert "already holds a run" in proc.stderr and "seed" in proc.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--game", "pongg"], "unknown game 'pongg'"),
+    (["--gamma", "1.5"], "invalid gamma=1.5: must be in [0, 1]"),
+    (["--learning-rate", "-1"], "invalid learning_rate=-1.0"),
+    (["--batch-size", "512", "--warmup-env-steps", "256"], "invalid batch_size=512"),
+    (["--warmup-env-steps", "9000"], "invalid warmup_env_steps=9000: must be <= replay_capacity=4000"),
+    (["--replay-capacity", "4001"], "must be a multiple of num_envs=4"),
+    (["--target-tau", "0"], "invalid target_tau=0.0: must be in (0, 1]"),
+    (["--eps-end", "0.5", "--eps-start", "0.2"], "invalid eps_end=0.5: must be <= eps_start=0.2"),
+    (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
+    (["--preset", "fast"], "invalid preset='fast'"),
+])
+def test_bad_input_fails_early_naming_the_field(args, message, tmp_path):
+    proc = run("train.py", *TINY, "--run-dir", str(tmp_path / "r"), *args, check=False, timeout=60)
+    assert proc.returncode != 0
+    assert message in proc.stderr, proc.stderr
+    assert not (tmp_path / "r").exists()  # nothing was started

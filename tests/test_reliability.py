@@ -1,0 +1,164 @@
+"""Nothing lost: SIGKILL at random moments, SIGTERM, a full disk, a non-finite loss; runs reproducible."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jax_ddqn import checkpoint
+from jax_ddqn.config import preset
+from jax_ddqn.loop import NonFiniteError, train
+from jax_ddqn.learner import make_learner
+from jax_ddqn.run_log import read_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [sys.executable, "train.py", "--preset", "tiny", "--no-progress"]
+
+
+def start(args, **kw):
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def wait_for_checkpoint(run_dir: Path, proc, timeout=120):
+    deadline = time.time() + timeout
+    while not checkpoint.list_checkpoints(run_dir):
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "no checkpoint appeared"
+        time.sleep(0.2)
+
+
+def assert_metrics_clean(run_dir: Path):
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]  # every line parses: none is torn
+    episodes = [(r["env_step"], r["episode"]) for r in records if r["kind"] == "episode"]
+    assert len(episodes) == len(set(episodes)), "duplicated episode records"
+    numbers = [e for _, e in episodes]
+    assert numbers == sorted(numbers), "episode numbers went backwards"
+    return records
+
+
+def test_sigkill_at_random_points_then_resume(tmp_path):
+    run_dir = tmp_path / "killed"
+    rng = np.random.default_rng(0)
+    args = ["--run-dir", str(run_dir), "--total-steps", "4000", "--checkpoint-every", "400"]
+    proc = start(TINY + args)
+    wait_for_checkpoint(run_dir, proc)
+    for attempt in range(3):
+        time.sleep(float(rng.uniform(0.0, 2.0)))
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate()
+        last = checkpoint.list_checkpoints(run_dir)[-1]
+        saved_steps = checkpoint.read_meta(last)["env_steps"]
+        template = make_learner(preset("tiny"), 6).init(jax.random.PRNGKey(0))
+        checkpoint.restore_learner(last, template)  # whole and loadable
+        proc = start([sys.executable, "train.py", "--resume", str(run_dir), "--no-progress"])
+        out_line = proc.stdout.readline()
+        assert f"resumed at {saved_steps} env steps" in out_line, out_line
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    records = assert_metrics_clean(run_dir)
+    assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 4000
+
+
+def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path):
+    run_dir = tmp_path / "term"
+    proc = start(TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000"])
+    deadline = time.time() + 120
+    while not [r for r in read_metrics(run_dir) if r["kind"] == "train"]:
+        assert time.time() < deadline and proc.poll() is None
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "stopped (SIGTERM)" in out
+    meta = checkpoint.read_meta(checkpoint.resolve(run_dir))
+    assert 0 < meta["env_steps"] < 200000
+    assert read_metrics(run_dir)[-1] == {"kind": "end", "env_step": meta["env_steps"], "reason": "SIGTERM",
+                                         "episodes": meta["counters"]["episodes"]}
+
+
+def tiny(tmp_path, **kw):
+    return preset("tiny", run_dir=str(tmp_path / "run"), progress=False, total_env_steps=1200,
+                  checkpoint_every_env_steps=400, **kw)
+
+
+def test_full_disk_keeps_previous_checkpoint_and_metrics(tmp_path, monkeypatch):
+    real_write = checkpoint._write
+    calls = {"n": 0}
+
+    def flaky_write(path, data):
+        calls["n"] += 1
+        if calls["n"] > 2:  # the first checkpoint (learner + meta) lands, later ones hit a full disk
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(path, data)
+
+    monkeypatch.setattr(checkpoint, "_write", flaky_write)
+    with pytest.raises(checkpoint.CheckpointError, match="final checkpoint could not be written"):
+        train(tiny(tmp_path))
+    run_dir = tmp_path / "run"
+    kept = checkpoint.list_checkpoints(run_dir)
+    assert [p.name for p in kept] == ["step_000000000400"]
+    assert not list((run_dir / "checkpoints").glob(".tmp-*"))
+    records = assert_metrics_clean(run_dir)
+    warnings = [r for r in records if r["kind"] == "warning"]
+    assert warnings and "No space left on device" in warnings[0]["message"]
+
+
+def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch):
+    import jax_ddqn.loop as loop
+
+    real = loop.make_learner
+
+    def poisoned(c, n_actions):
+        learner = real(c, n_actions)
+
+        def learn(state, buffer):
+            state, metrics = learner.learn(state, buffer)
+            bad = state.update_count > 150
+            return state, {k: jax.numpy.where(bad, jax.numpy.nan, v) for k, v in metrics.items()}
+
+        return learner._replace(learn=learn)
+
+    monkeypatch.setattr(loop, "make_learner", poisoned)
+    with pytest.raises(NonFiniteError, match="Last good checkpoint kept: .*step_") as info:
+        train(tiny(tmp_path, log_every_env_steps=100))
+    errors = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "error"]
+    assert errors and "non-finite" in errors[0]["message"]
+    kept = checkpoint.list_checkpoints(tmp_path / "run")[-1]
+    assert kept.name in str(info.value)
+    # Updates pass 150 (the poison) at about env step 860: the step-800 checkpoint is the last good one.
+    assert checkpoint.read_meta(kept)["env_steps"] == 800 and errors[0]["env_step"] == 900
+
+
+def metrics_of(tmp_path, name, seed):
+    c = preset("tiny", run_dir=str(tmp_path / name), progress=False, total_env_steps=800, seed=seed,
+               checkpoint_every_env_steps=0, log_every_env_steps=200)
+    train(c)
+    drop = {"steps_per_s", "wall_s"}
+    return [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / name)
+            if r["kind"] in ("train", "episode")]
+
+
+def test_same_seed_same_numbers_different_seed_different(tmp_path):
+    a, b = metrics_of(tmp_path, "a", 0), metrics_of(tmp_path, "b", 0)
+    assert a == b and any("loss" in r for r in a)
+    c = metrics_of(tmp_path, "c", 1)
+    assert c != a
+    init = lambda s: make_learner(preset("tiny"), 6).init(jax.random.PRNGKey(s)).params
+    kernels = lambda s: [x for x in jax.tree.leaves(init(s)) if x.ndim > 1]
+    assert all(not np.array_equal(a, b) for a, b in zip(kernels(0), kernels(1)))
+
+
+def test_loading_never_unpickles(tmp_path):
+    src = (ROOT / "jax_ddqn" / "checkpoint.py").read_text()
+    assert "pickle" not in src.replace("pickle-free", "").replace("allow_pickle=False", "")
