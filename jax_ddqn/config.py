@@ -86,7 +86,7 @@ class Config:
     """Global gradient-norm clip."""
     huber_delta: float = 1.0
     """Huber loss threshold."""
-    env_steps_per_update: int = 4
+    env_steps_per_update: int = 2
     """Replay ratio: one gradient update per this many agent steps."""
     target_tau: float = 1.0
     """Polyak factor applied every target_update_every_updates (1.0 = hard copy)."""

@@ -1,0 +1,298 @@
+"""Throughput suite: env side, learner side, replay, side by side in one run, as ratios.
+
+    python benchmarks/throughput.py [--quick] [--out benchmarks/results/throughput.json]
+
+Writes the JSON and regenerates docs/benchmarks.md from it. Baselines live in this file:
+the raw AtariVectorEnv for the env side, a CleanRL-style learner (numpy replay on the
+host, batch transferred, one jitted update per call) and, when torch is installed
+(`pip install -e '.[bench]'`), a PyTorch CPU version of the same network and update.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jax_ddqn import replay
+from jax_ddqn.config import preset
+from jax_ddqn.envs import AtariEnvs, make_vector_env
+from jax_ddqn.learner import make_learner
+from jax_ddqn.loop import run_info
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def timed(fn, repeats: int, rounds: int = 3) -> float:
+    """Median over `rounds` of the mean seconds per call over `repeats` calls (after one warm-up)."""
+    fn()
+    results = []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        results.append((time.perf_counter() - t) / repeats)
+    return statistics.median(results)
+
+
+# --- env side -----------------------------------------------------------------------------
+
+def bench_env(num_envs: int, steps: int) -> dict:
+    c = preset("default", num_envs=num_envs)
+    rng = np.random.default_rng(0)
+    raw = make_vector_env(c, num_envs)
+    raw.reset(seed=0)
+    raw_s = timed(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), steps)
+    raw.close()
+
+    # Ours: the training loop's env half, acting with the jitted policy and adding to replay, no learning.
+    envs = AtariEnvs(c, num_envs, 0, training=True)
+    learner = make_learner(c, envs.n_actions)
+    params = learner.init(jax.random.PRNGKey(0)).params
+    act = jax.jit(learner.act)
+    add = jax.jit(replay.add, donate_argnums=0)
+    state = {"obs": envs.reset(), "buffer": replay.init(c.replay_capacity, num_envs, (42, 42), 4), "i": 0}
+
+    def ours():
+        actions = act(params, state["obs"], jax.random.PRNGKey(state["i"]), 1.0)
+        state["obs"], row, _ = envs.step(np.asarray(actions))
+        state["buffer"] = add(state["buffer"], row)
+        state["i"] += 1
+
+    ours_s = timed(ours, steps)
+    envs.close()
+    return dict(num_envs=num_envs, raw_steps_per_s=num_envs / raw_s, ours_steps_per_s=num_envs / ours_s,
+                ratio=raw_s / ours_s)
+
+
+# --- learner side -------------------------------------------------------------------------
+
+def _filled_buffer(c, rows: int):
+    buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
+    rng = np.random.default_rng(0)
+    add = jax.jit(replay.add, donate_argnums=0)
+    n = c.num_envs
+    for i in range(rows):
+        buf = add(buf, replay.StepRow(rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
+                                      rng.integers(0, 6, n), np.zeros(n, np.float32), np.zeros(n, bool),
+                                      np.ones(n, bool), np.full(n, i == 0)))
+    return buf, add
+
+
+def bench_fused(c, calls: int) -> float:
+    """Seconds per update: add + K sampled updates inside jit per call (our training path)."""
+    learner = make_learner(c, 6)
+    holder = {"state": learner.init(jax.random.PRNGKey(0))}
+    buf, add = _filled_buffer(c, 64)
+    holder["buf"] = buf
+    learn = jax.jit(learner.learn)
+    row = replay.StepRow(np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8), np.zeros(c.num_envs, np.int32),
+                         np.zeros(c.num_envs, np.float32), np.zeros(c.num_envs, bool), np.ones(c.num_envs, bool),
+                         np.zeros(c.num_envs, bool))
+
+    def call():
+        holder["buf"] = add(holder["buf"], row)
+        holder["state"], m = learn(holder["state"], holder["buf"])
+        jax.block_until_ready(m)
+
+    k = c.num_envs // c.env_steps_per_update
+    return timed(call, calls) / k
+
+
+def bench_plain_jax(c, calls: int) -> float:
+    """Seconds per update, CleanRL pattern: numpy replay on the host, batch transferred, one jitted update a call."""
+    learner = make_learner(c, 6)
+    holder = {"state": learner.init(jax.random.PRNGKey(0))}
+    update = jax.jit(learner.update)
+    rng = np.random.default_rng(0)
+    cap, side = 20_000, c.screen_size
+    host_obs = rng.integers(0, 256, (cap, c.frame_stack, side, side), dtype=np.uint8)  # stacks stored whole
+    host_next = rng.integers(0, 256, (cap, c.frame_stack, side, side), dtype=np.uint8)
+
+    def call():
+        idx = rng.integers(0, cap, c.batch_size)
+        batch = replay.Batch(host_obs[idx], rng.integers(0, 6, c.batch_size).astype(np.int32),
+                             np.zeros(c.batch_size, np.float32), np.zeros(c.batch_size, np.float32), host_next[idx],
+                             np.ones(c.batch_size, np.float32))
+        holder["state"], m = update(holder["state"], batch)
+        jax.block_until_ready(m)
+
+    return timed(call, calls)
+
+
+def bench_torch(c, calls: int) -> float | None:
+    try:
+        import torch
+    except ImportError:
+        return None
+    torch.set_num_threads(os.cpu_count() or 1)
+    convs = {"nature": ((32, 8, 4), (64, 4, 2), (64, 3, 1))}[c.architecture]
+
+    def net():
+        layers, ch, side = [], c.frame_stack, c.screen_size
+        for f, k, s in convs:
+            layers += [torch.nn.Conv2d(ch, f, k, s), torch.nn.ReLU()]
+            ch, side = f, (side - k) // s + 1
+        return torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 512), torch.nn.ReLU(),
+                                   torch.nn.Linear(512, 6))
+
+    online, target = net(), net()
+    opt = torch.optim.Adam(online.parameters(), lr=c.learning_rate, eps=c.adam_eps)
+    rng = np.random.default_rng(0)
+    b, side = c.batch_size, c.screen_size
+
+    def call():
+        obs = torch.from_numpy(rng.integers(0, 256, (b, c.frame_stack, side, side), dtype=np.uint8)).float() / 255.0
+        nxt = torch.from_numpy(rng.integers(0, 256, (b, c.frame_stack, side, side), dtype=np.uint8)).float() / 255.0
+        act = torch.from_numpy(rng.integers(0, 6, b))
+        with torch.no_grad():
+            best = online(nxt).argmax(1, keepdim=True)
+            y = torch.zeros(b) + c.gamma * target(nxt).gather(1, best).squeeze(1)
+        q = online(obs).gather(1, act[:, None]).squeeze(1)
+        loss = torch.nn.functional.smooth_l1_loss(q, y)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(online.parameters(), c.max_grad_norm)
+        opt.step()
+
+    return timed(call, calls)
+
+
+def bench_learners(quick: bool) -> list[dict]:
+    rows = []
+    cases = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
+    for side, batch in cases:
+        calls = 4 if side == 84 and batch == 128 else (8 if quick else 16)
+        c = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=4,
+                   replay_capacity=8_000, warmup_env_steps=1_000)
+        c1 = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=8,
+                    replay_capacity=8_000, warmup_env_steps=1_000)
+        xla = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=4,
+                     replay_capacity=8_000, warmup_env_steps=1_000, conv_impl="xla")
+        fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
+        fused_xla = bench_fused(xla, calls)
+        plain = bench_plain_jax(xla, calls * 2)
+        torch_s = bench_torch(c, calls * 2)
+        rows.append(dict(screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
+                         fused_xla_conv_k2_ms=fused_xla * 1e3, plain_jax_ms=plain * 1e3,
+                         torch_ms=None if torch_s is None else torch_s * 1e3,
+                         speedup_vs_plain_jax=plain / fused_k2,
+                         speedup_vs_torch=None if torch_s is None else torch_s / fused_k2))
+        print(rows[-1], flush=True)
+    return rows
+
+
+def bench_replay(quick: bool) -> list[dict]:
+    rows = []
+    for capacity in (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000):
+        for side in (42, 84):
+            buf = replay.init(capacity, 8, (side, side), 4)
+            add = jax.jit(replay.add, donate_argnums=0)
+            sample = jax.jit(lambda b, k: replay.sample(b, k, 32, 4))
+            row = replay.StepRow(jnp.zeros((8, side, side), jnp.uint8), jnp.zeros(8, jnp.int32), jnp.zeros(8),
+                                 jnp.zeros(8, bool), jnp.ones(8, bool), jnp.zeros(8, bool))
+            holder = {"buf": buf}
+            for _ in range(16):
+                holder["buf"] = add(holder["buf"], row)
+
+            def do_add():
+                holder["buf"] = add(holder["buf"], row)
+                jax.block_until_ready(holder["buf"].size)
+
+            add_s = timed(do_add, 200)
+            sample_s = timed(lambda: jax.block_until_ready(sample(holder["buf"], jax.random.PRNGKey(0))), 200)
+            rows.append(dict(capacity=capacity, screen=side, add_us=add_s * 1e6, sample_us=sample_s * 1e6,
+                             bytes_per_transition=replay.bytes_per_transition(holder["buf"]),
+                             buffer_gib=sum(x.nbytes for x in holder["buf"]) / 2**30))
+            print(rows[-1], flush=True)
+            del holder, buf
+    return rows
+
+
+def bench_end_to_end(steps: int) -> dict:
+    """Default preset training steps/s (warm-up skipped by a tiny warm-up, so the learner runs)."""
+    from jax_ddqn.loop import train
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        c = preset("default", total_env_steps=steps, warmup_env_steps=2_000, run_dir=tmp, progress=False,
+                   eval_every_env_steps=0, checkpoint_every_env_steps=0, log_every_env_steps=1_000)
+        t = time.perf_counter()
+        train(c)
+        wall = time.perf_counter() - t
+        from jax_ddqn.run_log import read_metrics
+
+        sps = [r["steps_per_s"] for r in read_metrics(tmp) if r["kind"] == "train" and "loss" in r][1:]
+    return dict(env_steps=steps, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
+                peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
+
+
+def write_markdown(result: dict, path: Path) -> None:
+    r = result
+    lines = ["# Benchmarks", "",
+             f"Generated by `python benchmarks/throughput.py{' --quick' if r['quick'] else ''}` "
+             f"at commit `{r['git_commit']}` on {r['machine']} ({r['cpus']} CPUs), {r['date']}. "
+             "Every ratio below compares two measurements taken in the same run, seconds apart; "
+             "absolute times are context only.", "",
+             f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.", "",
+             "## Env side: our env layer (policy + replay add, no learning) vs raw AtariVectorEnv", "",
+             "| envs | raw steps/s | ours steps/s | ours / raw |", "| --- | --- | --- | --- |"]
+    lines += [f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} |" for e in r["env"]]
+    lines += ["", "## Learner: ms per gradient update (Nature CNN, Adam, Double-DQN)", "",
+              "fused = our path (add + K updates sampled inside jit per call, im2col convs); "
+              "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
+              "torch = PyTorch CPU, same network and update.", "",
+              "| screen | batch | fused K=2 | fused K=1 | fused, XLA convs | plain JAX | torch | plain JAX / fused | torch / fused |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    fmt = lambda v, spec=".1f": "n/a" if v is None else format(v, spec)
+    lines += [f"| {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
+              f"{l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} |"
+              for l in r["learner"]]
+    lines += ["", "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes", "",
+              "| capacity | screen | add (us) | sample (us) | bytes / transition | buffer GiB |", "| --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {x['capacity']:,} | {x['screen']} | {x['add_us']:.0f} | {x['sample_us']:.0f} | {x['bytes_per_transition']:.0f} | {x['buffer_gib']:.3f} |"
+              for x in r["replay"]]
+    e2e = r["end_to_end"]
+    lines += ["", "## End to end: default preset", "",
+              f"{e2e['env_steps']:,} agent steps in {e2e['wall_s']:.0f} s including start-up and compilation; "
+              f"median steps/s while learning: {fmt(e2e['learning_steps_per_s'], '.0f')}; peak RSS {e2e['peak_rss_gib']:.2f} GiB.", ""]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "throughput.json"))
+    ap.add_argument("--markdown", default=str(ROOT / "docs" / "benchmarks.md"))
+    args = ap.parse_args()
+    try:
+        import torch
+
+        torch_version = torch.__version__
+    except ImportError:
+        torch_version = None
+        print("torch not installed: the PyTorch reference is skipped (pip install -e '.[bench]')")
+    result = dict(quick=args.quick, machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
+                  date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), torch=torch_version, **run_info())
+    result["env"] = [bench_env(n, 100 if args.quick else 300) for n in (4, 8, 16)]
+    result["learner"] = bench_learners(args.quick)
+    result["replay"] = bench_replay(args.quick)
+    result["end_to_end"] = bench_end_to_end(6_000 if args.quick else 20_000)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    write_markdown(result, Path(args.markdown))
+    print(f"wrote {out} and {args.markdown}")
+
+
+if __name__ == "__main__":
+    main()
