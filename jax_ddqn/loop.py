@@ -132,7 +132,7 @@ class _StopFlag:
 
 
 def _progress_bar(c: Config, start: int):
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     return tqdm(total=c.total_env_steps, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
                 disable=not c.progress, desc=c.game, smoothing=0.05)

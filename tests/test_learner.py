@@ -221,3 +221,31 @@ def test_act_is_greedy_at_eps_zero_and_random_at_one():
     np.testing.assert_array_equal(learner.act(state.params, obs, jax.random.PRNGKey(0), 0.0), greedy)
     random = np.asarray(learner.act(state.params, obs, jax.random.PRNGKey(0), 1.0))
     assert len(set(random.tolist())) == 4
+
+
+def test_learns_a_pixel_bandit_through_replay_and_learn():
+    """End to end without ALE: the action must match the frame's brightness; rows go through replay."""
+    c = preset("tiny", num_envs=8, env_steps_per_update=1, replay_capacity=800, warmup_env_steps=64, batch_size=32,
+               learning_rate=1e-3, target_update_every_updates=1, gamma=0.0)
+    learner = make_learner(c, 2)
+    state = learner.init(jax.random.PRNGKey(0))
+    buffer = replay.init(c.replay_capacity, 8, (42, 42), 4)
+    add, learn, act = jax.jit(replay.add, donate_argnums=0), jax.jit(learner.learn), jax.jit(learner.act)
+    rng = np.random.default_rng(0)
+
+    def frames(bright):
+        return (bright[:, None, None] * rng.integers(150, 256, (8, 42, 42))).astype(np.uint8)
+
+    for i in range(60):
+        bright = rng.integers(0, 2, 8)
+        action = rng.integers(0, 2, 8)
+        row = replay.StepRow(frames(bright), action, (action == bright).astype(np.float32), np.ones(8, bool),
+                             np.ones(8, bool), np.ones(8, bool))
+        buffer = add(buffer, row)
+        if i >= 8:
+            state, _ = learn(state, buffer)
+    bright = rng.integers(0, 2, 256)
+    obs = np.zeros((256, 4, 42, 42), np.uint8)
+    obs[:, -1] = (bright[:, None, None] * 200).astype(np.uint8)
+    greedy = np.asarray(act(state.params, obs, jax.random.PRNGKey(1), 0.0))
+    assert (greedy == bright).mean() > 0.95

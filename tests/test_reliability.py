@@ -88,8 +88,8 @@ def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path):
 
 
 def tiny(tmp_path, **kw):
-    return preset("tiny", run_dir=str(tmp_path / "run"), progress=False, total_env_steps=1200,
-                  checkpoint_every_env_steps=400, **kw)
+    return preset("tiny", **{**dict(run_dir=str(tmp_path / "run"), progress=False, total_env_steps=1200,
+                                    checkpoint_every_env_steps=400), **kw})
 
 
 def test_full_disk_keeps_previous_checkpoint_and_metrics(tmp_path, monkeypatch):
@@ -162,3 +162,16 @@ def test_same_seed_same_numbers_different_seed_different(tmp_path):
 def test_loading_never_unpickles(tmp_path):
     src = (ROOT / "jax_ddqn" / "checkpoint.py").read_text()
     assert "pickle" not in src.replace("pickle-free", "").replace("allow_pickle=False", "")
+
+
+def test_resume_with_checkpointed_buffer_restores_it(tmp_path, capsys):
+    c = tiny(tmp_path, checkpoint_buffer=True, total_env_steps=800)
+    train(c)
+    ckpt = checkpoint.resolve(tmp_path / "run")
+    assert (ckpt / "replay.npz").exists()
+    import dataclasses
+
+    train(dataclasses.replace(c, total_env_steps=1200), resume=True)
+    assert "resumed at 800 env steps with the replay buffer restored" in capsys.readouterr().out
+    start = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "start"][-1]
+    assert start["env_step"] == 800
