@@ -214,7 +214,6 @@ def bench_replay(quick: bool) -> list[dict]:
                              bytes_per_transition=replay.bytes_per_transition(holder["buf"]),
                              buffer_gib=sum(x.nbytes for x in holder["buf"]) / 2**30))
             print(rows[-1], flush=True)
-            del holder, buf
     return rows
 
 

@@ -10,10 +10,10 @@ Per iteration (one step of every env):
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,7 +22,6 @@ from importlib import metadata
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn import checkpoint, replay
@@ -77,9 +76,8 @@ def prepare_run_dir(c: Config, resume: bool) -> Path:
                 f"run directory {run_dir} already holds a run ({'settings differ: ' + ', '.join(differing) if differing else 'it has checkpoints'}); "
                 f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it")
     if c.overwrite and not resume and run_dir.exists():
-        for ckpt in checkpoint.list_checkpoints(run_dir):
-            import shutil
-            shutil.rmtree(ckpt)
+        for old_output in checkpoint.list_checkpoints(run_dir) + [run_dir / "tb"]:
+            shutil.rmtree(old_output, ignore_errors=True)
         (run_dir / "metrics.jsonl").unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = config_path.with_suffix(".json.tmp")
@@ -299,7 +297,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
     log.close()
     envs.close()
     if not saved:
-        raise CheckpointError(f"the final checkpoint could not be written; see the warning above")
+        raise CheckpointError("the final checkpoint could not be written; see the warning above")
     print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in {run_dir}/checkpoints",
           flush=True)
     return dict(run_dir=str(run_dir), env_steps=counters.env_steps, episodes=counters.episodes,

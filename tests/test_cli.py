@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -15,7 +12,7 @@ import numpy as np
 import pytest
 
 from jax_ddqn import checkpoint
-from jax_ddqn.config import Config, ConfigError, preset
+from jax_ddqn.config import Config, preset
 from jax_ddqn.evaluate import load_agent
 from jax_ddqn.learner import make_learner
 from jax_ddqn.run_log import read_metrics
