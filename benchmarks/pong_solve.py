@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -44,6 +45,7 @@ def plot(run_dir: Path, summary: dict) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     episodes = [r for r in read_metrics(run_dir) if r["kind"] == "episode"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -53,6 +55,7 @@ def plot(run_dir: Path, summary: dict) -> None:
                     capsize=3, label="eval mean +- std (10 ep, eps 0.01)")
         ax.axhline(18, ls="--", c="gray")
         ax.axhline(20, ls=":", c="gray")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter())
         ax.set_xlabel(label)
         ax.set_ylabel("score")
     axes[0].plot([r["env_step"] for r in episodes], [r["rolling100"] for r in episodes], alpha=0.6,
@@ -71,7 +74,20 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=25_000)
     ap.add_argument("--run-dir", default="")
     ap.add_argument("--set", nargs="*", default=[], help="extra config overrides, key=value")
+    ap.add_argument("--summarise", metavar="RUN_DIR", help="only (re)write summary.json and curve.png of a finished or stopped run")
     args = ap.parse_args()
+    if args.summarise:
+        run_dir = Path(args.summarise)
+        records = read_metrics(run_dir)
+        wall = max((r.get("wall_s", 0.0) for r in records), default=0.0)
+        config = json.loads((run_dir / "config.json").read_text())
+        summary = dict(config=config["config"], git_commit=config["git_commit"], versions=config["versions"],
+                       machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
+                       last_env_step=max((r["env_step"] for r in records), default=0), **summarise(run_dir, wall))
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        plot(run_dir, summary)
+        print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "last_env_step")}))
+        return
     overrides = dict(kv.split("=", 1) for kv in args.set)
     run_dir = args.run_dir or f"runs/solve-{args.preset}-s{args.seed}"
     c = preset(args.preset, game="pong", seed=args.seed, total_env_steps=args.total_steps,
@@ -81,7 +97,7 @@ def main() -> None:
     train(c)
     wall = time.perf_counter() - t0
     summary = dict(preset=args.preset, seed=args.seed, overrides=overrides, machine=platform.processor() or platform.machine(),
-                   cpus=__import__("os").cpu_count(), **run_info(), **summarise(Path(run_dir), wall))
+                   cpus=os.cpu_count(), **run_info(), **summarise(Path(run_dir), wall))
     (Path(run_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
     plot(Path(run_dir), summary)
     print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "wall_s")}))
