@@ -212,7 +212,7 @@ PRESETS: dict[str, dict] = {
     ),
     # Seconds-scale runs for tests and notebooks.
     "tiny": dict(
-        architecture="tiny", num_envs=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
+        architecture="tiny", num_envs=4, env_steps_per_update=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
         total_env_steps=2_000, eps_decay_env_steps=1_000, target_update_every_updates=50,
         eval_every_env_steps=0, eval_episodes=2, log_every_env_steps=500, checkpoint_every_env_steps=1_000,
         max_episode_frames=2_000,

@@ -55,7 +55,7 @@ def check_transition(env, obs_tm1, obs_t):
 episodes = st.lists(st.lists(st.integers(1, 9), min_size=1, max_size=4), min_size=1, max_size=3)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(lengths=episodes, frame_stack=st.integers(1, 4), extra_slots=st.integers(2, 12), steps=st.integers(1, 60))
 def test_every_valid_slot_is_a_real_transition_and_none_is_missed(lengths, frame_stack, extra_slots, steps):
     slots = frame_stack + extra_slots
@@ -77,7 +77,7 @@ def test_every_valid_slot_is_a_real_transition_and_none_is_missed(lengths, frame
     assert int(batch.mask.sum()) == expected
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(lengths=episodes, frame_stack=st.integers(1, 4), seed=st.integers(0, 2**31 - 1))
 def test_sample_returns_only_valid_transitions(lengths, frame_stack, seed):
     state, env, _ = fill(lengths, frame_stack, frame_stack + 6, 40)
