@@ -150,9 +150,14 @@ def bench_torch(c, calls: int) -> float | None:
     rng = np.random.default_rng(0)
     b, side = c.batch_size, c.screen_size
 
+    cap = 20_000  # a host replay of whole stacks, sampled like the plain-JAX baseline
+    host_obs = rng.integers(0, 256, (cap, c.frame_stack, side, side), dtype=np.uint8)
+    host_next = rng.integers(0, 256, (cap, c.frame_stack, side, side), dtype=np.uint8)
+
     def call():
-        obs = torch.from_numpy(rng.integers(0, 256, (b, c.frame_stack, side, side), dtype=np.uint8)).float() / 255.0
-        nxt = torch.from_numpy(rng.integers(0, 256, (b, c.frame_stack, side, side), dtype=np.uint8)).float() / 255.0
+        idx = rng.integers(0, cap, b)
+        obs = torch.from_numpy(host_obs[idx]).float() / 255.0
+        nxt = torch.from_numpy(host_next[idx]).float() / 255.0
         act = torch.from_numpy(rng.integers(0, 6, b))
         with torch.no_grad():
             best = online(nxt).argmax(1, keepdim=True)
@@ -191,9 +196,9 @@ def bench_learners(quick: bool) -> list[dict]:
     return rows
 
 
-def bench_replay(quick: bool) -> list[dict]:
+def bench_replay() -> list[dict]:
     rows = []
-    for capacity in (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000):
+    for capacity in (10_000, 100_000, 1_000_000):
         for side in (42, 84):
             buf = replay.init(capacity, 8, (side, side), 4)
             add = jax.jit(replay.add, donate_argnums=0)
@@ -263,7 +268,9 @@ def write_markdown(result: dict, path: Path) -> None:
     e2e = r["end_to_end"]
     lines += ["", "## End to end: default preset", "",
               f"{e2e['env_steps']:,} agent steps in {e2e['wall_s']:.0f} s including start-up and compilation; "
-              f"median steps/s while learning: {fmt(e2e['learning_steps_per_s'], '.0f')}; peak RSS {e2e['peak_rss_gib']:.2f} GiB.", ""]
+              f"median steps/s while learning: {fmt(e2e['learning_steps_per_s'], '.0f')}. Peak RSS of the benchmark process: "
+              f"{e2e['peak_rss_gib']:.2f} GiB (it includes the 1M-transition 84x84 replay measured above; "
+              "`benchmarks/soak.py` measures a training process alone).", ""]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -272,7 +279,11 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "throughput.json"))
     ap.add_argument("--markdown", default=str(ROOT / "docs" / "benchmarks.md"))
+    ap.add_argument("--from-json", action="store_true", help="only regenerate the markdown from --out")
     args = ap.parse_args()
+    if args.from_json:
+        write_markdown(json.loads(Path(args.out).read_text()), Path(args.markdown))
+        return
     try:
         import torch
 
@@ -284,7 +295,7 @@ def main() -> None:
                   date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), torch=torch_version, **run_info())
     result["env"] = [bench_env(n, 100 if args.quick else 300) for n in (4, 8, 16)]
     result["learner"] = bench_learners(args.quick)
-    result["replay"] = bench_replay(args.quick)
+    result["replay"] = bench_replay()
     result["end_to_end"] = bench_end_to_end(6_000 if args.quick else 20_000)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
