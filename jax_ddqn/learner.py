@@ -1,4 +1,4 @@
-"""Double-DQN learner: targets, loss, the pure update step and the fused replay+update step."""
+"""Double-DQN learner: targets, loss, the pure update step and the fused sample-and-update step."""
 
 from __future__ import annotations
 
