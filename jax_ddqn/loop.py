@@ -143,35 +143,33 @@ def train(c: Config, *, resume: bool = False) -> dict:
 
     root = jax.random.PRNGKey(c.seed)
     init_key, act_key = jax.random.split(root)
-    probe = AtariEnvs(c, 1, c.seed, training=True)  # action count for the network; cheap to build
-    n_actions = probe.n_actions
-    probe.close()
+    counters = Counters()
+    ckpts = checkpoint.list_checkpoints(run_dir) if resume else []
+    meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
+    if meta is not None:
+        counters = Counters(**meta["counters"])
+    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
+    envs = AtariEnvs(c, c.num_envs, c.seed + 7919 * counters.iteration, training=True)
+    n_actions = envs.n_actions
     learner = make_learner(c, n_actions)
     state = learner.init(init_key)
     buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
-    counters = Counters()
     rows_in_buffer = 0  # host mirror of buffer.size, so the hot loop never waits on the device for it
     logger_note = "fresh run"
 
-    if resume:
-        ckpts = checkpoint.list_checkpoints(run_dir)
-        if ckpts:
-            meta = checkpoint.read_meta(ckpts[-1])
-            state = checkpoint.restore_learner(ckpts[-1], state)
-            counters = Counters(**meta["counters"])
-            if meta["has_replay"]:
-                buffer = checkpoint.restore_replay(ckpts[-1], buffer)
-                rows_in_buffer = int(buffer.size)
-                logger_note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
-            else:
-                logger_note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
-            truncate_metrics(run_dir, counters.env_steps)
+    if meta is not None:
+        state = checkpoint.restore_learner(ckpts[-1], state)
+        if meta["has_replay"]:
+            buffer = checkpoint.restore_replay(ckpts[-1], buffer)
+            rows_in_buffer = int(buffer.size)
+            logger_note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
         else:
-            logger_note = "resume asked, but no checkpoint yet: starting fresh"
-            truncate_metrics(run_dir, 0)
+            logger_note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
+        truncate_metrics(run_dir, counters.env_steps)
+    elif resume:
+        logger_note = "resume asked, but no checkpoint yet: starting fresh"
+        truncate_metrics(run_dir, 0)
 
-    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
-    envs = AtariEnvs(c, c.num_envs, c.seed + 7919 * counters.iteration, training=True)
     act = jax.jit(learner.act)
     add = jax.jit(replay.add, donate_argnums=0)
     learn = jax.jit(learner.learn)
