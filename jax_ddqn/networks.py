@@ -9,11 +9,14 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-# (features, kernel, stride) per conv layer, then the hidden dense width.
-_ARCHITECTURES: dict[str, tuple[Sequence[tuple[int, int, int]], int]] = {
-    "nature": (((32, 8, 4), (64, 4, 2), (64, 3, 1)), 512),
-    "seed-text": (((64, 8, 4), (128, 4, 2), (128, 3, 1)), 1024),
-    "tiny": (((8, 8, 4), (8, 4, 2)), 32),
+# (features, kernel, stride) per conv layer, the hidden dense width, and the conv padding.
+_ARCHITECTURES: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
+    "nature": (((32, 8, 4), (64, 4, 2), (64, 3, 1)), 512, "VALID"),
+    "seed-text": (((64, 8, 4), (128, 4, 2), (128, 3, 1)), 1024, "VALID"),
+    # Built for 42x42 (universe-starter-agent's A3C stack): 42 -> 21 -> 11 -> 6 -> 3, so the head sees a
+    # 3x3 map; the Nature stack, made for 84x84, ends in a single 1x1 cell at 42x42.
+    "a3c42": (((32, 3, 2), (32, 3, 2), (32, 3, 2), (32, 3, 2)), 256, "SAME"),
+    "tiny": (((8, 8, 4), (8, 4, 2)), 32, "VALID"),
 }
 
 
@@ -21,7 +24,7 @@ CONV_IMPLS = ("im2col", "xla")
 
 
 class Im2ColConv(nn.Module):
-    """VALID strided conv as strided slices + one matmul; same params and outputs as `nn.Conv`.
+    """Strided conv as strided slices + one matmul; same params, padding and outputs as `nn.Conv`.
 
     XLA's CPU convolutions are slow for these small Atari layers; a single
     [B*H'*W', k*k*C] x [k*k*C, F] matmul is 1.5-2x faster forward and backward
@@ -31,10 +34,14 @@ class Im2ColConv(nn.Module):
     features: int
     kernel_size: int
     stride: int
+    padding: str = "VALID"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         k, s = self.kernel_size, self.stride
+        if self.padding == "SAME":  # XLA's SAME split: the odd pixel of padding goes after
+            pads = jax.lax.padtype_to_pads(x.shape[1:3], (k, k), (s, s), "SAME")
+            x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
         _, h, w, c = x.shape
         out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
@@ -56,14 +63,14 @@ class QNetwork(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         chex.assert_rank(obs, 4)
         chex.assert_type(obs, jnp.uint8)
-        convs, hidden = _ARCHITECTURES[self.architecture]
+        convs, hidden, padding = _ARCHITECTURES[self.architecture]
         # Scaling inside the net keeps the replay buffer and host transfers in uint8.
         x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
         for i, (features, kernel, stride) in enumerate(convs):
             if self.conv_impl == "xla":
-                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding="VALID", name=f"conv_{i}")
+                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=f"conv_{i}")
             else:
-                conv = Im2ColConv(features, kernel, stride, name=f"conv_{i}")
+                conv = Im2ColConv(features, kernel, stride, padding, name=f"conv_{i}")
             x = nn.relu(conv(x))
         x = x.reshape((x.shape[0], -1))
         x = nn.relu(nn.Dense(hidden, name="hidden")(x))
