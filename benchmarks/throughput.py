@@ -236,12 +236,12 @@ def bench_learners(quick: bool) -> list[dict]:
     cases = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
     for side, batch in cases:
         calls = 4 if side == 84 and batch == 128 else (8 if quick else 16)
-        c = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=4,
-                   replay_capacity=8_000, warmup_env_steps=1_000)
-        c1 = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=8,
-                    replay_capacity=8_000, warmup_env_steps=1_000)
-        xla = preset("default", screen_size=side, batch_size=batch, num_envs=8, env_steps_per_update=4,
-                     replay_capacity=8_000, warmup_env_steps=1_000, conv_impl="xla")
+        # The Nature CNN at both sizes: the network the speed issue, the plain-JAX and the PyTorch baselines share.
+        shared = dict(screen_size=side, batch_size=batch, num_envs=8, replay_capacity=8_000, warmup_env_steps=1_000,
+                      architecture="nature")
+        c = preset("default", env_steps_per_update=4, **shared)
+        c1 = preset("default", env_steps_per_update=8, **shared)
+        xla = preset("default", env_steps_per_update=4, conv_impl="xla", **shared)
         fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
         fused_xla = bench_fused(xla, calls)
         scan_k2 = bench_scan(c, calls)

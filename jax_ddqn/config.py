@@ -44,10 +44,10 @@ class Config:
     """C++ threads ALE steps the envs on."""
     screen_size: int = 42
     """Square side of the grayscale, resized observation (42 as the report, 84 as DQN)."""
-    crop_top: int = 0
-    """Rows of the native 210-row frame dropped from the top before resizing (34 drops Pong's score bar)."""
-    crop_bottom: int = 0
-    """Rows of the native frame dropped from the bottom before resizing (16 drops Pong's lower border)."""
+    crop_top: int = 34
+    """Rows of the native 210-row frame dropped from the top before resizing (34 drops Pong's score bar; 0 keeps all)."""
+    crop_bottom: int = 16
+    """Rows of the native frame dropped from the bottom before resizing (16 drops Pong's lower border; 0 keeps all)."""
     frame_stack: int = 4
     """Frames per observation."""
     frame_skip: int = 4
@@ -64,14 +64,14 @@ class Config:
     """Learn from sign-clipped rewards; raw game scores are logged either way."""
 
     # --- network ---------------------------------------------------------------
-    architecture: Literal["nature", "seed-text", "a3c42", "tiny"] = "nature"
+    architecture: Literal["nature", "seed-text", "a3c42", "tiny"] = "a3c42"
     """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text);
     a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); tiny: for tests."""
     conv_impl: Literal["im2col", "xla"] = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
 
     # --- replay ----------------------------------------------------------------
-    replay_capacity: int = 100_000
+    replay_capacity: int = 10_000
     """Transitions held (a multiple of num_envs: each env owns capacity/num_envs slots)."""
     warmup_env_steps: int = 10_000
     """Random-action transitions collected before learning starts."""
@@ -87,13 +87,13 @@ class Config:
     """Staircase decay period (the report's StepLR step_size), in updates."""
     lr_decay_factor: float = 1.0
     """Multiply the learning rate by this every period (1.0 = constant)."""
-    adam_eps: float = 1.5e-4
-    """Adam epsilon (Dopamine/Rainbow value)."""
+    adam_eps: float = 1e-8
+    """Adam epsilon (1e-8: PyTorch's and CleanRL's; Dopamine uses 1.5e-4)."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
     huber_delta: float = 1.0
     """Huber loss threshold."""
-    env_steps_per_update: int = 2
+    env_steps_per_update: int = 1
     """Replay ratio: one gradient update per this many agent steps."""
     target_tau: float = 1.0
     """Polyak factor applied every target_update_every_updates (1.0 = hard copy)."""
@@ -109,7 +109,7 @@ class Config:
     """Initial exploration rate (after warm-up, which is uniformly random)."""
     eps_end: float = 0.01
     """Final exploration rate."""
-    eps_decay_env_steps: int = 100_000
+    eps_decay_env_steps: int = 150_000
     """Linear schedule: agent steps (after warm-up) to go from eps_start to eps_end."""
     eps_decay_factor: float = 0.995
     """Per-episode schedule: eps <- max(eps_end, eps * factor) after each training episode."""
@@ -207,10 +207,12 @@ def default_run_dir(c: Config) -> str:
 
 
 PRESETS: dict[str, dict] = {
-    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md).
+    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md, run tuneG): the field
+    # defaults above. The other presets name every field they take from elsewhere, network and crop included.
     "default": {},
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
+        architecture="nature", crop_top=0, crop_bottom=0,
         replay_capacity=50_000, batch_size=32, learning_rate=2.5e-4, lr_decay_every_updates=5000,
         lr_decay_factor=0.95, env_steps_per_update=4, target_tau=0.01, target_update_every_updates=1,
         target_hard_copy_every_updates=1000, eps_schedule="per-episode", eps_decay_factor=0.995,
@@ -218,13 +220,14 @@ PRESETS: dict[str, dict] = {
     ),
     # CleanRL's dqn_atari settings, for like-for-like speed comparisons.
     "cleanrl": dict(
+        architecture="nature", crop_top=0, crop_bottom=0,
         screen_size=84, replay_capacity=1_000_000, batch_size=32, learning_rate=1e-4, adam_eps=1e-8,
         env_steps_per_update=4, target_tau=1.0, target_update_every_updates=250,
         warmup_env_steps=80_000, eps_decay_env_steps=1_000_000, num_envs=4, total_env_steps=10_000_000,
     ),
     # Seconds-scale runs for tests and notebooks.
     "tiny": dict(
-        architecture="tiny", num_envs=4, env_steps_per_update=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
+        architecture="tiny", crop_top=0, crop_bottom=0, num_envs=4, env_steps_per_update=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
         total_env_steps=2_000, eps_decay_env_steps=1_000, target_update_every_updates=50,
         eval_every_env_steps=0, eval_episodes=2, log_every_env_steps=500, checkpoint_every_env_steps=1_000,
         max_episode_frames=2_000,
