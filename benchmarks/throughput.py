@@ -28,6 +28,7 @@ from jax_ddqn.config import preset
 from jax_ddqn.envs import AtariEnvs, make_vector_env
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import make_actor, run_info
+from jax_ddqn.networks import ARCHITECTURE_LAYERS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -183,15 +184,19 @@ def bench_torch(c, calls: int) -> float | None:
     except ImportError:
         return None
     torch.set_num_threads(os.cpu_count() or 1)
-    convs = {"nature": ((32, 8, 4), (64, 4, 2), (64, 3, 1))}[c.architecture]
+    convs, hidden, padding = ARCHITECTURE_LAYERS[c.architecture]
 
     def net():
         layers, ch, side = [], c.frame_stack, c.screen_size
         for f, k, s in convs:
+            if padding == "SAME":  # XLA's SAME: the odd pixel of padding after, which torch's padding= cannot say
+                (lo, hi), _ = jax.lax.padtype_to_pads((side, side), (k, k), (s, s), "SAME")
+                layers.append(torch.nn.ZeroPad2d((lo, hi, lo, hi)))
+                side += lo + hi
             layers += [torch.nn.Conv2d(ch, f, k, s), torch.nn.ReLU()]
             ch, side = f, (side - k) // s + 1
-        return torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 512), torch.nn.ReLU(),
-                                   torch.nn.Linear(512, 6))
+        return torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, hidden),
+                                   torch.nn.ReLU(), torch.nn.Linear(hidden, 6))
 
     online, target = net(), net()
     opt = torch.optim.Adam(online.parameters(), lr=c.learning_rate, eps=c.adam_eps)
@@ -233,12 +238,16 @@ def update_flops(c) -> float:
 
 def bench_learners(quick: bool) -> list[dict]:
     rows = []
-    cases = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
-    for side, batch in cases:
+    # The Nature CNN at both sizes (the speed issue's network), then the default preset's own 42x42 network.
+    cases = [(42, 32, "nature"), (84, 32, "nature")]
+    if not quick:
+        cases[1:1] = [(42, 128, "nature")]
+        cases.append((84, 128, "nature"))
+    cases.append((42, 32, preset("default").architecture))
+    for side, batch, architecture in cases:
         calls = 4 if side == 84 and batch == 128 else (8 if quick else 16)
-        # The Nature CNN at both sizes: the network the speed issue, the plain-JAX and the PyTorch baselines share.
         shared = dict(screen_size=side, batch_size=batch, num_envs=8, replay_capacity=8_000, warmup_env_steps=1_000,
-                      architecture="nature")
+                      architecture=architecture)
         c = preset("default", env_steps_per_update=4, **shared)
         c1 = preset("default", env_steps_per_update=8, **shared)
         xla = preset("default", env_steps_per_update=4, conv_impl="xla", **shared)
@@ -248,7 +257,7 @@ def bench_learners(quick: bool) -> list[dict]:
         plain = bench_plain_jax(xla, calls * 2)
         torch_s = bench_torch(c, calls * 2)
         flops = update_flops(c)
-        rows.append(dict(screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
+        rows.append(dict(architecture=architecture, screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
                          update_gflop=flops / 1e9, fused_k2_gflop_per_s=flops / fused_k2 / 1e9,
                          fused_xla_conv_k2_ms=fused_xla * 1e3, scan_k2_ms=scan_k2 * 1e3, plain_jax_ms=plain * 1e3,
                          torch_ms=None if torch_s is None else torch_s * 1e3,
@@ -312,9 +321,9 @@ def targets(r: dict) -> list[tuple[str, str, bool]]:
         if l["batch"] != 32:
             continue
         if l["speedup_vs_torch"] is not None:
-            rows.append((f"learner >= 1.0x PyTorch CPU ({l['screen']}x{l['screen']}, batch 32)",
+            rows.append((f"learner >= 1.0x PyTorch CPU ({l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32)",
                          f"{l['speedup_vs_torch']:.2f}x", l["speedup_vs_torch"] >= 1.0))
-        rows.append((f"learner >= 2x plain JAX ({l['screen']}x{l['screen']}, batch 32)",
+        rows.append((f"learner >= 2x plain JAX ({l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32)",
                      f"{l['speedup_vs_plain_jax']:.2f}x", l["speedup_vs_plain_jax"] >= 2.0))
     by_preset = {e["preset"]: e for e in r["end_to_end"]}
     if "cleanrl" in by_preset and by_preset["cleanrl"]["learning_steps_per_s"]:
@@ -352,16 +361,18 @@ def write_markdown(result: dict, path: Path) -> None:
              "| --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} | "
               f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} |" for e in r["env"]]
-    lines += ["", "## Learner: ms per gradient update (Nature CNN, Adam, Double-DQN)", "",
+    lines += ["", "## Learner: ms per gradient update (Adam, Double-DQN)", "",
+              "network: `nature` is the Nature CNN (the speed issue's network); `a3c42` is the default preset's "
+              "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).", "",
               "fused = our path (add + K updates sampled inside jit per call, im2col convs); "
               "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
               "torch = PyTorch CPU, same network and update.", "",
               "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s is what the fused K=2 path "
               "achieves on it, which says how much of the time is arithmetic rather than overhead.", "",
               "scan K=2 = the same K=2 updates inside `lax.scan` (the PureJaxRL shape) instead of our unrolled loop.", "",
-              "| screen | batch | fused K=2 | fused K=1 | fused, XLA convs | scan K=2 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
+              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | scan K=2 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
               f"{fmt(l.get('scan_k2_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
               f"{fmt(l.get('update_gflop'), '.3f')} | {fmt(l.get('fused_k2_gflop_per_s'), '.0f')} |"
               for l in r["learner"]]

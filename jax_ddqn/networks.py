@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 # (features, kernel, stride) per conv layer, the hidden dense width, and the conv padding.
-_ARCHITECTURES: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
+ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
     "nature": (((32, 8, 4), (64, 4, 2), (64, 3, 1)), 512, "VALID"),
     "seed-text": (((64, 8, 4), (128, 4, 2), (128, 3, 1)), 1024, "VALID"),
     # Built for 42x42 (universe-starter-agent's A3C stack): 42 -> 21 -> 11 -> 6 -> 3, so the head sees a
@@ -63,7 +63,7 @@ class QNetwork(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         chex.assert_rank(obs, 4)
         chex.assert_type(obs, jnp.uint8)
-        convs, hidden, padding = _ARCHITECTURES[self.architecture]
+        convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
         # Scaling inside the net keeps the replay buffer and host transfers in uint8.
         x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
         for i, (features, kernel, stride) in enumerate(convs):
@@ -78,8 +78,8 @@ class QNetwork(nn.Module):
 
 
 def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col") -> QNetwork:
-    if architecture not in _ARCHITECTURES:
-        raise ValueError(f"unknown architecture {architecture!r}: must be one of {tuple(_ARCHITECTURES)}")
+    if architecture not in ARCHITECTURE_LAYERS:
+        raise ValueError(f"unknown architecture {architecture!r}: must be one of {tuple(ARCHITECTURE_LAYERS)}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
     return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl)
