@@ -40,6 +40,14 @@ def summarise(run_dir: Path, wall_s: float) -> dict:
     return summary
 
 
+def eval_table(summary: dict) -> str:
+    """The evaluations as a markdown table, for docs/results/pong.md."""
+    rows = ["| agent steps | training wall-clock (min) | eval mean +- std (10 episodes, eps 0.01) |", "| --- | --- | --- |"]
+    rows += [f"| {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.1f} | {e['mean']:.1f} +- {e['std']:.1f} |"
+             for e in summary["evals"]]
+    return "\n".join(rows)
+
+
 def plot(run_dir: Path, summary: dict) -> None:
     import matplotlib
 
@@ -87,6 +95,7 @@ def main() -> None:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
         plot(run_dir, summary)
         print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "last_env_step")}))
+        print(eval_table(summary))
         return
     overrides = dict(kv.split("=", 1) for kv in args.set)
     run_dir = args.run_dir or f"runs/solve-{args.preset}-s{args.seed}"
