@@ -239,11 +239,8 @@ def update_flops(c) -> float:
 def bench_learners(quick: bool) -> list[dict]:
     rows = []
     # The Nature CNN at both sizes (the speed issue's network), then the default preset's own 42x42 network.
-    cases = [(42, 32, "nature"), (84, 32, "nature")]
-    if not quick:
-        cases[1:1] = [(42, 128, "nature")]
-        cases.append((84, 128, "nature"))
-    cases.append((42, 32, preset("default").architecture))
+    nature = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
+    cases = [(side, batch, "nature") for side, batch in nature] + [(42, 32, preset("default").architecture)]
     for side, batch, architecture in cases:
         calls = 4 if side == 84 and batch == 128 else (8 if quick else 16)
         shared = dict(screen_size=side, batch_size=batch, num_envs=8, replay_capacity=8_000, warmup_env_steps=1_000,

@@ -16,8 +16,7 @@ AGENT = Path(__file__).resolve().parents[1] / "pretrained" / "pong"
 
 @pytest.fixture(scope="module")
 def shipped():
-    if not AGENT.exists():
-        pytest.skip("no agent shipped in pretrained/pong")
+    assert AGENT.is_dir(), "the README promises an agent in pretrained/pong"
     return load_agent(AGENT)
 
 
