@@ -132,14 +132,14 @@ def make_learner(c: Config, n_actions: int) -> Learner:
 
         The buffer is read-only here and `add` is its own donated call: fused into one
         program, XLA copied the whole buffer on every call to keep the in-place add safe.
-        A Python loop, not lax.scan: XLA:CPU runs convolutions inside a while-loop body
-        about 3x slower.
+        A `lax.scan` compiles the update once and ran 1.15-1.2x faster than an unrolled
+        loop with im2col convs; XLA:CPU's native convolutions run about 7x slower inside
+        a while-loop body, so with those the scan is fully unrolled.
         """
-        metrics = []
-        for _ in range(num_updates):
-            state, m = sample_and_update(state, buffer)
-            metrics.append(m)
-        return state, jax.tree.map(lambda *xs: jnp.mean(jnp.stack(xs)), *metrics)
+        unroll = num_updates if c.conv_impl == "xla" else 1
+        state, metrics = jax.lax.scan(lambda s, _: sample_and_update(s, buffer), state,
+                                      length=num_updates, unroll=unroll)
+        return state, jax.tree.map(jnp.mean, metrics)
 
     return Learner(init=init, q_values=network.apply, update=update, act=act,
                    sample_and_update=sample_and_update, learn=learn)
