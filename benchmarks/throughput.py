@@ -11,6 +11,7 @@ host, batch transferred, one jitted update per call) and, when torch is installe
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -27,7 +28,8 @@ from jax_ddqn import replay
 from jax_ddqn.config import preset
 from jax_ddqn.envs import AtariEnvs, make_vector_env
 from jax_ddqn.learner import make_learner
-from jax_ddqn.loop import make_actor, run_info
+from jax_ddqn.loop import run_info
+from jax_ddqn.stepping import CompiledSteps, make_actor
 from jax_ddqn.networks import ARCHITECTURE_LAYERS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,9 +73,31 @@ def bench_env(num_envs: int, steps: int) -> dict:
 
     ours_s = timed(ours, steps)
     envs.close()
+    compiled_s = bench_env_compiled(c, num_envs, steps)
     xla_s = bench_env_xla(c, num_envs, steps)
     return dict(num_envs=num_envs, raw_steps_per_s=num_envs / raw_s, ours_steps_per_s=num_envs / ours_s,
-                ratio=raw_s / ours_s, xla_scan_steps_per_s=num_envs / xla_s, xla_scan_ratio=raw_s / xla_s)
+                ratio=raw_s / ours_s, compiled_steps_per_s=num_envs / compiled_s, compiled_ratio=raw_s / compiled_s,
+                xla_scan_steps_per_s=num_envs / xla_s, xla_scan_ratio=raw_s / xla_s)
+
+
+def bench_env_compiled(c, num_envs: int, steps: int, chunk: int = 64) -> float:
+    """Seconds per step of `--loop compiled` before learning starts: policy, ALE's FFI step and replay add
+    in one jitted scan per chunk."""
+    c = dataclasses.replace(c, num_envs=num_envs, loop="compiled", total_env_steps=10**9)
+    learner = make_learner(c, 6)
+    state = learner.init(jax.random.PRNGKey(0))
+    holder = {"buf": replay.init(c.replay_capacity, num_envs, (c.screen_size, c.screen_size), c.frame_stack), "i": 0}
+    stepper = CompiledSteps(c, make_vector_env(c, num_envs), learner, jax.random.PRNGKey(1), 0, 0, state,
+                            holder["buf"], chunk)
+
+    def call():  # the iteration stays below warm-up, so no update runs
+        _, holder["buf"], _, n, _, _ = stepper.advance(state, holder["buf"], holder["i"], 0, 0)
+        holder["i"] += n
+        jax.block_until_ready(holder["buf"].size)
+
+    seconds = timed(call, max(1, steps // chunk)) / chunk
+    stepper.close()
+    return seconds
 
 
 def bench_env_xla(c, num_envs: int, steps: int, chunk: int = 64) -> float:
@@ -137,18 +161,20 @@ def bench_fused(c, calls: int) -> float:
     return timed(call, calls) / k
 
 
-def bench_scan(c, calls: int) -> float:
-    """Seconds per update with the K sampled updates in a `lax.scan` instead of `learn`'s unrolled loop
-    (the PureJaxRL shape), the same update either way."""
+def bench_unrolled(c, calls: int) -> float:
+    """Seconds per update with the K sampled updates unrolled in Python inside the jit, instead of `learn`'s
+    `lax.scan` (the shape `learn` had before; the same updates either way)."""
     learner = make_learner(c, 6)
     k = c.num_envs // c.env_steps_per_update
 
-    def learn_scan(state, buffer):
-        return jax.lax.scan(lambda s, _: learner.sample_and_update(s, buffer), state, length=k)
+    def learn_unrolled(state, buffer):
+        for _ in range(k):
+            state, metrics = learner.sample_and_update(state, buffer)
+        return state, metrics
 
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
     buf, _ = _filled_buffer(c, 64)
-    learn = jax.jit(learn_scan)
+    learn = jax.jit(learn_unrolled)
 
     def call():
         holder["state"], m = learn(holder["state"], buf)
@@ -250,13 +276,13 @@ def bench_learners(quick: bool) -> list[dict]:
         xla = preset("default", env_steps_per_update=4, conv_impl="xla", **shared)
         fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
         fused_xla = bench_fused(xla, calls)
-        scan_k2 = bench_scan(c, calls)
+        unrolled_k2 = bench_unrolled(c, calls)
         plain = bench_plain_jax(xla, calls * 2)
         torch_s = bench_torch(c, calls * 2)
         flops = update_flops(c)
         rows.append(dict(architecture=architecture, screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
                          update_gflop=flops / 1e9, fused_k2_gflop_per_s=flops / fused_k2 / 1e9,
-                         fused_xla_conv_k2_ms=fused_xla * 1e3, scan_k2_ms=scan_k2 * 1e3, plain_jax_ms=plain * 1e3,
+                         fused_xla_conv_k2_ms=fused_xla * 1e3, unrolled_k2_ms=unrolled_k2 * 1e3, plain_jax_ms=plain * 1e3,
                          torch_ms=None if torch_s is None else torch_s * 1e3,
                          speedup_vs_plain_jax=plain / fused_k2,
                          speedup_vs_torch=None if torch_s is None else torch_s / fused_k2))
@@ -290,14 +316,14 @@ def bench_replay() -> list[dict]:
     return rows
 
 
-def bench_end_to_end(preset_name: str, steps: int) -> dict:
+def bench_end_to_end(preset_name: str, loop: str, steps: int) -> dict:
     """A preset's training steps/s, learner running (a short warm-up and a small replay: neither changes the per-step cost)."""
     import tempfile
 
     from jax_ddqn.loop import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        c = preset(preset_name, total_env_steps=steps, warmup_env_steps=2_000, replay_capacity=40_000, run_dir=tmp,
+        c = preset(preset_name, loop=loop, total_env_steps=steps, warmup_env_steps=2_000, replay_capacity=40_000, run_dir=tmp,
                    progress=False, eval_every_env_steps=0, checkpoint_every_env_steps=0, log_every_env_steps=1_000)
         t = time.perf_counter()
         train(c)
@@ -305,7 +331,7 @@ def bench_end_to_end(preset_name: str, steps: int) -> dict:
         from jax_ddqn.run_log import read_metrics
 
         sps = [r["steps_per_s"] for r in read_metrics(tmp) if r["kind"] == "train" and "loss" in r][1:]
-    return dict(preset=preset_name, env_steps=steps, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
+    return dict(preset=preset_name, loop=loop, env_steps=steps, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
                 peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
 
 
@@ -313,7 +339,10 @@ def targets(r: dict) -> list[tuple[str, str, bool]]:
     """The speed issue's targets, each as (target, what this run measured, met?)."""
     rows = []
     env8 = next(e for e in r["env"] if e["num_envs"] == 8)
-    rows.append(("env layer >= 0.9x raw AtariVectorEnv (8 envs)", f"{env8['ratio']:.2f}x", env8["ratio"] >= 0.9))
+    for loop, key in (("host", "ratio"), ("compiled", "compiled_ratio")):
+        if env8.get(key) is not None:
+            rows.append((f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)", f"{env8[key]:.2f}x",
+                         env8[key] >= 0.9))
     for l in r["learner"]:
         if l["batch"] != 32:
             continue
@@ -322,13 +351,17 @@ def targets(r: dict) -> list[tuple[str, str, bool]]:
                          f"{l['speedup_vs_torch']:.2f}x", l["speedup_vs_torch"] >= 1.0))
         rows.append((f"learner >= 2x plain JAX ({l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32)",
                      f"{l['speedup_vs_plain_jax']:.2f}x", l["speedup_vs_plain_jax"] >= 2.0))
-    by_preset = {e["preset"]: e for e in r["end_to_end"]}
-    if "cleanrl" in by_preset and by_preset["cleanrl"]["learning_steps_per_s"]:
-        sps = by_preset["cleanrl"]["learning_steps_per_s"]
-        rows.append(("`--preset cleanrl` end to end >= 150 agent steps/s", f"{sps:.0f} steps/s", sps >= 150))
-    if "default" in by_preset and by_preset["default"]["learning_steps_per_s"]:
-        share = by_preset["default"]["learning_steps_per_s"] / env8["raw_steps_per_s"]
-        rows.append(("default end to end >= 0.7x the raw env limit (when the learner's share fits)",
+    def fastest(name):  # the preset's faster loop: what a user choosing `--loop` gets
+        runs = [e for e in r["end_to_end"] if e["preset"] == name and e["learning_steps_per_s"]]
+        return max(runs, key=lambda e: e["learning_steps_per_s"], default=None)
+
+    if (cleanrl := fastest("cleanrl")) is not None:
+        sps = cleanrl["learning_steps_per_s"]
+        rows.append((f"`--preset cleanrl` end to end >= 150 agent steps/s (`--loop {cleanrl.get('loop', 'host')}`)",
+                     f"{sps:.0f} steps/s", sps >= 150))
+    if (default := fastest("default")) is not None:
+        share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
+        rows.append((f"default end to end >= 0.7x the raw env limit (when the learner's share fits; `--loop {default.get('loop', 'host')}`)",
                      f"{share:.2f}x of raw 8-env steps/s (learner-bound: see the learner table)", share >= 0.7))
     for side in sorted({x["screen"] for x in r["replay"]}):
         at = {x["capacity"]: x for x in r["replay"] if x["screen"] == side}
@@ -351,26 +384,29 @@ def write_markdown(result: dict, path: Path) -> None:
              "## Targets", "", "| target | measured | met |", "| --- | --- | --- |",
              *[f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in targets(r)], "",
              "## Env side: our env layer (policy + replay add, no learning) vs raw AtariVectorEnv", "",
-             "raw = `AtariVectorEnv.step` with random actions; ours = the training loop's env half (jitted policy, "
-             "replay add, bookkeeping); XLA scan = ale-py's `xla_step` FFI inside a jitted `lax.scan` with in-graph "
-             "random actions, the env half of a fully compiled loop.", "",
-             "| envs | raw steps/s | ours steps/s | ours / raw | XLA scan steps/s | XLA scan / raw |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "raw = `AtariVectorEnv.step` with random actions; host = the `--loop host` env half (jitted policy, "
+             "replay add, bookkeeping, envs stepped from Python); compiled = the `--loop compiled` env half (the same "
+             "work in one jitted `lax.scan` per 64 steps, ALE stepped through its XLA FFI call); XLA scan = that FFI "
+             "call alone in a scan with in-graph random actions, the ceiling of a compiled loop.", "",
+             "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} | "
+              f"{fmt(e.get('compiled_steps_per_s'), '.0f')} | {fmt(e.get('compiled_ratio'), '.2f')} | "
               f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} |" for e in r["env"]]
     lines += ["", "## Learner: ms per gradient update (Adam, Double-DQN)", "",
               "network: `nature` is the Nature CNN (the speed issue's network); `a3c42` is the default preset's "
               "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).", "",
-              "fused = our path (add + K updates sampled inside jit per call, im2col convs); "
+              "fused = our path (add + K updates sampled inside jit per call, in a `lax.scan`, im2col convs); "
               "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
               "torch = PyTorch CPU, same network and update.", "",
               "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s is what the fused K=2 path "
               "achieves on it, which says how much of the time is arithmetic rather than overhead.", "",
-              "scan K=2 = the same K=2 updates inside `lax.scan` (the PureJaxRL shape) instead of our unrolled loop.", "",
-              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | scan K=2 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
+              "unrolled K=2 = the same K=2 updates unrolled in Python inside the jit, the shape `learn` had before it "
+              "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan.", "",
+              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | unrolled K=2 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
-              f"{fmt(l.get('scan_k2_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
+              f"{fmt(l.get('unrolled_k2_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
               f"{fmt(l.get('update_gflop'), '.3f')} | {fmt(l.get('fused_k2_gflop_per_s'), '.0f')} |"
               for l in r["learner"]]
     lines += ["", "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes", "",
@@ -379,10 +415,10 @@ def write_markdown(result: dict, path: Path) -> None:
               for x in r["replay"]]
     lines += ["", "## End to end: training steps/s by preset", "",
               "Replay 40k and warm-up 2k here (neither changes the per-step cost); the rest is the preset's.", "",
-              "| preset | agent steps | wall s (start-up and compilation included) | median steps/s while learning |",
-              "| --- | --- | --- | --- |"]
-    lines += [f"| {e['preset']} | {e['env_steps']:,} | {e['wall_s']:.0f} | {fmt(e['learning_steps_per_s'], '.0f')} |"
-              for e in r["end_to_end"]]
+              "| preset | loop | agent steps | wall s (start-up and compilation included) | median steps/s while learning |",
+              "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {e['preset']} | {e.get('loop', 'host')} | {e['env_steps']:,} | {e['wall_s']:.0f} | "
+              f"{fmt(e['learning_steps_per_s'], '.0f')} |" for e in r["end_to_end"]]
     lines += ["", f"Peak RSS of the benchmark process: {max(e['peak_rss_gib'] for e in r['end_to_end']):.2f} GiB "
               "(it includes the 1M-transition 84x84 replay measured above; `benchmarks/soak.py` measures a training "
               "process alone).", ""]
@@ -411,8 +447,9 @@ def main() -> None:
     result["env"] = [bench_env(n, 100 if args.quick else 300) for n in (4, 8, 16)]
     result["learner"] = bench_learners(args.quick)
     result["replay"] = bench_replay()
-    result["end_to_end"] = [bench_end_to_end(name, steps) for name, steps in
-                            (("default", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))]
+    result["end_to_end"] = [bench_end_to_end(name, loop, steps) for name, steps in
+                            (("default", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))
+                            for loop in ("host", "compiled")]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

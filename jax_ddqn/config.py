@@ -12,6 +12,7 @@ ARCHITECTURES = ("nature", "seed-text", "a3c42", "tiny")
 NATIVE_HEIGHT = 210  # ALE screen rows
 MIN_KEPT_ROWS = 50
 EPS_SCHEDULES = ("linear", "per-episode")
+LOOPS = ("host", "compiled")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +37,9 @@ class Config:
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
     """Allow writing into a run directory that already holds a different run."""
+    loop: Literal["host", "compiled"] = "host"
+    """host: step the envs from Python, overlapping them with the learner; compiled: act, step ALE (its XLA
+    FFI call), add and learn inside one jitted lax.scan per log interval (linear epsilon and im2col only)."""
 
     # --- environment -----------------------------------------------------------
     num_envs: int = 8
@@ -155,6 +159,11 @@ def validate(c: Config) -> None:
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
     _require(c.conv_impl in ("im2col", "xla"), "conv_impl", c.conv_impl, "must be 'im2col' or 'xla'")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
+    _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
+    if c.loop == "compiled":
+        # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
+        _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled'")
+        _require(c.conv_impl == "im2col", "conv_impl", c.conv_impl, "must be 'im2col' with loop='compiled'")
     for name in ("total_env_steps", "num_envs", "num_env_threads", "frame_stack", "frame_skip",
                  "replay_capacity", "batch_size", "lr_decay_every_updates", "env_steps_per_update",
                  "target_update_every_updates", "eval_episodes", "log_every_env_steps",

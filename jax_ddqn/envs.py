@@ -45,12 +45,60 @@ class Finished(NamedTuple):
     lanes: np.ndarray
 
 
+class LaneState(NamedTuple):
+    """Per-lane bookkeeping between env steps, as numpy (host loop) or jax (compiled loop) arrays."""
+
+    obs: np.ndarray  # [N, C, H, W] uint8: the newest observation
+    obs_is_final: np.ndarray  # [N] bool: obs ends an episode, so the next step is ALE's reset step
+    obs_is_first: np.ndarray  # [N] bool: obs starts an episode
+    lives: np.ndarray  # [N] int32
+    episode_return: np.ndarray  # [N] raw score so far
+    episode_length: np.ndarray  # [N] agent steps so far
+
+
+def initial_lanes(xp, obs, lives) -> LaneState:
+    """Lanes right after a reset; `xp` is numpy or jax.numpy."""
+    n = obs.shape[0]
+    return LaneState(obs, xp.zeros(n, bool), xp.ones(n, bool), xp.asarray(lives, xp.int32),
+                     xp.zeros(n, xp.float32), xp.zeros(n, xp.int32))
+
+
+def advance_lanes(xp, c: Config, training: bool, lanes: LaneState, actions, obs, reward, terminated, truncated,
+                  lives) -> tuple[LaneState, StepRow, np.ndarray, np.ndarray, np.ndarray]:
+    """One ALE step's outputs -> (lanes after it, the replay row for the obs acted from, ended [N],
+    return [N] and length [N] of the episodes that ended: meaningful where ended).
+
+    Array-library agnostic (`xp` is numpy or jax.numpy), so the host loop and the compiled loop share
+    one definition of what a transition is.
+    """
+    reward = xp.asarray(reward, xp.float32)
+    live_step = ~lanes.obs_is_final  # on a reset step the action is ignored and nothing happens
+    lost_life = (lives < lanes.lives) & live_step
+    learn_done = terminated | (lost_life & (training and c.terminal_on_life_loss))
+    learn_reward = xp.clip(reward, -1.0, 1.0) if c.clip_rewards else reward
+    row = StepRow(frame=lanes.obs[:, -1], action=actions, reward=learn_reward, done=learn_done,
+                  valid=live_step, first=lanes.obs_is_first)
+    episode_return = lanes.episode_return + xp.where(live_step, reward, 0.0)
+    episode_length = lanes.episode_length + live_step
+    ended = terminated | truncated
+    after = LaneState(obs, ended, lanes.obs_is_final, xp.asarray(lives, xp.int32),
+                      xp.where(ended, 0.0, episode_return).astype(xp.float32),
+                      xp.where(ended, 0, episode_length).astype(xp.int32))
+    return after, row, ended, episode_return, episode_length
+
+
 def crop_plan(c: Config) -> tuple[int, int]:
     """(height ALE resizes to, first row kept): cropping after the resize keeps ALE's C++ resize, and
     the kept `screen_size` rows cover the native rows [crop_top, 210 - crop_bottom)."""
     kept = NATIVE_HEIGHT - c.crop_top - c.crop_bottom
     height = round(c.screen_size * NATIVE_HEIGHT / kept)
     return height, min(round(c.crop_top * height / NATIVE_HEIGHT), height - c.screen_size)
+
+
+def crop_rows(c: Config) -> slice | None:
+    """The rows of ALE's frames that `screen_size` keeps, or None when nothing is cropped."""
+    height, first = crop_plan(c)
+    return slice(first, first + c.screen_size) if height != c.screen_size else None
 
 
 def make_vector_env(c: Config, num_envs: int, *, sticky_action_prob: float | None = None,
@@ -87,47 +135,24 @@ class AtariEnvs:
         self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if env is None
                                 else [str(i) for i in range(self.n_actions)])
         self.seed = seed
-        height, first = crop_plan(c)
-        self._rows = slice(first, first + c.screen_size) if height != c.screen_size else None
+        self._rows = crop_rows(c)
 
     def _crop(self, obs: np.ndarray) -> np.ndarray:
         return obs if self._rows is None else np.ascontiguousarray(obs[:, :, self._rows])
 
     def reset(self) -> np.ndarray:
         obs, info = self.env.reset(seed=self.seed)
-        obs = self._crop(obs)
-        self.obs = obs  # [N, C, H, W] uint8
-        self.obs_is_final = np.zeros(self.num_envs, bool)
-        self.obs_is_first = np.ones(self.num_envs, bool)
-        self.lives = info["lives"].copy()
-        self.episode_return = np.zeros(self.num_envs, np.float64)
-        self.episode_length = np.zeros(self.num_envs, np.int64)
-        return obs
+        self.lanes = initial_lanes(np, self._crop(obs), info["lives"])
+        return self.lanes.obs
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, StepRow, Finished]:
         """Act in every lane; returns the new obs, the replay row for the obs acted from, and ended episodes."""
-        obs_tm1, acted_in_final = self.obs, self.obs_is_final
         obs, reward, terminated, truncated, info = self.env.step(actions.astype(np.int32))
-        obs = self._crop(obs)
-        reward = reward.astype(np.float32)
-        live_step = ~acted_in_final  # on a reset step the action is ignored and nothing happens
-        lost_life = (info["lives"] < self.lives) & live_step
-        learn_done = terminated | (lost_life & self.training & self.config.terminal_on_life_loss)
-        learn_reward = np.clip(reward, -1.0, 1.0) if self.config.clip_rewards else reward
-        row = StepRow(frame=obs_tm1[:, -1], action=actions, reward=learn_reward, done=learn_done,
-                      valid=live_step, first=self.obs_is_first)
-
-        self.episode_return += np.where(live_step, reward, 0.0)
-        self.episode_length += live_step
-        ended = terminated | truncated
+        self.lanes, row, ended, returns, lengths = advance_lanes(
+            np, self.config, self.training, self.lanes, actions, self._crop(obs), reward, terminated, truncated,
+            info["lives"])
         (lanes,) = np.nonzero(ended)
-        finished = Finished(self.episode_return[lanes].copy(), self.episode_length[lanes].copy(), lanes)
-        self.episode_return[lanes] = 0.0
-        self.episode_length[lanes] = 0
-
-        self.obs, self.obs_is_final, self.obs_is_first = obs, ended, acted_in_final
-        self.lives = info["lives"].copy()
-        return obs, row, finished
+        return self.lanes.obs, row, Finished(returns[lanes], lengths[lanes], lanes)
 
     def close(self) -> None:
         self.env.close()

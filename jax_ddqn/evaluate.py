@@ -35,7 +35,7 @@ def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_ma
     step = 0
     while np.isnan(returns).any():
         actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
-        playing = np.isnan(returns) & ~envs.obs_is_final
+        playing = np.isnan(returns) & ~envs.lanes.obs_is_final
         action_counts += np.bincount(actions[playing], minlength=envs.n_actions)
         obs, _, finished = envs.step(actions)
         first_time = np.isnan(returns[finished.lanes])

@@ -1,11 +1,8 @@
-"""The training loop: host envs in, actions out; add, sample and update stay jitted on the device.
+"""The training loop: run directory, resume, logging, evaluation, checkpoints and the NaN guard
+around a stepper (jax_ddqn/stepping.py) that acts, steps the envs, adds to replay and learns.
 
-Per iteration (one step of every env):
-  1. dispatch `act_and_add`: actions for the newest obs with the newest params, and the
-     previous step's row written into replay (donated buffer, in place), in one call;
-  2. past warm-up, dispatch `learn` (K updates sampled inside jit);
-  3. fetch the actions (waits only for step 1) and step the envs on the host, while
-     XLA runs the updates: JAX's async dispatch overlaps env and learner.
+Per pass: advance the stepper (one env step on the host loop, a chunk on the compiled one),
+log the episodes that ended, then log, evaluate and checkpoint when each is due.
 """
 
 from __future__ import annotations
@@ -20,7 +17,6 @@ import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
@@ -28,13 +24,14 @@ import numpy as np
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import Config, default_run_dir, from_dict, to_dict, updates_per_iteration
-from jax_ddqn.envs import AtariEnvs
+from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
-from jax_ddqn.learner import Learner, make_learner
+from jax_ddqn.learner import make_learner
 from jax_ddqn.run_log import RunLogger, truncate_metrics
+from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations
 
 # Fields that may differ between a run directory's config and a resumed or extended run.
-_RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "overwrite", "progress"}
+_RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "overwrite", "progress", "loop"}
 
 
 class NonFiniteError(RuntimeError):
@@ -53,36 +50,6 @@ def run_info() -> dict:
     except OSError:
         commit = ""
     return dict(versions=versions, git_commit=commit or None)
-
-
-class Actor(NamedTuple):
-    """The device half of one env step, jitted."""
-
-    act: Callable  # (params, obs, iteration, eps) -> actions: the first step, nothing to add yet
-    act_and_add: Callable  # (params, buffer, obs, row, iteration, eps) -> (actions, buffer); buffer donated
-
-
-def make_actor(learner: Learner, act_key: jax.Array) -> Actor:
-    """Acting and the replay add as one dispatch per step instead of three (key fold, act, add):
-    per-call overhead is a large share of an env step that raw ALE takes ~1-2 ms for."""
-
-    def act(params, obs, iteration, eps):
-        return learner.act(params, obs, jax.random.fold_in(act_key, iteration), eps)
-
-    def act_and_add(params, buffer, obs, row, iteration, eps):
-        return act(params, obs, iteration, eps), replay.add(buffer, row)
-
-    return Actor(jax.jit(act), jax.jit(act_and_add, donate_argnums=1))
-
-
-def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
-    """Exploration rate; 1.0 (uniform random) during warm-up."""
-    if env_steps < c.warmup_env_steps:
-        return 1.0
-    if c.eps_schedule == "per-episode":
-        return max(c.eps_end, c.eps_start * c.eps_decay_factor**episodes_learning)
-    progress = min(1.0, (env_steps - c.warmup_env_steps) / max(c.eps_decay_env_steps, 1))
-    return c.eps_start + (c.eps_end - c.eps_start) * progress
 
 
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
@@ -172,19 +139,18 @@ def train(c: Config, *, resume: bool = False) -> dict:
     if meta is not None:
         counters = Counters(**meta["counters"])
     # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
-    envs = AtariEnvs(c, c.num_envs, c.seed + 7919 * counters.iteration, training=True)
-    n_actions = envs.n_actions
+    env_seed = c.seed + 7919 * counters.iteration
+    env = make_vector_env(c, c.num_envs)
+    n_actions = int(env.single_action_space.n)
     learner = make_learner(c, n_actions)
     state = learner.init(init_key)
     buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
-    rows_in_buffer = 0  # host mirror of buffer.size, so the hot loop never waits on the device for it
     logger_note = "fresh run"
 
     if meta is not None:
         state = checkpoint.restore_learner(ckpts[-1], state)
         if meta["has_replay"]:
             buffer = checkpoint.restore_replay(ckpts[-1], buffer)
-            rows_in_buffer = int(buffer.size)
             logger_note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
         else:
             logger_note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
@@ -193,10 +159,14 @@ def train(c: Config, *, resume: bool = False) -> dict:
         logger_note = "resume asked, but no checkpoint yet: starting fresh"
         truncate_metrics(run_dir, 0)
 
-    actor = make_actor(learner, act_key)
-    learn = jax.jit(learner.learn)
+    rows_in_buffer = int(buffer.size)
+    if c.loop == "compiled":
+        steps = CompiledSteps(c, env, learner, act_key, env_seed, rows_in_buffer, state, buffer,
+                              chunk=compiled_chunk_iterations(c))
+    else:
+        steps = HostSteps(c, env, learner, act_key, env_seed, rows_in_buffer)
     log = RunLogger(run_dir)
-    log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions,
+    log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions, loop=c.loop,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
     print(f"[jax-ddqn] {c.game} ({n_actions} actions), run dir {run_dir}: {logger_note}", flush=True)
 
@@ -222,9 +192,6 @@ def train(c: Config, *, resume: bool = False) -> dict:
             log.write("warning", counters.env_steps, message=message)
             return False
 
-    slots_per_lane = c.replay_capacity // c.num_envs
-    obs = envs.reset()
-    prev_row = None
     last_good_state = state
     device_metrics = None
     next_log = counters.env_steps + c.log_every_env_steps
@@ -253,27 +220,20 @@ def train(c: Config, *, resume: bool = False) -> dict:
     stop_reason = "done"
     with _StopFlag() as stop:
         while counters.env_steps < c.total_env_steps:
-            eps = epsilon(c, counters.env_steps, counters.episodes_learning)
-            if prev_row is None:
-                actions_dev = actor.act(state.params, obs, counters.iteration, eps)
-            else:
-                actions_dev, buffer = actor.act_and_add(state.params, buffer, obs, prev_row, counters.iteration, eps)
-                rows_in_buffer = min(rows_in_buffer + 1, slots_per_lane)
-                learning = (counters.env_steps >= c.warmup_env_steps
-                            and rows_in_buffer * c.num_envs >= c.warmup_env_steps)
-                if learning and counters.iteration % learn_every == 0:
-                    state, device_metrics = learn(state, buffer)
-            obs, prev_row, finished = envs.step(np.asarray(actions_dev))
-            counters.iteration += 1
-            counters.env_steps += c.num_envs
-            bar.update(c.num_envs)
+            state, buffer, metrics, iterations, eps, episodes = steps.advance(
+                state, buffer, counters.iteration, counters.env_steps, counters.episodes_learning)
+            device_metrics = device_metrics if metrics is None else metrics
+            counters.iteration += iterations
+            counters.env_steps += iterations * c.num_envs
+            bar.update(iterations * c.num_envs)
 
-            for score, length in zip(finished.returns.tolist(), finished.lengths.tolist()):
+            for episode in episodes:
                 counters.episodes += 1
-                counters.episodes_learning += counters.env_steps > c.warmup_env_steps
-                counters.recent_returns = (counters.recent_returns + [score])[-100:]
-                log.write("episode", counters.env_steps, score=score, length=length, episode=counters.episodes,
-                          rolling100=float(np.mean(counters.recent_returns)), epsilon=eps)
+                counters.episodes_learning += episode.env_step > c.warmup_env_steps
+                counters.recent_returns = (counters.recent_returns + [episode.score])[-100:]
+                log.write("episode", episode.env_step, score=episode.score, length=episode.length,
+                          episode=counters.episodes, rolling100=float(np.mean(counters.recent_returns)),
+                          epsilon=episode.epsilon)
 
             if counters.env_steps >= next_log:
                 next_log += c.log_every_env_steps
@@ -281,7 +241,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
                 sps = (counters.env_steps - steps_window) / (now - t_window)
                 t_window, steps_window = now, counters.env_steps
                 record = dict(epsilon=eps, steps_per_s=sps, wall_s=now - t_start, episodes=counters.episodes,
-                              buffer_fill=rows_in_buffer * c.num_envs,
+                              buffer_fill=steps.rows_in_buffer * c.num_envs,
                               updates=int(state.update_count))
                 host = learner_health()
                 if host is None:
@@ -322,13 +282,13 @@ def train(c: Config, *, resume: bool = False) -> dict:
     if stop_reason == "nonfinite":
         kept = checkpoint.list_checkpoints(run_dir)
         log.close()
-        envs.close()
+        steps.close()
         raise NonFiniteError(f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
                              f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}")
     saved = save()
     log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
     log.close()
-    envs.close()
+    steps.close()
     if not saved:
         raise CheckpointError("the final checkpoint could not be written; see the warning above")
     print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in {run_dir}/checkpoints",

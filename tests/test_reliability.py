@@ -70,9 +70,11 @@ def test_sigkill_at_random_points_then_resume(tmp_path):
     assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 4000
 
 
-def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path):
+@pytest.mark.parametrize("loop", ["host", "compiled"])
+def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path, loop):
     run_dir = tmp_path / "term"
-    proc = start(TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000"])
+    proc = start(TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000",
+                         "--loop", loop])
     deadline = time.time() + 120
     while not [r for r in read_metrics(run_dir) if r["kind"] == "train"]:
         assert time.time() < deadline and proc.poll() is None
@@ -114,10 +116,11 @@ def test_full_disk_keeps_previous_checkpoint_and_metrics(tmp_path, monkeypatch):
     assert warnings and "No space left on device" in warnings[0]["message"]
 
 
-def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch):
-    import jax_ddqn.loop as loop
+@pytest.mark.parametrize("loop", ["host", "compiled"])
+def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch, loop):
+    import jax_ddqn.loop as loop_module
 
-    real = loop.make_learner
+    real = loop_module.make_learner
 
     def poisoned(c, n_actions):
         learner = real(c, n_actions)
@@ -129,9 +132,9 @@ def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch):
 
         return learner._replace(learn=learn)
 
-    monkeypatch.setattr(loop, "make_learner", poisoned)
+    monkeypatch.setattr(loop_module, "make_learner", poisoned)
     with pytest.raises(NonFiniteError, match="Last good checkpoint kept: .*step_") as info:
-        train(tiny(tmp_path, log_every_env_steps=100))
+        train(tiny(tmp_path, log_every_env_steps=100, loop=loop))
     errors = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "error"]
     assert errors and "non-finite" in errors[0]["message"]
     kept = checkpoint.list_checkpoints(tmp_path / "run")[-1]

@@ -1,0 +1,210 @@
+"""How the training loop moves: acting, env steps, replay adds and updates, in one of two shapes.
+
+`HostSteps` (`--loop host`) steps ale-py's AtariVectorEnv from Python, one env step per call:
+  1. dispatch `act_and_add`: actions for the newest obs with the newest params, and the
+     previous step's row written into replay (donated buffer, in place), in one call;
+  2. when due, dispatch `learn` (K updates sampled inside jit);
+  3. fetch the actions (waits only for step 1) and step the envs on the host, while
+     XLA runs the updates: JAX's async dispatch overlaps env and learner.
+
+`CompiledSteps` (`--loop compiled`) runs the same three steps, in the same order and with
+the same random keys, for a whole chunk of env steps inside one jitted `lax.scan`, stepping
+ALE through its XLA FFI call (`AtariVectorEnv.xla()`): no host round trip per step, and no
+overlap of env and learner either. Both return what the loop logs: the episodes that ended.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from ale_py.vector_env import AtariVectorEnv
+
+from jax_ddqn import replay
+from jax_ddqn.config import Config, updates_per_iteration
+from jax_ddqn.envs import AtariEnvs, LaneState, advance_lanes, crop_rows, initial_lanes
+from jax_ddqn.learner import Learner, LearnerState
+
+
+def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
+    """Exploration rate; 1.0 (uniform random) during warm-up."""
+    if env_steps < c.warmup_env_steps:
+        return 1.0
+    if c.eps_schedule == "per-episode":
+        return max(c.eps_end, c.eps_start * c.eps_decay_factor**episodes_learning)
+    progress = min(1.0, (env_steps - c.warmup_env_steps) / max(c.eps_decay_env_steps, 1))
+    return c.eps_start + (c.eps_end - c.eps_start) * progress
+
+
+def learning_due(c: Config, env_steps, rows_in_buffer, iteration):
+    """Whether the iteration that has just added its row runs `learn` (numpy-vectorisable)."""
+    _, learn_every = updates_per_iteration(c)
+    return ((env_steps >= c.warmup_env_steps) & (rows_in_buffer * c.num_envs >= c.warmup_env_steps)
+            & (iteration % learn_every == 0))
+
+
+def compiled_chunk_iterations(c: Config) -> int:
+    """Env steps per compiled chunk: one log interval, so logs, evals and checkpoints land on its boundaries."""
+    return max(1, c.log_every_env_steps // c.num_envs)
+
+
+class Episode(NamedTuple):
+    env_step: int  # the loop's env-step count after the step that ended it
+    epsilon: float
+    score: float  # raw game score
+    length: int  # agent steps
+
+
+class Actor(NamedTuple):
+    """The device half of one env step, jitted."""
+
+    act: Callable  # (params, obs, iteration, eps) -> actions: the first step, nothing to add yet
+    act_and_add: Callable  # (params, buffer, obs, row, iteration, eps) -> (actions, buffer); buffer donated
+
+
+def make_actor(learner: Learner, act_key: jax.Array) -> Actor:
+    """Acting and the replay add as one dispatch per step instead of three (key fold, act, add):
+    per-call overhead is a large share of an env step that raw ALE takes ~1-2 ms for."""
+
+    def act(params, obs, iteration, eps):
+        return learner.act(params, obs, jax.random.fold_in(act_key, iteration), eps)
+
+    def act_and_add(params, buffer, obs, row, iteration, eps):
+        return act(params, obs, iteration, eps), replay.add(buffer, row)
+
+    return Actor(jax.jit(act), jax.jit(act_and_add, donate_argnums=1))
+
+
+class HostSteps:
+    """One env step of every lane per `advance` call, the envs stepped from Python."""
+
+    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int,
+                 rows_in_buffer: int):
+        self.config = c
+        self.envs = AtariEnvs(c, c.num_envs, env_seed, training=True, env=env)
+        self.actor = make_actor(learner, act_key)
+        self.learn = jax.jit(learner.learn)
+        self.obs = self.envs.reset()
+        self.prev_row = None
+        self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
+
+    def advance(self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int,
+                episodes_learning: int):
+        """-> (state, buffer, learner metrics or None, iterations done, epsilon used, [Episode])."""
+        c, metrics = self.config, None
+        eps = epsilon(c, env_steps, episodes_learning)
+        if self.prev_row is None:
+            actions = self.actor.act(state.params, self.obs, iteration, eps)
+        else:
+            actions, buffer = self.actor.act_and_add(state.params, buffer, self.obs, self.prev_row, iteration, eps)
+            self.rows_in_buffer = min(self.rows_in_buffer + 1, c.replay_capacity // c.num_envs)
+            if learning_due(c, env_steps, self.rows_in_buffer, iteration):
+                state, metrics = self.learn(state, buffer)
+        self.obs, self.prev_row, finished = self.envs.step(np.asarray(actions))
+        episodes = [Episode(env_steps + c.num_envs, eps, score, length)
+                    for score, length in zip(finished.returns.tolist(), finished.lengths.tolist())]
+        return state, buffer, metrics, 1, eps, episodes
+
+    def close(self) -> None:
+        self.envs.close()
+
+
+class ChunkPlan(NamedTuple):
+    """Per-iteration inputs of one compiled chunk, all known on the host in advance: [T] each."""
+
+    iteration: jax.Array  # int32
+    epsilon: jax.Array  # float32
+    add_prev: jax.Array  # bool: write the previous step's row (false only for a segment's first step)
+    learn: jax.Array  # bool: run the K updates after the add
+    active: jax.Array  # bool: false past total_env_steps (the tail of the last chunk does nothing)
+
+
+class ChunkCarry(NamedTuple):
+    handle: jax.Array  # [8] uint8: ale-py's vector-env handle, threaded so the FFI calls stay in order
+    lanes: LaneState
+    prev_row: replay.StepRow
+    metrics: dict  # the latest learner metrics
+
+
+def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable) -> Callable:
+    """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each)."""
+    rows = crop_rows(c)
+
+    def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
+        actions = learner.act(state.params, carry.lanes.obs, jax.random.fold_in(act_key, x.iteration), x.epsilon)
+        buffer = jax.lax.cond(x.add_prev, replay.add, lambda b, _: b, buffer, carry.prev_row)
+        state, metrics = jax.lax.cond(x.learn, learner.learn, lambda s, _: (s, carry.metrics), state, buffer)
+        handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, actions)
+        lanes, row, ended, returns, lengths = advance_lanes(
+            jnp, c, True, carry.lanes, actions, obs if rows is None else obs[:, :, rows], reward, terminated,
+            truncated, info["lives"])
+        return state, buffer, ChunkCarry(handle, lanes, row, metrics), (ended, returns, lengths)
+
+    def idle(state, buffer, carry, x):
+        n = c.num_envs
+        return state, buffer, carry, (jnp.zeros(n, bool), jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
+
+    def chunk(state, buffer, carry, plan: ChunkPlan):
+        def body(loop, x):
+            *loop, out = jax.lax.cond(x.active, env_step, idle, *loop, x)
+            return tuple(loop), out
+
+        (state, buffer, carry), out = jax.lax.scan(body, (state, buffer, carry), plan)
+        return state, buffer, carry, out
+
+    return chunk
+
+
+class CompiledSteps:
+    """`chunk` env steps of every lane per `advance` call, inside one jitted scan (see the module doc)."""
+
+    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int,
+                 rows_in_buffer: int, state: LearnerState, buffer: replay.ReplayState, chunk: int):
+        self.config, self.chunk, self.env = c, chunk, env
+        handle, xla_reset, xla_step = self.env.xla()
+        handle, (obs, info) = xla_reset(handle, seed=env_seed)
+        rows = crop_rows(c)
+        lanes = initial_lanes(jnp, obs if rows is None else obs[:, :, rows], info["lives"])
+        n, frame = c.num_envs, lanes.obs.shape[2:]
+        prev_row = replay.StepRow(jnp.zeros((n,) + frame, jnp.uint8), jnp.zeros(n, jnp.int32),
+                                  jnp.zeros(n, jnp.float32), jnp.zeros(n, bool), jnp.zeros(n, bool),
+                                  jnp.zeros(n, bool))
+        metric_shapes = jax.eval_shape(learner.learn, state, buffer)[1]
+        metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+        self.carry = ChunkCarry(handle, lanes, prev_row, metrics)
+        self.run_chunk = jax.jit(make_chunk(c, learner, act_key, xla_step), donate_argnums=1)
+        self.rows_in_buffer = rows_in_buffer
+        self.first_step_done = False
+
+    def plan(self, iteration: int, env_steps: int) -> ChunkPlan:
+        c, t = self.config, np.arange(self.chunk)
+        iterations, steps = iteration + t, env_steps + t * c.num_envs
+        add_prev = np.ones(self.chunk, bool)
+        add_prev[0] = self.first_step_done
+        rows = np.minimum(self.rows_in_buffer + np.cumsum(add_prev), c.replay_capacity // c.num_envs)
+        active = steps < c.total_env_steps
+        eps = np.array([epsilon(c, int(s), 0) for s in steps], np.float32)
+        learn = add_prev & learning_due(c, steps, rows, iterations) & active
+        return ChunkPlan(iterations.astype(np.int32), eps, add_prev & active, learn, active)
+
+    def advance(self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int,
+                episodes_learning: int):
+        """-> (state, buffer, learner metrics or None, iterations done, last epsilon, [Episode])."""
+        c = self.config
+        plan = self.plan(iteration, env_steps)
+        state, buffer, self.carry, (ended, returns, lengths) = self.run_chunk(state, buffer, self.carry, plan)
+        done = int(plan.active.sum())
+        chex.assert_shape(ended, (self.chunk, c.num_envs))
+        self.rows_in_buffer = int(np.minimum(self.rows_in_buffer + plan.add_prev.sum(), c.replay_capacity // c.num_envs))
+        self.first_step_done = True
+        ended, returns, lengths = jax.device_get((ended, returns, lengths))
+        episodes = [Episode(env_steps + (int(t) + 1) * c.num_envs, float(plan.epsilon[t]), float(returns[t, lane]),
+                            int(lengths[t, lane])) for t, lane in zip(*np.nonzero(ended[:done]))]
+        metrics = self.carry.metrics if plan.learn.any() else None
+        return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes
+
+    def close(self) -> None:
+        self.env.close()
