@@ -39,7 +39,8 @@ class Config:
     """Allow writing into a run directory that already holds a different run."""
     loop: Literal["host", "compiled"] = "host"
     """host: step the envs from Python, overlapping them with the learner; compiled: act, step ALE (its XLA
-    FFI call), add and learn inside one jitted lax.scan per log interval (linear epsilon and im2col only)."""
+    FFI call), add and learn inside one jitted lax.scan per chunk of env steps that ends on every log, eval and
+    checkpoint boundary, where Ctrl-C is also answered (linear epsilon and im2col convs only)."""
 
     # --- environment -----------------------------------------------------------
     num_envs: int = 8

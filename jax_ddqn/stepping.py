@@ -15,6 +15,7 @@ overlap of env and learner either. Both return what the loop logs: the episodes 
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import chex
@@ -47,8 +48,9 @@ def learning_due(c: Config, env_steps, rows_in_buffer, iteration):
 
 
 def compiled_chunk_iterations(c: Config) -> int:
-    """Env steps per compiled chunk: one log interval, so logs, evals and checkpoints land on its boundaries."""
-    return max(1, c.log_every_env_steps // c.num_envs)
+    """Env steps per compiled chunk: the largest that lands on every log, eval and checkpoint boundary."""
+    intervals = [n for n in (c.log_every_env_steps, c.eval_every_env_steps, c.checkpoint_every_env_steps) if n]
+    return max(1, math.gcd(*intervals) // c.num_envs)
 
 
 class Episode(NamedTuple):
