@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import time
 from pathlib import Path
 
@@ -46,6 +47,34 @@ def eval_table(summary: dict) -> str:
     rows += [f"| {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.1f} | {e['mean']:.1f} +- {e['std']:.1f} |"
              for e in summary["evals"]]
     return "\n".join(rows)
+
+
+def seeds_table(summaries: dict[str, dict]) -> str:
+    """One row per run (seed) with its first evaluations >= 18 and >= 20, then the medians over the runs that
+    reached each bar; a bar fewer than all runs reached says so instead of a median that hides it."""
+    def hit(summary, bar):
+        h = summary.get(f"first_eval_ge_{bar}")
+        return "not reached" if h is None else f"{h['env_step'] / 1000:.0f}k steps, {h['wall_s'] / 60:.0f} min"
+
+    rows = ["| run | seed | first eval >= 18 | first eval >= 20 | best eval | last eval at |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for name, sm in summaries.items():
+        seed = sm.get("seed", sm.get("config", {}).get("seed"))
+        last = max((e["env_step"] for e in sm["evals"]), default=0)
+        rows.append(f"| {name} | {seed} | {hit(sm, 18)} | {hit(sm, 20)} | {sm['best_eval']:.1f} | {last / 1000:.0f}k |")
+    for bar in (18, 20):
+        hits = [sm[f"first_eval_ge_{bar}"] for sm in summaries.values() if sm.get(f"first_eval_ge_{bar}")]
+        if len(hits) == len(summaries):
+            rows.append(f"| median over {len(hits)} | | {'' if bar == 20 else _median(hits)} | "
+                        f"{_median(hits) if bar == 20 else ''} | | |")
+        else:
+            rows.append(f"| >= {bar} reached by {len(hits)} of {len(summaries)} runs: no median | | | | | |")
+    return "\n".join(rows)
+
+
+def _median(hits: list[dict]) -> str:
+    return (f"{statistics.median(h['env_step'] for h in hits) / 1000:.0f}k steps, "
+            f"{statistics.median(h['wall_s'] for h in hits) / 60:.0f} min")
 
 
 def plot(run_dir: Path, summary: dict) -> None:
@@ -83,7 +112,13 @@ def main() -> None:
     ap.add_argument("--run-dir", default="")
     ap.add_argument("--set", nargs="*", default=[], help="extra config overrides, key=value")
     ap.add_argument("--summarise", metavar="RUN_DIR", help="only (re)write summary.json and curve.png of a finished or stopped run")
+    ap.add_argument("--seeds-table", nargs="+", metavar="SUMMARY_JSON",
+                    help="only print the per-seed table (time to 18 and 20, medians) of these summary.json files")
     args = ap.parse_args()
+    if args.seeds_table:
+        print(seeds_table({Path(p).name.removesuffix(".json").removesuffix("-summary"): json.loads(Path(p).read_text())
+                           for p in args.seeds_table}))
+        return
     if args.summarise:
         run_dir = Path(args.summarise)
         records = read_metrics(run_dir)
