@@ -273,16 +273,19 @@ def bench_learners(quick: bool) -> list[dict]:
                       architecture=architecture)
         c = preset("default", env_steps_per_update=4, **shared)
         c1 = preset("default", env_steps_per_update=8, **shared)
+        c8 = preset("default", env_steps_per_update=1, **shared)  # the default preset's own K: 8 envs, 1 step each
         xla = preset("default", env_steps_per_update=4, conv_impl="xla", **shared)
         fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
         fused_xla = bench_fused(xla, calls)
         unrolled_k2 = bench_unrolled(c, calls)
+        fused_k8, unrolled_k8 = bench_fused(c8, max(2, calls // 4)), bench_unrolled(c8, max(2, calls // 4))
         plain = bench_plain_jax(xla, calls * 2)
         torch_s = bench_torch(c, calls * 2)
         flops = update_flops(c)
         rows.append(dict(architecture=architecture, screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
                          update_gflop=flops / 1e9, fused_k2_gflop_per_s=flops / fused_k2 / 1e9,
-                         fused_xla_conv_k2_ms=fused_xla * 1e3, unrolled_k2_ms=unrolled_k2 * 1e3, plain_jax_ms=plain * 1e3,
+                         fused_xla_conv_k2_ms=fused_xla * 1e3, unrolled_k2_ms=unrolled_k2 * 1e3,
+                         fused_k8_ms=fused_k8 * 1e3, unrolled_k8_ms=unrolled_k8 * 1e3, plain_jax_ms=plain * 1e3,
                          torch_ms=None if torch_s is None else torch_s * 1e3,
                          speedup_vs_plain_jax=plain / fused_k2,
                          speedup_vs_torch=None if torch_s is None else torch_s / fused_k2))
@@ -401,12 +404,13 @@ def write_markdown(result: dict, path: Path) -> None:
               "torch = PyTorch CPU, same network and update.", "",
               "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s is what the fused K=2 path "
               "achieves on it, which says how much of the time is arithmetic rather than overhead.", "",
-              "unrolled K=2 = the same K=2 updates unrolled in Python inside the jit, the shape `learn` had before it "
-              "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan.", "",
-              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | unrolled K=2 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "unrolled = the same K updates unrolled in Python inside the jit, the shape `learn` had before it "
+              "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan. "
+              "K=8 is the default preset's own (8 envs, one update per agent step).", "",
+              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | unrolled K=2 | fused K=8 | unrolled K=8 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
-              f"{fmt(l.get('unrolled_k2_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
+              f"{fmt(l.get('unrolled_k2_ms'))} | {fmt(l.get('fused_k8_ms'))} | {fmt(l.get('unrolled_k8_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
               f"{fmt(l.get('update_gflop'), '.3f')} | {fmt(l.get('fused_k2_gflop_per_s'), '.0f')} |"
               for l in r["learner"]]
     lines += ["", "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes", "",
