@@ -12,7 +12,7 @@ ARCHITECTURES = ("nature", "seed-text", "a3c42", "tiny")
 NATIVE_HEIGHT = 210  # ALE screen rows
 MIN_KEPT_ROWS = 50
 EPS_SCHEDULES = ("linear", "per-episode")
-LOOPS = ("host", "compiled")
+LOOPS = ("compiled", "host")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,10 +37,10 @@ class Config:
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
     """Allow writing into a run directory that already holds a different run."""
-    loop: Literal["host", "compiled"] = "host"
-    """host: step the envs from Python, overlapping them with the learner; compiled: act, step ALE (its XLA
-    FFI call), add and learn inside one jitted lax.scan per chunk of env steps that ends on every log, eval and
-    checkpoint boundary, where Ctrl-C is also answered (linear epsilon and im2col convs only)."""
+    loop: Literal["compiled", "host"] = "compiled"
+    """compiled: act, step ALE (its XLA FFI call), add and learn inside one jitted lax.scan per chunk of up to 1000
+    env steps that ends on every log, eval and checkpoint boundary, where Ctrl-C is also answered (linear epsilon
+    and im2col convs only); host: step the envs from Python, overlapping them with the learner. Same results."""
 
     # --- environment -----------------------------------------------------------
     num_envs: int = 8
@@ -226,7 +226,7 @@ PRESETS: dict[str, dict] = {
         replay_capacity=50_000, batch_size=32, learning_rate=2.5e-4, lr_decay_every_updates=5000,
         lr_decay_factor=0.95, env_steps_per_update=4, target_tau=0.01, target_update_every_updates=1,
         target_hard_copy_every_updates=1000, eps_schedule="per-episode", eps_decay_factor=0.995,
-        adam_eps=1e-8, num_envs=8,
+        adam_eps=1e-8, num_envs=8, loop="host",  # per-episode epsilon needs the host loop
     ),
     # CleanRL's dqn_atari settings, for like-for-like speed comparisons.
     "cleanrl": dict(

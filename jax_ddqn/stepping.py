@@ -47,10 +47,13 @@ def learning_due(c: Config, env_steps, rows_in_buffer, iteration):
             & (iteration % learn_every == 0))
 
 
-def compiled_chunk_iterations(c: Config) -> int:
-    """Env steps per compiled chunk: the largest that lands on every log, eval and checkpoint boundary."""
+def compiled_chunk_iterations(c: Config, max_env_steps: int = 1000) -> int:
+    """Iterations per compiled chunk: the most, up to `max_env_steps` env steps (so the progress bar and Ctrl-C
+    answer within seconds), that still land on every log, eval and checkpoint boundary."""
     intervals = [n for n in (c.log_every_env_steps, c.eval_every_env_steps, c.checkpoint_every_env_steps) if n]
-    return max(1, math.gcd(*intervals) // c.num_envs)
+    aligned = max(1, math.gcd(*intervals) // c.num_envs)
+    cap = max(1, max_env_steps // c.num_envs)
+    return max(d for d in range(1, min(aligned, cap) + 1) if aligned % d == 0)
 
 
 class Episode(NamedTuple):

@@ -18,9 +18,10 @@ from jax_ddqn.run_log import read_metrics
 
 def _run(tmp_path, loop: str, **overrides):
     # 4 envs x 600 steps with 500-step truncation: episodes end (and reset steps happen) mid-chunk;
-    # a 96-step log interval gives chunks of 24 steps, so the last one runs past total_env_steps.
-    c = preset("tiny", loop=loop, total_env_steps=2_400, max_episode_frames=2_000, log_every_env_steps=96,
-               checkpoint_buffer=True, progress=False, run_dir=str(tmp_path / loop), **overrides)
+    # a 112-step log interval gives chunks of 28 steps, so the last one runs past total_env_steps.
+    c = preset("tiny", loop=loop, total_env_steps=2_400, max_episode_frames=2_000, log_every_env_steps=112,
+               checkpoint_every_env_steps=0, checkpoint_buffer=True, progress=False, run_dir=str(tmp_path / loop),
+               **overrides)
     train(c)
     metrics = read_metrics(c.run_dir)
     ckpt = checkpoint.list_checkpoints(c.run_dir)[-1]
