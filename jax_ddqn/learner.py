@@ -132,9 +132,9 @@ def make_learner(c: Config, n_actions: int) -> Learner:
 
         The buffer is read-only here and `add` is its own donated call: fused into one
         program, XLA copied the whole buffer on every call to keep the in-place add safe.
-        A `lax.scan` compiles the update once and ran 1.15-1.2x faster than an unrolled
-        loop with im2col convs; XLA:CPU's native convolutions run about 7x slower inside
-        a while-loop body, so with those the scan is fully unrolled.
+        A `lax.scan` compiles the update once and, at the default's K=8, ran faster than
+        the same updates unrolled (benchmarks/throughput.py, "unrolled K=8"); XLA:CPU's own
+        convolutions run far slower inside a while-loop body, so with those it is unrolled.
         """
         unroll = num_updates if c.conv_impl == "xla" else 1
         state, metrics = jax.lax.scan(lambda s, _: sample_and_update(s, buffer), state,
