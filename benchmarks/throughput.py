@@ -274,7 +274,7 @@ def bench_learners(quick: bool) -> list[dict]:
         c = preset("default", env_steps_per_update=4, **shared)
         c1 = preset("default", env_steps_per_update=8, **shared)
         c8 = preset("default", env_steps_per_update=1, **shared)  # the default preset's own K: 8 envs, 1 step each
-        xla = preset("default", env_steps_per_update=4, conv_impl="xla", **shared)
+        xla = preset("default", env_steps_per_update=4, conv_impl="xla", loop="host", **shared)  # XLA convs: host loop only
         fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
         fused_xla = bench_fused(xla, calls)
         unrolled_k2 = bench_unrolled(c, calls)

@@ -163,8 +163,8 @@ def validate(c: Config) -> None:
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     if c.loop == "compiled":
         # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
-        _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled'")
-        _require(c.conv_impl == "im2col", "conv_impl", c.conv_impl, "must be 'im2col' with loop='compiled'")
+        _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled' (use --loop host for it)")
+        _require(c.conv_impl == "im2col", "conv_impl", c.conv_impl, "must be 'im2col' with loop='compiled' (use --loop host for it)")
     for name in ("total_env_steps", "num_envs", "num_env_threads", "frame_stack", "frame_skip",
                  "replay_capacity", "batch_size", "lr_decay_every_updates", "env_steps_per_update",
                  "target_update_every_updates", "eval_episodes", "log_every_env_steps",

@@ -126,13 +126,13 @@ class AtariEnvs:
 
     def __init__(self, c: Config, num_envs: int, seed: int, *, training: bool,
                  sticky_action_prob: float | None = None, noop_max: int | None = None, env=None):
-        """`env` replaces the ALE vector env (tests drive the bookkeeping with a scripted one)."""
+        """`env`: an already-made vector env to step (the training loop's, or a scripted one in tests)."""
         self.config = c
         self.num_envs = num_envs
         self.training = training
         self.env = env or make_vector_env(c, num_envs, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
         self.n_actions = int(self.env.single_action_space.n)
-        self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if env is None
+        self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if hasattr(self.env, "ale")
                                 else [str(i) for i in range(self.n_actions)])
         self.seed = seed
         self._rows = crop_rows(c)

@@ -184,26 +184,27 @@ class CompiledSteps:
         self.rows_in_buffer = rows_in_buffer
         self.first_step_done = False
 
-    def plan(self, iteration: int, env_steps: int) -> ChunkPlan:
+    def plan(self, iteration: int, env_steps: int) -> tuple[ChunkPlan, np.ndarray]:
+        """The chunk's per-step inputs, and the rows per lane after each step's add [T]."""
         c, t = self.config, np.arange(self.chunk)
         iterations, steps = iteration + t, env_steps + t * c.num_envs
-        add_prev = np.ones(self.chunk, bool)
-        add_prev[0] = self.first_step_done
-        rows = np.minimum(self.rows_in_buffer + np.cumsum(add_prev), c.replay_capacity // c.num_envs)
         active = steps < c.total_env_steps
+        add_prev = active.copy()
+        add_prev[0] &= self.first_step_done
+        rows = np.minimum(self.rows_in_buffer + np.cumsum(add_prev), c.replay_capacity // c.num_envs)
         eps = np.array([epsilon(c, int(s), 0) for s in steps], np.float32)
-        learn = add_prev & learning_due(c, steps, rows, iterations) & active
-        return ChunkPlan(iterations.astype(np.int32), eps, add_prev & active, learn, active)
+        learn = add_prev & learning_due(c, steps, rows, iterations)
+        return ChunkPlan(iterations.astype(np.int32), eps, add_prev, learn, active), rows
 
     def advance(self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int,
                 episodes_learning: int):
         """-> (state, buffer, learner metrics or None, iterations done, last epsilon, [Episode])."""
         c = self.config
-        plan = self.plan(iteration, env_steps)
+        plan, rows = self.plan(iteration, env_steps)
         state, buffer, self.carry, (ended, returns, lengths) = self.run_chunk(state, buffer, self.carry, plan)
         done = int(plan.active.sum())
         chex.assert_shape(ended, (self.chunk, c.num_envs))
-        self.rows_in_buffer = int(np.minimum(self.rows_in_buffer + plan.add_prev.sum(), c.replay_capacity // c.num_envs))
+        self.rows_in_buffer = int(rows[done - 1])
         self.first_step_done = True
         ended, returns, lengths = jax.device_get((ended, returns, lengths))
         episodes = [Episode(env_steps + (int(t) + 1) * c.num_envs, float(plan.epsilon[t]), float(returns[t, lane]),
