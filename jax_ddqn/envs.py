@@ -95,10 +95,10 @@ def crop_plan(c: Config) -> tuple[int, int]:
     return height, min(round(c.crop_top * height / NATIVE_HEIGHT), height - c.screen_size)
 
 
-def crop_rows(c: Config) -> slice | None:
-    """The rows of ALE's frames that `screen_size` keeps, or None when nothing is cropped."""
+def crop_frames(c: Config, obs):
+    """The `screen_size` rows of ALE's frames [N, stack, height, W] that the crop keeps (numpy or jax)."""
     height, first = crop_plan(c)
-    return slice(first, first + c.screen_size) if height != c.screen_size else None
+    return obs if height == c.screen_size else obs[:, :, first:first + c.screen_size]
 
 
 def make_vector_env(c: Config, num_envs: int, *, sticky_action_prob: float | None = None,
@@ -135,10 +135,9 @@ class AtariEnvs:
         self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if hasattr(self.env, "ale")
                                 else [str(i) for i in range(self.n_actions)])
         self.seed = seed
-        self._rows = crop_rows(c)
 
     def _crop(self, obs: np.ndarray) -> np.ndarray:
-        return obs if self._rows is None else np.ascontiguousarray(obs[:, :, self._rows])
+        return np.ascontiguousarray(crop_frames(self.config, obs))
 
     def reset(self) -> np.ndarray:
         obs, info = self.env.reset(seed=self.seed)

@@ -26,7 +26,7 @@ from ale_py.vector_env import AtariVectorEnv
 
 from jax_ddqn import replay
 from jax_ddqn.config import Config, updates_per_iteration
-from jax_ddqn.envs import AtariEnvs, LaneState, advance_lanes, crop_rows, initial_lanes
+from jax_ddqn.envs import AtariEnvs, LaneState, advance_lanes, crop_frames, initial_lanes
 from jax_ddqn.learner import Learner, LearnerState
 
 
@@ -136,16 +136,13 @@ class ChunkCarry(NamedTuple):
 
 def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable) -> Callable:
     """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each)."""
-    rows = crop_rows(c)
-
     def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
         actions = learner.act(state.params, carry.lanes.obs, jax.random.fold_in(act_key, x.iteration), x.epsilon)
         buffer = jax.lax.cond(x.add_prev, replay.add, lambda b, _: b, buffer, carry.prev_row)
         state, metrics = jax.lax.cond(x.learn, learner.learn, lambda s, _: (s, carry.metrics), state, buffer)
         handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, actions)
         lanes, row, ended, returns, lengths = advance_lanes(
-            jnp, c, True, carry.lanes, actions, obs if rows is None else obs[:, :, rows], reward, terminated,
-            truncated, info["lives"])
+            jnp, c, True, carry.lanes, actions, crop_frames(c, obs), reward, terminated, truncated, info["lives"])
         return state, buffer, ChunkCarry(handle, lanes, row, metrics), (ended, returns, lengths)
 
     def idle(state, buffer, carry, x):
@@ -171,8 +168,7 @@ class CompiledSteps:
         self.config, self.chunk, self.env = c, chunk, env
         handle, xla_reset, xla_step = self.env.xla()
         handle, (obs, info) = xla_reset(handle, seed=env_seed)
-        rows = crop_rows(c)
-        lanes = initial_lanes(jnp, obs if rows is None else obs[:, :, rows], info["lives"])
+        lanes = initial_lanes(jnp, crop_frames(c, obs), info["lives"])
         n, frame = c.num_envs, lanes.obs.shape[2:]
         prev_row = replay.StepRow(jnp.zeros((n,) + frame, jnp.uint8), jnp.zeros(n, jnp.int32),
                                   jnp.zeros(n, jnp.float32), jnp.zeros(n, bool), jnp.zeros(n, bool),
