@@ -16,7 +16,7 @@ import tyro
 from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, preset
 from jax_ddqn.envs import UnknownGameError, check_game
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, train
+from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, resume_config, train
 
 
 def parse(argv: list[str]) -> tuple[Config, bool]:
@@ -26,10 +26,8 @@ def parse(argv: list[str]) -> tuple[Config, bool]:
     pre.add_argument("--resume", default=None)
     known, rest = pre.parse_known_args(argv)
     if known.resume:
-        overrides = tyro.cli(Config, args=rest, default=load_run_config(known.resume), description=__doc__)
-        # Only the step budget and display may change on resume; the rest comes from the run directory.
-        base = load_run_config(known.resume, total_env_steps=overrides.total_env_steps, progress=overrides.progress)
-        return base, True
+        saved = load_run_config(known.resume)
+        return resume_config(saved, tyro.cli(Config, args=rest, default=saved, description=__doc__)), True
     base = preset(known.preset)
     help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{known.preset}')."
     config = tyro.cli(Config, args=["--preset", known.preset, *rest], default=base, description=help_text)

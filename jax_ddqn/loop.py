@@ -31,7 +31,9 @@ from jax_ddqn.run_log import RunLogger, truncate_metrics
 from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations
 
 # Fields that may differ between a run directory's config and a resumed or extended run.
-_RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "overwrite", "progress", "loop"}
+# What --resume may change: how far to go, the display, and which loop steps the same algorithm.
+RESUME_CHANGES = ("total_env_steps", "progress", "loop")
+_RESUMABLE_FIELDS = {*RESUME_CHANGES, "run_dir", "overwrite"}
 
 
 class NonFiniteError(RuntimeError):
@@ -74,14 +76,27 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
     return run_dir
 
 
-def load_run_config(run_dir: str | Path, **overrides) -> Config:
-    """The config a run directory was started with (for --resume), with explicit overrides."""
+def load_run_config(run_dir: str | Path) -> Config:
+    """The config a run directory was started with (for --resume)."""
     path = Path(run_dir) / "config.json"
     if not path.exists():
         raise RunDirError(f"cannot resume {run_dir}: it has no config.json (is it a run directory?)")
     saved = json.loads(path.read_text())["config"]
-    saved.update(run_dir=str(run_dir), **overrides)
+    saved.update(run_dir=str(run_dir))
     return from_dict(saved)
+
+
+def resume_config(saved: Config, asked: Config) -> Config:
+    """`saved` (the run's config) with the RESUME_CHANGES fields of `asked`; asking to change any other is refused,
+    so a flag given with --resume is never silently ignored."""
+    old, new = to_dict(saved), to_dict(asked)
+    changed = sorted(k for k, v in new.items() if k not in RESUME_CHANGES and old[k] != v)
+    if changed:
+        raise RunDirError(
+            f"--resume continues {saved.run_dir} with its own settings, so {', '.join(f'{k}={new[k]!r}' for k in changed)} "
+            f"cannot apply (the run has {', '.join(f'{k}={old[k]!r}' for k in changed)}); on resume only "
+            f"{', '.join(RESUME_CHANGES)} may change; start a new run with --run-dir for other settings")
+    return dataclasses.replace(saved, **{k: new[k] for k in RESUME_CHANGES})
 
 
 @dataclasses.dataclass

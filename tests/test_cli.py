@@ -67,16 +67,27 @@ def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
     import shutil
 
     shutil.copytree(trained_run, resumed)
-    out = run("train.py", "--resume", str(resumed), "--total-steps", "3000", "--no-progress").stdout
+    # The run trained on the compiled loop; the host loop continues the same learner.
+    out = run("train.py", "--resume", str(resumed), "--total-steps", "3000", "--loop", "host", "--no-progress").stdout
     assert "resumed at 2000 env steps; replay buffer refilling" in out
     records = read_metrics(resumed)
     starts = [r for r in records if r["kind"] == "start"]
     assert [r["env_step"] for r in starts] == [0, 2000]
+    assert [r["loop"] for r in starts] == ["compiled", "host"]
     assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 3000
     lines = (resumed / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == len(set(lines)) == len(records)
     meta = checkpoint.read_meta(checkpoint.resolve(resumed))
     assert meta["env_steps"] == 3000 and meta["counters"]["iteration"] == 750
+
+
+def test_resume_refuses_a_setting_it_cannot_change(trained_run):
+    proc = run("train.py", "--resume", str(trained_run), "--learning-rate", "0.001", "--total-steps", "3000",
+               check=False, timeout=60)
+    assert proc.returncode == 2
+    assert "learning_rate=0.001 cannot apply (the run has learning_rate=" in proc.stderr, proc.stderr
+    assert "only total_env_steps, progress, loop may change" in proc.stderr
+    assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000  # nothing ran
 
 
 def test_evaluate_cli_and_video(trained_run, tmp_path):
