@@ -22,15 +22,16 @@ from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, resume_c
 def parse(argv: list[str]) -> tuple[Config, bool]:
     """(config, resume?): --preset picks the defaults, every other flag overrides one field."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--preset", default="default")
+    pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", default=None)
     known, rest = pre.parse_known_args(argv)
     if known.resume:
         saved = load_run_config(known.resume)
-        return resume_config(saved, tyro.cli(Config, args=rest, default=saved, description=__doc__)), True
-    base = preset(known.preset)
-    help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{known.preset}')."
-    config = tyro.cli(Config, args=["--preset", known.preset, *rest], default=base, description=help_text)
+        asked = [*rest, "--preset", known.preset] if known.preset else rest  # so a --preset given is checked too
+        return resume_config(saved, tyro.cli(Config, args=asked, default=saved, description=__doc__)), True
+    name = known.preset or "default"
+    help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{name}')."
+    config = tyro.cli(Config, args=["--preset", name, *rest], default=preset(name), description=help_text)
     check_game(config.game)
     return config, False
 

@@ -87,6 +87,8 @@ def test_resume_refuses_a_setting_it_cannot_change(trained_run):
     assert proc.returncode == 2
     assert "learning_rate=0.001 cannot apply (the run has learning_rate=" in proc.stderr, proc.stderr
     assert "only total_env_steps, progress, loop may change" in proc.stderr
+    proc = run("train.py", "--resume", str(trained_run), "--preset", "cleanrl", check=False, timeout=60)
+    assert proc.returncode == 2 and "preset='cleanrl' cannot apply (the run has preset='tiny')" in proc.stderr, proc.stderr
     assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000  # nothing ran
 
 
