@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-ARCHITECTURES = ("nature", "seed-text", "a3c42", "tiny")
+ARCHITECTURES = ("nature", "seed-text", "a3c42", "a3c42-slim", "tiny")
 NATIVE_HEIGHT = 210  # ALE screen rows
 MIN_KEPT_ROWS = 50
 EPS_SCHEDULES = ("linear", "per-episode")
@@ -69,9 +69,9 @@ class Config:
     """Learn from sign-clipped rewards; raw game scores are logged either way."""
 
     # --- network ---------------------------------------------------------------
-    architecture: Literal["nature", "seed-text", "a3c42", "tiny"] = "a3c42"
+    architecture: Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"] = "a3c42"
     """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text);
-    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); tiny: for tests."""
+    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for tests."""
     conv_impl: Literal["im2col", "xla"] = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
 

@@ -16,6 +16,8 @@ ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] 
     # Built for 42x42 (universe-starter-agent's A3C stack): 42 -> 21 -> 11 -> 6 -> 3, so the head sees a
     # 3x3 map; the Nature stack, made for 84x84, ends in a single 1x1 cell at 42x42.
     "a3c42": (((32, 3, 2), (32, 3, 2), (32, 3, 2), (32, 3, 2)), 256, "SAME"),
+    # Half a3c42's conv width: a third of its FLOPs, and about half its update time on the 2-core CPU.
+    "a3c42-slim": (((16, 3, 2), (16, 3, 2), (16, 3, 2), (16, 3, 2)), 256, "SAME"),
     "tiny": (((8, 8, 4), (8, 4, 2)), 32, "VALID"),
 }
 

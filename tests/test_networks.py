@@ -10,7 +10,7 @@ import pytest
 from jax_ddqn.networks import make_network
 
 
-@pytest.mark.parametrize("architecture", ["nature", "seed-text", "a3c42"])
+@pytest.mark.parametrize("architecture", ["nature", "seed-text", "a3c42", "a3c42-slim"])
 @pytest.mark.parametrize("side", [42, 84])
 def test_im2col_matches_xla_conv_and_output_shape(architecture, side):
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (3, 4, side, side), dtype=np.uint8))
