@@ -141,11 +141,12 @@ def _filled_buffer(c, rows: int):
     return buf, add
 
 
-def bench_fused(c, calls: int) -> float:
-    """Seconds per update: add + K sampled updates inside jit per call (our training path)."""
+def bench_fused(c, calls: int, rows: int = 64) -> float:
+    """Seconds per update: add + K sampled updates inside jit per call (our training path), sampling from `rows`
+    env iterations of random frames."""
     learner = make_learner(c, 6)
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
-    buf, add = _filled_buffer(c, 64)
+    buf, add = _filled_buffer(c, rows)
     holder["buf"] = buf
     learn = jax.jit(learner.learn)
     row = replay.StepRow(np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8), np.zeros(c.num_envs, np.int32),
@@ -319,22 +320,24 @@ def bench_replay() -> list[dict]:
     return rows
 
 
-def bench_end_to_end(preset_name: str, loop: str, steps: int) -> dict:
-    """A preset's training steps/s, learner running (a short warm-up and a small replay: neither changes the per-step cost)."""
+def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> dict:
+    """A preset's training steps/s, learner running (a short warm-up and a small replay: neither changes the per-step cost),
+    with config `overrides` on top."""
     import tempfile
 
     from jax_ddqn.loop import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        c = preset(preset_name, loop=loop, total_env_steps=steps, warmup_env_steps=2_000, replay_capacity=40_000, run_dir=tmp,
-                   progress=False, eval_every_env_steps=0, checkpoint_every_env_steps=0, log_every_env_steps=1_000)
+        bench = dict(loop=loop, total_env_steps=steps, warmup_env_steps=2_000, replay_capacity=40_000, run_dir=tmp,
+                     progress=False, eval_every_env_steps=0, checkpoint_every_env_steps=0, log_every_env_steps=1_000)
+        c = preset(preset_name, **{**bench, **overrides})
         t = time.perf_counter()
         train(c)
         wall = time.perf_counter() - t
         from jax_ddqn.run_log import read_metrics
 
         sps = [r["steps_per_s"] for r in read_metrics(tmp) if r["kind"] == "train" and "loss" in r][1:]
-    return dict(preset=preset_name, loop=loop, env_steps=steps, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
+    return dict(preset=preset_name, loop=loop, env_steps=steps, overrides=overrides, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
                 peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
 
 
