@@ -52,8 +52,9 @@ def measure(steps: int) -> dict:
         print(ratios[-1], flush=True)
     batches = [dict(batch=b, update_ms=bench_fused(preset("default", batch_size=b), 20, rows=full_rows) * 1e3)
                for b in BATCHES]
-    networks = [dict(architecture=a, update_ms=bench_fused(preset("default", architecture=a), 20, rows=full_rows) * 1e3,
-                     update_gflop=update_flops(preset("default", architecture=a)) / 1e9) for a in NETWORKS]
+    networks = [dict(architecture=cn.architecture, update_ms=bench_fused(cn, 20, rows=full_rows) * 1e3,
+                     update_gflop=update_flops(cn) / 1e9)
+                for cn in (preset("default", architecture=a) for a in NETWORKS)]
     print(batches, networks, flush=True)
     return dict(machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
                 date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), steps=steps, ratios=ratios, batches=batches, networks=networks,
