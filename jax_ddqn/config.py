@@ -4,15 +4,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import tyro
 
-ARCHITECTURES = ("nature", "seed-text", "a3c42", "a3c42-slim", "tiny")
+# Each choice is named once, as a Literal (tyro's --help and choices); the tuples are for validation messages.
+Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"]
+ConvImpl = Literal["im2col", "xla"]
+EpsSchedule = Literal["linear", "per-episode"]
+Loop = Literal["compiled", "host"]
+ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
+CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
+EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
+LOOPS: tuple[str, ...] = get_args(Loop)
 NATIVE_HEIGHT = 210  # ALE screen rows
 MIN_KEPT_ROWS = 50
-EPS_SCHEDULES = ("linear", "per-episode")
-LOOPS = ("compiled", "host")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +43,7 @@ class Config:
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
     """Allow writing into a run directory that already holds a different run."""
-    loop: Literal["compiled", "host"] = "compiled"
+    loop: Loop = "compiled"
     """compiled: act, step ALE (its XLA FFI call), add and learn inside one jitted lax.scan per chunk of up to 1000
     env steps that ends on every log, eval and checkpoint boundary, where Ctrl-C is also answered (linear epsilon
     and im2col convs only); host: step the envs from Python, overlapping them with the learner. Same results."""
@@ -69,10 +75,10 @@ class Config:
     """Learn from sign-clipped rewards; raw game scores are logged either way."""
 
     # --- network ---------------------------------------------------------------
-    architecture: Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"] = "a3c42"
+    architecture: Architecture = "a3c42"
     """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text);
     a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for tests."""
-    conv_impl: Literal["im2col", "xla"] = "im2col"
+    conv_impl: ConvImpl = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
 
     # --- replay ----------------------------------------------------------------
@@ -108,7 +114,7 @@ class Config:
     """Extra hard copy every this many updates (0 = never; the report's code uses both)."""
 
     # --- exploration -----------------------------------------------------------
-    eps_schedule: Literal["linear", "per-episode"] = "linear"
+    eps_schedule: EpsSchedule = "linear"
     """linear: anneal over eps_decay_env_steps; per-episode: multiply by eps_decay_factor per finished episode (report)."""
     eps_start: float = 1.0
     """Initial exploration rate (after warm-up, which is uniformly random)."""
@@ -158,7 +164,7 @@ def validate(c: Config) -> None:
     """Fail before any work starts, naming the field and what is allowed."""
     _require(c.preset in PRESET_NAMES, "preset", c.preset, f"must be one of {PRESET_NAMES}")
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
-    _require(c.conv_impl in ("im2col", "xla"), "conv_impl", c.conv_impl, "must be 'im2col' or 'xla'")
+    _require(c.conv_impl in CONV_IMPLS, "conv_impl", c.conv_impl, f"must be one of {CONV_IMPLS}")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     if c.loop == "compiled":

@@ -9,6 +9,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from jax_ddqn.config import ARCHITECTURES, CONV_IMPLS
+
 # (features, kernel, stride) per conv layer, the hidden dense width, and the conv padding.
 ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
     "nature": (((32, 8, 4), (64, 4, 2), (64, 3, 1)), 512, "VALID"),
@@ -20,9 +22,6 @@ ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] 
     "a3c42-slim": (((16, 3, 2), (16, 3, 2), (16, 3, 2), (16, 3, 2)), 256, "SAME"),
     "tiny": (((8, 8, 4), (8, 4, 2)), 32, "VALID"),
 }
-
-
-CONV_IMPLS = ("im2col", "xla")
 
 
 class Im2ColConv(nn.Module):
@@ -81,7 +80,7 @@ class QNetwork(nn.Module):
 
 def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col") -> QNetwork:
     if architecture not in ARCHITECTURE_LAYERS:
-        raise ValueError(f"unknown architecture {architecture!r}: must be one of {tuple(ARCHITECTURE_LAYERS)}")
+        raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
     return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl)

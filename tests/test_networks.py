@@ -7,10 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jax_ddqn.networks import make_network
+from jax_ddqn.config import ARCHITECTURES
+from jax_ddqn.networks import ARCHITECTURE_LAYERS, make_network
 
 
-@pytest.mark.parametrize("architecture", ["nature", "seed-text", "a3c42", "a3c42-slim"])
+@pytest.mark.parametrize("architecture", [a for a in ARCHITECTURES if a != "tiny"])
 @pytest.mark.parametrize("side", [42, 84])
 def test_im2col_matches_xla_conv_and_output_shape(architecture, side):
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (3, 4, side, side), dtype=np.uint8))
@@ -31,3 +32,8 @@ def test_rejects_float_input_and_unknown_architecture():
         net.init(jax.random.PRNGKey(0), jnp.zeros((1, 4, 42, 42), jnp.float32))
     with pytest.raises(ValueError, match="unknown architecture"):
         make_network("resnet", 4)
+
+
+def test_layer_table_has_exactly_the_configurable_architectures():
+    # config.Architecture is what the CLI offers; a name missing from the table would fail only at network build.
+    assert tuple(ARCHITECTURE_LAYERS) == ARCHITECTURES
