@@ -25,14 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jax_ddqn.networks import im2col_conv  # the package's own im2col path, as training runs it
+
 LAYERS = ((8, 4, 4, 32), (4, 2, 32, 64), (3, 1, 64, 64))  # Nature CNN: (kernel, stride, in, out)
-
-
-def im2col_conv(x, w, s):
-    k, (_, h, wd, c) = w.shape[0], x.shape
-    oh, ow = (h - k) // s + 1, (wd - k) // s + 1
-    cols = [x[:, i:i + s * (oh - 1) + 1:s, j:j + s * (ow - 1) + 1:s, :] for i in range(k) for j in range(k)]
-    return jnp.dot(jnp.concatenate(cols, -1), w.reshape(k * k * c, -1))
 
 
 def space_to_depth_conv(x, w, s):

@@ -43,14 +43,19 @@ class Im2ColConv(nn.Module):
         if self.padding == "SAME":  # XLA's SAME split: the odd pixel of padding goes after
             pads = jax.lax.padtype_to_pads(x.shape[1:3], (k, k), (s, s), "SAME")
             x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
-        _, h, w, c = x.shape
-        out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        columns = [x[:, i:i + s * (out_h - 1) + 1:s, j:j + s * (out_w - 1) + 1:s, :]
-                   for i in range(k) for j in range(k)]
-        patches = jnp.concatenate(columns, axis=-1)  # [B, H', W', k*k*C], ordered as the kernel's (kh, kw, C)
-        return jnp.dot(patches, kernel.reshape(k * k * c, self.features)) + bias
+        return im2col_conv(x, kernel, s) + bias
+
+
+def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """VALID conv of NHWC `x` with an HWIO `kernel`: k*k strided slices, concatenated, then one matmul."""
+    k, (_, h, w, c), s = kernel.shape[0], x.shape, stride
+    out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
+    columns = [x[:, i:i + s * (out_h - 1) + 1:s, j:j + s * (out_w - 1) + 1:s, :]
+               for i in range(k) for j in range(k)]
+    patches = jnp.concatenate(columns, axis=-1)  # [B, H', W', k*k*C], ordered as the kernel's (kh, kw, C)
+    return jnp.dot(patches, kernel.reshape(k * k * c, -1))
 
 
 class QNetwork(nn.Module):
