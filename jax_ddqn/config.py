@@ -136,8 +136,9 @@ class Config:
     """Write learner metrics every this many agent steps."""
     checkpoint_every_env_steps: Annotated[int, tyro.conf.arg(aliases=("--checkpoint-every",))] = 50_000
     """Checkpoint every this many agent steps (and always at the end)."""
-    checkpoint_buffer: bool = False
-    """Also save the replay buffer, so a resumed run needs no refill."""
+    checkpoint_buffer: bool = True
+    """Also save the replay buffer (capacity x about 1.8 kB at 42x42, 7 kB at 84x84), so a resumed run goes on
+    learning at once instead of refilling warmup_env_steps with random actions and no updates."""
     stop_on_nonfinite: bool = True
     """Stop with the last good checkpoint kept when the loss or Q turns NaN/inf (else skip and go on)."""
     progress: bool = True
@@ -240,6 +241,7 @@ PRESETS: dict[str, dict] = {
         screen_size=84, replay_capacity=1_000_000, batch_size=32, learning_rate=1e-4, adam_eps=1e-8,
         env_steps_per_update=4, target_tau=1.0, target_update_every_updates=250,
         warmup_env_steps=80_000, eps_decay_env_steps=1_000_000, num_envs=4, total_env_steps=10_000_000,
+        checkpoint_buffer=False,  # 1M transitions at 84x84 are 6.6 GiB per checkpoint
     ),
     # Seconds-scale runs for tests and notebooks.
     "tiny": dict(

@@ -69,7 +69,7 @@ def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
     shutil.copytree(trained_run, resumed)
     # The run trained on the compiled loop; the host loop continues the same learner.
     out = run("train.py", "--resume", str(resumed), "--total-steps", "3000", "--loop", "host", "--no-progress").stdout
-    assert "resumed at 2000 env steps; replay buffer refilling" in out
+    assert "resumed at 2000 env steps with the replay buffer restored" in out  # saved by default
     records = read_metrics(resumed)
     starts = [r for r in records if r["kind"] == "start"]
     assert [r["env_step"] for r in starts] == [0, 2000]

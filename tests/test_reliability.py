@@ -167,15 +167,15 @@ def test_loading_never_unpickles(tmp_path):
     assert "pickle" not in src.replace("pickle-free", "").replace("allow_pickle=False", "")
 
 
-def test_resume_with_checkpointed_buffer_restores_it(tmp_path, capsys):
-    c = tiny(tmp_path, checkpoint_buffer=True, total_env_steps=800)
+def test_resume_without_checkpointed_buffer_refills_it(tmp_path, capsys):
+    c = tiny(tmp_path, checkpoint_buffer=False, total_env_steps=800)
     train(c)
     ckpt = checkpoint.resolve(tmp_path / "run")
-    assert (ckpt / "replay.npz").exists()
+    assert not (ckpt / "replay.npz").exists() and not checkpoint.read_meta(ckpt)["has_replay"]
     import dataclasses
 
     train(dataclasses.replace(c, total_env_steps=1200), resume=True)
-    assert "resumed at 800 env steps with the replay buffer restored" in capsys.readouterr().out
+    assert "resumed at 800 env steps; replay buffer refilling from empty" in capsys.readouterr().out
     start = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "start"][-1]
     assert start["env_step"] == 800
 
