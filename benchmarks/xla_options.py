@@ -30,7 +30,7 @@ from datetime import datetime, timezone
 import jax
 import numpy as np
 
-from jax_ddqn.config import preset
+from jax_ddqn.config import preset, updates_per_iteration
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import run_info
 from throughput import ROOT, _filled_buffer
@@ -67,7 +67,7 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     learner = make_learner(c, 6)
     start = learner.init(jax.random.PRNGKey(0))
     buffer, _ = _filled_buffer(c, rows=64)
-    updates_per_call = c.num_envs // c.env_steps_per_update
+    updates_per_call, _ = updates_per_iteration(c)
     programs, fusions = {}, {}
     for variant, options in VARIANTS.items():
         try:

@@ -60,6 +60,7 @@ def test_train_writes_run_directory(trained_run):
     assert -21 <= episode["score"] <= 21 and episode["length"] > 0 and "rolling100" in episode
     assert list((trained_run / "tb").glob("events.out.tfevents.*"))
     assert [p.name for p in checkpoint.list_checkpoints(trained_run)] == ["step_000000001000", "step_000000002000"]
+    assert all((p / "replay.npz").exists() for p in checkpoint.list_checkpoints(trained_run))  # saved by default
 
 
 def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
