@@ -15,10 +15,10 @@ Every variant is checked against XLA's convolution (outputs and gradients) befor
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
-import time
 from pathlib import Path
 
 import jax
@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn.networks import im2col_conv  # the package's own im2col path, as training runs it
+from throughput import interleaved_ms
 
 LAYERS = ((8, 4, 4, 32), (4, 2, 32, 64), (3, 1, 64, 64))  # Nature CNN: (kernel, stride, in, out)
 
@@ -86,14 +87,7 @@ def main() -> None:
             grads, total = fn(params, x)
             np.testing.assert_allclose(total, reference[1], rtol=1e-3)
             jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-2, atol=1e-3), grads, reference[0])
-        times = {name: [] for name in fns}
-        for _ in range(args.reps):  # interleaved, so drift in machine speed hits every variant alike
-            for name, fn in fns.items():
-                t = time.perf_counter()
-                for _ in range(10):
-                    out = fn(params, x)
-                jax.block_until_ready(out)
-                times[name].append((time.perf_counter() - t) / 10 * 1e3)
+        times = interleaved_ms({name: functools.partial(fn, params, x) for name, fn in fns.items()}, args.reps, 10)
         for name, ts in times.items():
             rows.append(dict(batch=batch, variant=name, median_ms=float(np.median(ts)), best_ms=min(ts)))
             print(f"batch {batch:4d}  {name:15s} median {np.median(ts):7.2f} ms  best {min(ts):7.2f} ms")

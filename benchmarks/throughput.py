@@ -47,6 +47,20 @@ def timed(fn, repeats: int, rounds: int = 3) -> float:
     return statistics.median(results)
 
 
+def interleaved_ms(programs: dict, rounds: int, calls: int) -> dict[str, list[float]]:
+    """Per variant, mean ms per call of each round's `calls` calls; variants alternate inside every round, so drift
+    in the machine's speed hits them alike. `programs` maps a name to a no-argument call that returns its outputs."""
+    times = {name: [] for name in programs}
+    for _ in range(rounds):
+        for name, program in programs.items():
+            t = time.perf_counter()
+            for _ in range(calls):
+                out = program()
+            jax.block_until_ready(out)
+            times[name].append((time.perf_counter() - t) / calls * 1e3)
+    return times
+
+
 # --- env side -----------------------------------------------------------------------------
 
 def bench_env(num_envs: int, steps: int) -> dict:

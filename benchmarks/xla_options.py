@@ -20,20 +20,20 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import platform
 import re
-import time
 from datetime import datetime, timezone
 
 import jax
 import numpy as np
 
-from jax_ddqn.config import preset, updates_per_iteration
+from jax_ddqn.config import Config, preset, updates_per_iteration
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import run_info
-from throughput import ROOT, _filled_buffer
+from throughput import ROOT, _filled_buffer, interleaved_ms
 
 VARIANTS = {
     "default": {},
@@ -61,9 +61,14 @@ def library_fusions(compiled_text: str) -> dict[str, int]:
     return dict(collections.Counter(re.findall(r'"kind":"(__\w+)"', compiled_text)))
 
 
+def case_config(overrides: dict) -> Config:
+    """A case's config: the default preset's learner (8 envs, one update per agent step) with a small replay."""
+    return preset("default", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000,
+                  **overrides)
+
+
 def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
-    c = preset("default", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000,
-               **overrides)
+    c = case_config(overrides)
     learner = make_learner(c, 6)
     start = learner.init(jax.random.PRNGKey(0))
     buffer, _ = _filled_buffer(c, rows=64)
@@ -84,14 +89,8 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
         jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5, err_msg=variant),
                      state.params, reference_state.params)
 
-    times = {variant: [] for variant in programs}
-    for _ in range(rounds):  # interleaved, so drift in machine speed hits every variant alike
-        for variant, program in programs.items():
-            t = time.perf_counter()
-            for _ in range(calls):
-                out = program(start, buffer)
-            jax.block_until_ready(out)
-            times[variant].append((time.perf_counter() - t) / calls / updates_per_call * 1e3)
+    per_call = interleaved_ms({v: functools.partial(p, start, buffer) for v, p in programs.items()}, rounds, calls)
+    times = {variant: [ms / updates_per_call for ms in ts] for variant, ts in per_call.items()}
     base = float(np.median(times["default"]))
     rows = []
     for variant, ts in times.items():

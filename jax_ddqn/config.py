@@ -11,10 +11,12 @@ import tyro
 # Each choice is named once, as a Literal (tyro's --help and choices); the tuples are for validation messages.
 Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"]
 ConvImpl = Literal["im2col", "xla"]
+ComputeDtype = Literal["float32", "bfloat16"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
+COMPUTE_DTYPES: tuple[str, ...] = get_args(ComputeDtype)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
 NATIVE_HEIGHT = 210  # ALE screen rows
@@ -80,6 +82,9 @@ class Config:
     a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for tests."""
     conv_impl: ConvImpl = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
+    compute_dtype: ComputeDtype = "float32"
+    """What the network's layers compute in; params, optimizer state, targets and the loss stay float32 either way
+    (its speed against float32: benchmarks/compute_dtype.py)."""
 
     # --- replay ----------------------------------------------------------------
     replay_capacity: int = 10_000
@@ -166,6 +171,7 @@ def validate(c: Config) -> None:
     _require(c.preset in PRESET_NAMES, "preset", c.preset, f"must be one of {PRESET_NAMES}")
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
     _require(c.conv_impl in CONV_IMPLS, "conv_impl", c.conv_impl, f"must be one of {CONV_IMPLS}")
+    _require(c.compute_dtype in COMPUTE_DTYPES, "compute_dtype", c.compute_dtype, f"must be one of {COMPUTE_DTYPES}")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     if c.loop == "compiled":

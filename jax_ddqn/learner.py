@@ -79,7 +79,7 @@ class Learner(NamedTuple):
 
 
 def make_learner(c: Config, n_actions: int) -> Learner:
-    network = make_network(c.architecture, n_actions, c.conv_impl)
+    network = make_network(c.architecture, n_actions, c.conv_impl, c.compute_dtype)
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
     num_updates, _ = updates_per_iteration(c)

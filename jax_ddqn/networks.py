@@ -9,7 +9,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jax_ddqn.config import ARCHITECTURES, CONV_IMPLS
+from jax_ddqn.config import ARCHITECTURES, COMPUTE_DTYPES, CONV_IMPLS
 
 # (features, kernel, stride) per conv layer, the hidden dense width, and the conv padding.
 ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
@@ -36,6 +36,7 @@ class Im2ColConv(nn.Module):
     kernel_size: int
     stride: int
     padding: str = "VALID"
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -45,7 +46,7 @@ class Im2ColConv(nn.Module):
             x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return im2col_conv(x, kernel, s) + bias
+        return im2col_conv(x.astype(self.dtype), kernel.astype(self.dtype), s) + bias.astype(self.dtype)
 
 
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
@@ -59,11 +60,15 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
 
 
 class QNetwork(nn.Module):
-    """uint8 frame stacks [B, C, H, W] in, Q-values [B, n_actions] float32 out."""
+    """uint8 frame stacks [B, C, H, W] in, Q-values [B, n_actions] float32 out.
+
+    `dtype` is what the layers compute in (flax's convention); params and Q-values stay float32 either way.
+    """
 
     n_actions: int
     architecture: str = "nature"
     conv_impl: str = "im2col"
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -71,21 +76,26 @@ class QNetwork(nn.Module):
         chex.assert_type(obs, jnp.uint8)
         convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
         # Scaling inside the net keeps the replay buffer and host transfers in uint8.
-        x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
+        x = jnp.transpose(obs, (0, 2, 3, 1)).astype(self.dtype) / 255.0  # [B, H, W, C]
         for i, (features, kernel, stride) in enumerate(convs):
             if self.conv_impl == "xla":
-                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=f"conv_{i}")
+                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, dtype=self.dtype,
+                               name=f"conv_{i}")
             else:
-                conv = Im2ColConv(features, kernel, stride, padding, name=f"conv_{i}")
+                conv = Im2ColConv(features, kernel, stride, padding, self.dtype, name=f"conv_{i}")
             x = nn.relu(conv(x))
         x = x.reshape((x.shape[0], -1))
-        x = nn.relu(nn.Dense(hidden, name="hidden")(x))
-        return nn.Dense(self.n_actions, name="q")(x)
+        x = nn.relu(nn.Dense(hidden, dtype=self.dtype, name="hidden")(x))
+        return nn.Dense(self.n_actions, dtype=self.dtype, name="q")(x).astype(jnp.float32)
 
 
-def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col") -> QNetwork:
+def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col",
+                 compute_dtype: str = "float32") -> QNetwork:
     if architecture not in ARCHITECTURE_LAYERS:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
-    return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl)
+    if compute_dtype not in COMPUTE_DTYPES:
+        raise ValueError(f"unknown compute_dtype {compute_dtype!r}: must be one of {COMPUTE_DTYPES}")
+    return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl,
+                    dtype=jnp.dtype(compute_dtype))

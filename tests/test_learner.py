@@ -95,8 +95,9 @@ def loss_of(learner, state, batch):
     return float(metrics["loss"])
 
 
-def test_update_lowers_loss_on_fixed_batch():
-    c = cfg()
+@pytest.mark.parametrize("compute_dtype", ["float32", "bfloat16"])
+def test_update_lowers_loss_on_fixed_batch(compute_dtype):
+    c = cfg(compute_dtype=compute_dtype)
     learner = make_learner(c, 4)
     state = learner.init(jax.random.PRNGKey(0))
     batch = make_batch(c)
