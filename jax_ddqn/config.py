@@ -84,7 +84,7 @@ class Config:
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
     compute_dtype: ComputeDtype = "float32"
     """What the network's layers compute in; params, optimizer state, targets and the loss stay float32 either way
-    (its speed against float32: benchmarks/compute_dtype.py)."""
+    (bfloat16 made the update 1.6-2.3x slower on this 2-core CPU: benchmarks/compute_dtype.py)."""
 
     # --- replay ----------------------------------------------------------------
     replay_capacity: int = 10_000
