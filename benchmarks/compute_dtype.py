@@ -14,13 +14,8 @@ Writes benchmarks/results/compute-dtype.json.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
-import json
-import os
-import platform
-from datetime import datetime, timezone
 
 import jax
 import jax.numpy as jnp
@@ -28,9 +23,8 @@ import numpy as np
 
 from jax_ddqn.config import COMPUTE_DTYPES, updates_per_iteration
 from jax_ddqn.learner import make_learner
-from jax_ddqn.loop import run_info
-from throughput import ROOT, _filled_buffer, interleaved_ms
-from xla_options import CASES, case_config, library_fusions
+from throughput import _filled_buffer, interleaved_ms
+from xla_options import case_config, library_fusions, run_cases_and_write
 
 
 def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
@@ -62,20 +56,5 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     return rows
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--calls", type=int, default=8, help="learn calls (K=8 updates each) per timed round")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "compute-dtype.json"))
-    args = ap.parse_args()
-    rows = [row for name, overrides in CASES.items() for row in run_case(name, overrides, args.rounds, args.calls)]
-    result = dict(run_info(), machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
-                  date=datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), rounds=args.rounds,
-                  calls=args.calls, rows=rows)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"wrote {args.out}")
-
-
 if __name__ == "__main__":
-    main()
+    run_cases_and_write(__doc__, run_case, "compute-dtype.json")

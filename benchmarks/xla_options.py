@@ -102,11 +102,12 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     return rows
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def run_cases_and_write(doc: str, run_case, out_name: str) -> None:
+    """The command line of an update benchmark: every case of CASES through `run_case`, rows to a results JSON."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=8, help="learn calls (K=8 updates each) per timed round")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "xla-options.json"))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / out_name))
     args = ap.parse_args()
     rows = [row for name, overrides in CASES.items() for row in run_case(name, overrides, args.rounds, args.calls)]
     result = dict(run_info(), machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
@@ -118,4 +119,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cases_and_write(__doc__, run_case, "xla-options.json")
