@@ -97,7 +97,7 @@ class Config:
     # --- learner ---------------------------------------------------------------
     gamma: float = 0.99
     """Discount factor."""
-    learning_rate: float = 1e-4
+    learning_rate: float = 2.5e-4
     """Adam learning rate at update 0."""
     lr_decay_every_updates: int = 100_000
     """Staircase decay period (the report's StepLR step_size), in updates."""
@@ -230,7 +230,7 @@ def default_run_dir(c: Config) -> str:
 
 
 PRESETS: dict[str, dict] = {
-    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md, run tuneG): the field
+    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md, run tuneJ): the field
     # defaults above. The other presets name every field they take from elsewhere, network and crop included.
     "default": {},
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
