@@ -86,7 +86,10 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     for variant, program in programs.items():  # the same update: loss and new parameters
         state, metrics = program(start, buffer)
         np.testing.assert_allclose(metrics["loss"], reference_metrics["loss"], rtol=1e-3, atol=1e-6, err_msg=variant)
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5, err_msg=variant),
+        # Adam moves a parameter by up to about lr per update whatever its gradient's size, so rounding in a
+        # near-zero gradient can shift it by a fraction of lr: the tolerance is a tenth of lr (1e-5 at lr 1e-4).
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=0.1 * c.learning_rate,
+                                                             err_msg=variant),
                      state.params, reference_state.params)
 
     per_call = interleaved_ms({v: functools.partial(p, start, buffer) for v, p in programs.items()}, rounds, calls)
