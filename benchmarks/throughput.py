@@ -86,11 +86,12 @@ def bench_env(num_envs: int, steps: int) -> dict:
         state["i"] += 1
 
     ours_s = timed(ours, steps)
+    policy_s = timed(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), steps)
     envs.close()
     compiled_s = bench_env_compiled(c, num_envs, steps)
     xla_s = bench_env_xla(c, num_envs, steps)
     return dict(num_envs=num_envs, raw_steps_per_s=num_envs / raw_s, ours_steps_per_s=num_envs / ours_s,
-                ratio=raw_s / ours_s, compiled_steps_per_s=num_envs / compiled_s, compiled_ratio=raw_s / compiled_s,
+                ratio=raw_s / ours_s, policy_ms=policy_s * 1e3, compiled_steps_per_s=num_envs / compiled_s, compiled_ratio=raw_s / compiled_s,
                 xla_scan_steps_per_s=num_envs / xla_s, xla_scan_ratio=raw_s / xla_s)
 
 
@@ -155,13 +156,12 @@ def _filled_buffer(c, rows: int):
     return buf, add
 
 
-def bench_fused(c, calls: int, rows: int = 64) -> float:
-    """Seconds per update: add + K sampled updates inside jit per call (our training path), sampling from `rows`
-    env iterations of random frames."""
+def fused_program(c, rows: int = 64):
+    """(call, updates per call) of our training path: add + K sampled updates inside jit per call, sampling from
+    `rows` env iterations of random frames."""
     learner = make_learner(c, 6)
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
-    buf, add = _filled_buffer(c, rows)
-    holder["buf"] = buf
+    holder["buf"], add = _filled_buffer(c, rows)
     learn = jax.jit(learner.learn)
     row = replay.StepRow(np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8), np.zeros(c.num_envs, np.int32),
                          np.zeros(c.num_envs, np.float32), np.zeros(c.num_envs, bool), np.ones(c.num_envs, bool),
@@ -172,12 +172,17 @@ def bench_fused(c, calls: int, rows: int = 64) -> float:
         holder["state"], m = learn(holder["state"], holder["buf"])
         jax.block_until_ready(m)
 
-    k = c.num_envs // c.env_steps_per_update
+    return call, c.num_envs // c.env_steps_per_update
+
+
+def bench_fused(c, calls: int, rows: int = 64) -> float:
+    """Seconds per update of `fused_program`."""
+    call, k = fused_program(c, rows)
     return timed(call, calls) / k
 
 
-def bench_unrolled(c, calls: int) -> float:
-    """Seconds per update with the K sampled updates unrolled in Python inside the jit, instead of `learn`'s
+def unrolled_program(c):
+    """(call, updates per call) with the K sampled updates unrolled in Python inside the jit, instead of `learn`'s
     `lax.scan` (the shape `learn` had before; the same updates either way)."""
     learner = make_learner(c, 6)
     k = c.num_envs // c.env_steps_per_update
@@ -195,11 +200,11 @@ def bench_unrolled(c, calls: int) -> float:
         holder["state"], m = learn(holder["state"], buf)
         jax.block_until_ready(m)
 
-    return timed(call, calls) / k
+    return call, k
 
 
-def bench_plain_jax(c, calls: int) -> float:
-    """Seconds per update, CleanRL pattern: numpy replay on the host, batch transferred, one jitted update a call."""
+def plain_jax_program(c):
+    """(call, 1), CleanRL pattern: numpy replay on the host, batch transferred, one jitted update a call."""
     learner = make_learner(c, 6)
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
     update = jax.jit(learner.update)
@@ -216,10 +221,11 @@ def bench_plain_jax(c, calls: int) -> float:
         holder["state"], m = update(holder["state"], batch)
         jax.block_until_ready(m)
 
-    return timed(call, calls)
+    return call, 1
 
 
-def bench_torch(c, calls: int) -> float | None:
+def torch_program(c):
+    """(call, 1): PyTorch CPU, the same network and update; None without torch."""
     try:
         import torch
     except ImportError:
@@ -263,7 +269,7 @@ def bench_torch(c, calls: int) -> float | None:
         torch.nn.utils.clip_grad_norm_(online.parameters(), c.max_grad_norm)
         opt.step()
 
-    return timed(call, calls)
+    return call, 1
 
 
 def update_flops(c) -> float:
@@ -277,33 +283,53 @@ def update_flops(c) -> float:
     return float((cost[0] if isinstance(cost, list) else cost)["flops"])
 
 
+def faults_per_call(call, calls: int = 4) -> float:
+    """Minor page faults per call: memory the call touches for the first time (a fresh allocation)."""
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(calls):
+        call()
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / calls
+
+
+def per_update_ms(programs: dict, updates_per_round: int, rounds: int) -> dict[str, float]:
+    """Median ms per update of each (call, updates per call) program, the programs alternating round by round so
+    that drift in the machine's speed hits them alike; each round runs `updates_per_round` updates of each."""
+    repeats = {name: max(1, updates_per_round // k) for name, (_, k) in programs.items()}
+
+    def repeated(call, n):
+        def run():
+            for _ in range(n):
+                call()
+        return run
+
+    batched = {name: repeated(call, repeats[name]) for name, (call, _) in programs.items()}
+    for run in batched.values():
+        run()  # compile and warm
+    times = interleaved_ms(batched, rounds, 1)
+    return {name: statistics.median(times[name]) / (repeats[name] * k) for name, (_, k) in programs.items()}
+
+
 def bench_learners(quick: bool) -> list[dict]:
     rows = []
     # The Nature CNN at both sizes (the speed issue's network), then the default preset's own 42x42 network.
     nature = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
     cases = [(side, batch, "nature") for side, batch in nature] + [(42, 32, preset("default").architecture)]
     for side, batch, architecture in cases:
-        calls = 4 if side == 84 and batch == 128 else (8 if quick else 16)
         shared = dict(screen_size=side, batch_size=batch, num_envs=8, replay_capacity=8_000, warmup_env_steps=1_000,
                       architecture=architecture)
-        c = preset("default", env_steps_per_update=4, **shared)
-        c1 = preset("default", env_steps_per_update=8, **shared)
-        c8 = preset("default", env_steps_per_update=1, **shared)  # the default preset's own K: 8 envs, 1 step each
+        k2, k1, k8 = (preset("default", env_steps_per_update=s, **shared) for s in (4, 8, 1))  # K = 8 envs / s
         xla = preset("default", env_steps_per_update=4, conv_impl="xla", loop="host", **shared)  # XLA convs: host loop only
-        fused_k2, fused_k1 = bench_fused(c, calls), bench_fused(c1, calls)
-        fused_xla = bench_fused(xla, calls)
-        unrolled_k2 = bench_unrolled(c, calls)
-        fused_k8, unrolled_k8 = bench_fused(c8, max(2, calls // 4)), bench_unrolled(c8, max(2, calls // 4))
-        plain = bench_plain_jax(xla, calls * 2)
-        torch_s = bench_torch(c, calls * 2)
-        flops = update_flops(c)
-        rows.append(dict(architecture=architecture, screen=side, batch=batch, fused_k2_ms=fused_k2 * 1e3, fused_k1_ms=fused_k1 * 1e3,
-                         update_gflop=flops / 1e9, fused_k2_gflop_per_s=flops / fused_k2 / 1e9,
-                         fused_xla_conv_k2_ms=fused_xla * 1e3, unrolled_k2_ms=unrolled_k2 * 1e3,
-                         fused_k8_ms=fused_k8 * 1e3, unrolled_k8_ms=unrolled_k8 * 1e3, plain_jax_ms=plain * 1e3,
-                         torch_ms=None if torch_s is None else torch_s * 1e3,
-                         speedup_vs_plain_jax=plain / fused_k2,
-                         speedup_vs_torch=None if torch_s is None else torch_s / fused_k2))
+        programs = dict(fused_k8=fused_program(k8), fused_k2=fused_program(k2), fused_k1=fused_program(k1),
+                        fused_xla_conv_k2=fused_program(xla), unrolled_k2=unrolled_program(k2),
+                        unrolled_k8=unrolled_program(k8), plain_jax=plain_jax_program(xla))
+        if (torch_update := torch_program(k2)) is not None:
+            programs["torch"] = torch_update
+        ms = per_update_ms(programs, updates_per_round=8 if quick else 16, rounds=5 if quick else 7)
+        faults = {name: faults_per_call(programs[name][0]) for name in ("fused_k1", "fused_k8", "plain_jax", "torch")
+                  if name in programs}
+        rows.append(dict(architecture=architecture, screen=side, batch=batch, update_gflop=update_flops(k2) / 1e9,
+                         torch_ms=ms.get("torch"), **{f"{name}_ms": v for name, v in ms.items() if name != "torch"},
+                         **{f"{name}_faults_per_call": v for name, v in faults.items()}))
         print(rows[-1], flush=True)
     return rows
 
@@ -355,40 +381,88 @@ def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> di
                 peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
 
 
-def targets(r: dict) -> list[tuple[str, str, bool]]:
-    """The speed issue's targets, each as (target, what this run measured, met?)."""
+# The learner figure the targets judge: K=8 updates per call, the default preset's own, and the closest to how
+# training runs them (the compiled loop does every update of 64 env steps inside one call). K=1 and K=2 calls
+# also pay a per-call cost that training does not (the faults columns), so they stay in the table as context.
+TARGET_LEARNER = "fused_k8"
+LEARNER_NAMES = {"fused_k8": "fused K=8", "fused_k2": "fused K=2", "fused_k1": "fused K=1",
+                 "fused_xla_conv_k2": "fused K=2, XLA convs", "unrolled_k2": "unrolled K=2", "unrolled_k8": "unrolled K=8",
+                 "plain_jax": "plain JAX", "torch": "PyTorch"}  # the learner table's columns, in its order
+
+
+def gflop_per_s(l: dict, name: str) -> float | None:
+    ms = l.get(f"{name}_ms")
+    return None if ms is None or l.get("update_gflop") is None else l["update_gflop"] / ms * 1e3
+
+
+def _learner_row(r: dict, architecture: str, screen: int) -> dict | None:
+    return next((l for l in r["learner"] if l.get("architecture", "nature") == architecture and l["screen"] == screen
+                 and l["batch"] == 32), None)
+
+
+def targets(r: dict) -> list[tuple[str, str, bool, str]]:
+    """The speed issue's targets, each as (target, what this run measured, met?, why, from this run's figures)."""
     rows = []
     env8 = next(e for e in r["env"] if e["num_envs"] == 8)
-    for loop, key in (("host", "ratio"), ("compiled", "compiled_ratio")):
-        if env8.get(key) is not None:
-            rows.append((f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)", f"{env8[key]:.2f}x",
-                         env8[key] >= 0.9))
+    raw_step_ms = 8e3 / env8["raw_steps_per_s"]
+    for loop, key, sps_key in (("host", "ratio", "ours_steps_per_s"), ("compiled", "compiled_ratio", "compiled_steps_per_s")):
+        if env8.get(key) is None:
+            continue
+        gap_ms = 8e3 / env8[sps_key] - raw_step_ms
+        why = "-" if env8[key] >= 0.9 or "policy_ms" not in env8 else (
+            f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward that picks "
+            f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own")
+        rows.append((f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)", f"{env8[key]:.2f}x",
+                     env8[key] >= 0.9, why))
+    ours = TARGET_LEARNER
     for l in r["learner"]:
         if l["batch"] != 32:
             continue
-        if l["speedup_vs_torch"] is not None:
-            rows.append((f"learner >= 1.0x PyTorch CPU ({l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32)",
-                         f"{l['speedup_vs_torch']:.2f}x", l["speedup_vs_torch"] >= 1.0))
-        rows.append((f"learner >= 2x plain JAX ({l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32)",
-                     f"{l['speedup_vs_plain_jax']:.2f}x", l["speedup_vs_plain_jax"] >= 2.0))
-    def fastest(name):  # the preset's faster loop: what a user choosing `--loop` gets
+        net = f"{l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32, fused K=8"
+        rate = {name: gflop_per_s(l, name) for name in LEARNER_NAMES}
+        if l.get("torch_ms") is not None:
+            ratio = l["torch_ms"] / l[f"{ours}_ms"]
+            why = "-" if ratio >= 1.0 or rate[ours] is None else (
+                f"arithmetic rate on the same {l['update_gflop']:.2f} GFLOP update: {rate[ours]:.0f} GFLOP/s here "
+                f"against PyTorch's {rate['torch']:.0f}")
+            rows.append((f"learner >= 1.0x PyTorch CPU ({net})", f"{ratio:.2f}x", ratio >= 1.0, why))
+        ratio = l["plain_jax_ms"] / l[f"{ours}_ms"]
+        fastest = max((v, LEARNER_NAMES[k]) for k, v in rate.items() if v is not None)
+        why = "-" if ratio >= 2.0 or rate[ours] is None else (
+            f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
+            f"update measured here ({fastest[1]}) runs {fastest[0]:.0f}")
+        rows.append((f"learner >= 2x plain JAX ({net})", f"{ratio:.2f}x", ratio >= 2.0, why))
+
+    def fastest_run(name):  # the preset's faster loop: what a user choosing `--loop` gets
         runs = [e for e in r["end_to_end"] if e["preset"] == name and e["learning_steps_per_s"]]
         return max(runs, key=lambda e: e["learning_steps_per_s"], default=None)
 
-    if (cleanrl := fastest("cleanrl")) is not None:
-        sps = cleanrl["learning_steps_per_s"]
+    def update_cap(name, architecture, screen):  # agent steps/s if the update were the only cost
+        l = _learner_row(r, architecture, screen)
+        steps = preset(name).env_steps_per_update
+        return None if l is None else (l[f"{ours}_ms"], steps, steps * 1e3 / l[f"{ours}_ms"])
+
+    def update_bound(cap, needed_sps):  # why an end-to-end figure falls short, when the update alone explains it
+        ms, steps, sps = cap
+        return (f"update-bound: the update alone ({ms:.1f} ms, one per {steps} agent step{'s' * (steps > 1)}) caps it at "
+                f"{sps:.0f} steps/s; {needed_sps:.0f} steps/s needs an update under {steps * 1e3 / needed_sps:.2f} ms")
+
+    if (cleanrl := fastest_run("cleanrl")) is not None:
+        sps, cap = cleanrl["learning_steps_per_s"], update_cap("cleanrl", "nature", 84)
         rows.append((f"`--preset cleanrl` end to end >= 150 agent steps/s (`--loop {cleanrl.get('loop', 'host')}`)",
-                     f"{sps:.0f} steps/s", sps >= 150))
-    if (default := fastest("default")) is not None:
+                     f"{sps:.0f} steps/s", sps >= 150, "-" if sps >= 150 or cap is None else update_bound(cap, 150)))
+    if (default := fastest_run("default")) is not None:
         share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
-        rows.append((f"default end to end >= 0.7x the raw env limit (when the learner's share fits; `--loop {default.get('loop', 'host')}`)",
-                     f"{share:.2f}x of raw 8-env steps/s (learner-bound: see the learner table)", share >= 0.7))
+        cap = update_cap("default", preset("default").architecture, preset("default").screen_size)
+        rows.append((f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
+                     f"{share:.2f}x of raw 8-env steps/s", share >= 0.7,
+                     "-" if share >= 0.7 or cap is None else update_bound(cap, 0.7 * env8["raw_steps_per_s"])))
     for side in sorted({x["screen"] for x in r["replay"]}):
         at = {x["capacity"]: x for x in r["replay"] if x["screen"] == side}
         lo, hi = at[min(at)], at[max(at)]
         worst = max(hi["add_us"] / lo["add_us"], hi["sample_us"] / lo["sample_us"])
         rows.append((f"replay add/sample at {max(at):,} within 1.5x of {min(at):,} ({side}x{side})",
-                     f"worst {worst:.2f}x", worst <= 1.5))
+                     f"worst {worst:.2f}x", worst <= 1.5, "-"))
     return rows
 
 
@@ -401,8 +475,10 @@ def write_markdown(result: dict, path: Path) -> None:
              "Every ratio below compares two measurements taken in the same run, seconds apart; "
              "absolute times are context only.", "",
              f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.", "",
-             "## Targets", "", "| target | measured | met |", "| --- | --- | --- |",
-             *[f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in targets(r)], "",
+             "## Targets", "",
+             "why = the gap, in this run's own figures, for a target missed.", "",
+             "| target | measured | met | why |", "| --- | --- | --- | --- |",
+             *[f"| {t} | {m} | {'yes' if ok else '**no**'} | {why} |" for t, m, ok, why in targets(r)], "",
              "## Env side: our env layer (policy + replay add, no learning) vs raw AtariVectorEnv", "",
              "raw = `AtariVectorEnv.step` with random actions; host = the `--loop host` env half (jitted policy, "
              "replay add, bookkeeping, envs stepped from Python); compiled = the `--loop compiled` env half (the same "
@@ -419,16 +495,28 @@ def write_markdown(result: dict, path: Path) -> None:
               "fused = our path (add + K updates sampled inside jit per call, in a `lax.scan`, im2col convs); "
               "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
               "torch = PyTorch CPU, same network and update.", "",
-              "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s is what the fused K=2 path "
-              "achieves on it, which says how much of the time is arithmetic rather than overhead.", "",
+              "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s divides it by a column's "
+              "time, which says how much of the time is arithmetic rather than overhead.", "",
+              "K = updates per call. K=8 is the default preset's own (8 envs, one update per agent step) and the one the "
+              "targets judge: the compiled loop runs all the updates of 64 env steps inside one call, which K=8 comes "
+              "closest to. Calls of K=1 and K=2 pay a fixed cost per call on top, much of it first-touch page faults "
+              "on memory the call allocates afresh (faults per call, from getrusage).", "",
               "unrolled = the same K updates unrolled in Python inside the jit, the shape `learn` had before it "
               "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan. "
-              "K=8 is the default preset's own (8 envs, one update per agent step).", "",
-              "| network | screen | batch | fused K=2 | fused K=1 | fused, XLA convs | unrolled K=2 | fused K=8 | unrolled K=8 | plain JAX | torch | plain JAX / fused | torch / fused | GFLOP/update | GFLOP/s |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | {l['fused_k2_ms']:.1f} | {l['fused_k1_ms']:.1f} | {l['fused_xla_conv_k2_ms']:.1f} | "
-              f"{fmt(l.get('unrolled_k2_ms'))} | {fmt(l.get('fused_k8_ms'))} | {fmt(l.get('unrolled_k8_ms'))} | {l['plain_jax_ms']:.1f} | {fmt(l['torch_ms'])} | {l['speedup_vs_plain_jax']:.2f}x | {fmt(l['speedup_vs_torch'], '.2f')}{'' if l['speedup_vs_torch'] is None else 'x'} | "
-              f"{fmt(l.get('update_gflop'), '.3f')} | {fmt(l.get('fused_k2_gflop_per_s'), '.0f')} |"
+              "All the columns of a row were measured interleaved, round by round.", "",
+              "| network | screen | batch | fused K=8 | fused K=2 | fused K=1 | fused K=2, XLA convs | unrolled K=2 | unrolled K=8 | plain JAX | torch | plain JAX / fused K=8 | torch / fused K=8 | GFLOP/update | GFLOP/s fused K=8 | GFLOP/s torch | faults per call: fused K=1 / K=8 / plain / torch |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def ratio(l, name):
+        return "n/a" if l.get(f"{name}_ms") is None else f"{l[f'{name}_ms'] / l[f'{TARGET_LEARNER}_ms']:.2f}x"
+
+    def faults(l):
+        return " / ".join(fmt(l.get(f"{name}_faults_per_call"), ".0f") for name in ("fused_k1", "fused_k8", "plain_jax", "torch"))
+
+    lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | "
+              + " | ".join(fmt(l.get(f"{name}_ms")) for name in LEARNER_NAMES)
+              + f" | {ratio(l, 'plain_jax')} | {ratio(l, 'torch')} | {fmt(l.get('update_gflop'), '.3f')} | "
+              f"{fmt(gflop_per_s(l, TARGET_LEARNER), '.0f')} | {fmt(gflop_per_s(l, 'torch'), '.0f')} | {faults(l)} |"
               for l in r["learner"]]
     lines += ["", "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes", "",
               "| capacity | screen | add (us) | sample (us) | bytes / transition | buffer GiB |", "| --- | --- | --- | --- | --- | --- |"]
