@@ -63,15 +63,23 @@ def interleaved_ms(programs: dict, rounds: int, calls: int) -> dict[str, list[fl
 
 # --- env side -----------------------------------------------------------------------------
 
-def bench_env(num_envs: int, steps: int) -> dict:
+def repeated(call, n: int):
+    """A no-argument call that makes `n` calls of `call`."""
+    def run():
+        for _ in range(n):
+            call()
+    return run
+
+
+def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
+    """Steps/s of the raw vector env, our two env halves, the XLA-scan ceiling and the policy forward alone, all
+    interleaved round by round, `chunk` env steps per call."""
     c = preset("default", num_envs=num_envs)
     rng = np.random.default_rng(0)
     raw = make_vector_env(c, num_envs)
     raw.reset(seed=0)
-    raw_s = timed(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), steps)
-    raw.close()
 
-    # Ours: the training loop's env half, acting with the jitted policy and adding to replay, no learning.
+    # Ours: the host loop's env half, acting with the jitted policy and adding to replay, no learning.
     envs = AtariEnvs(c, num_envs, 0, training=True)
     learner = make_learner(c, envs.n_actions)
     params = learner.init(jax.random.PRNGKey(0)).params
@@ -80,24 +88,31 @@ def bench_env(num_envs: int, steps: int) -> dict:
     state = {"buffer": replay.init(c.replay_capacity, num_envs, (42, 42), 4), "i": 1}
     state["obs"], state["row"], _ = envs.step(np.asarray(actor.act(params, obs, 0, 1.0)))
 
-    def ours():
+    def host_step():
         actions, state["buffer"] = actor.act_and_add(params, state["buffer"], state["obs"], state["row"], state["i"], 1.0)
         state["obs"], state["row"], _ = envs.step(np.asarray(actions))
         state["i"] += 1
 
-    ours_s = timed(ours, steps)
-    policy_s = timed(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), steps)
-    envs.close()
-    compiled_s = bench_env_compiled(c, num_envs, steps)
-    xla_s = bench_env_xla(c, num_envs, steps)
-    return dict(num_envs=num_envs, raw_steps_per_s=num_envs / raw_s, ours_steps_per_s=num_envs / ours_s,
-                ratio=raw_s / ours_s, policy_ms=policy_s * 1e3, compiled_steps_per_s=num_envs / compiled_s, compiled_ratio=raw_s / compiled_s,
-                xla_scan_steps_per_s=num_envs / xla_s, xla_scan_ratio=raw_s / xla_s)
+    compiled_chunk, close_compiled = compiled_env_program(c, num_envs, chunk)
+    xla_chunk, close_xla = xla_env_program(c, num_envs, chunk)
+    programs = dict(raw=repeated(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), chunk),
+                    host=repeated(host_step, chunk),
+                    policy=repeated(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), chunk),
+                    compiled=compiled_chunk, xla_scan=xla_chunk)
+    for run in programs.values():
+        run()  # compile and warm
+    ms = {name: statistics.median(v) / chunk for name, v in interleaved_ms(programs, 5, max(1, steps // chunk)).items()}
+    for close in (raw.close, envs.close, close_compiled, close_xla):
+        close()
+    sps = {name: num_envs * 1e3 / v for name, v in ms.items()}
+    return dict(num_envs=num_envs, raw_steps_per_s=sps["raw"], ours_steps_per_s=sps["host"], ratio=ms["raw"] / ms["host"],
+                policy_ms=ms["policy"], compiled_steps_per_s=sps["compiled"], compiled_ratio=ms["raw"] / ms["compiled"],
+                xla_scan_steps_per_s=sps["xla_scan"], xla_scan_ratio=ms["raw"] / ms["xla_scan"])
 
 
-def bench_env_compiled(c, num_envs: int, steps: int, chunk: int = 64) -> float:
-    """Seconds per step of `--loop compiled` before learning starts: policy, ALE's FFI step and replay add
-    in one jitted scan per chunk."""
+def compiled_env_program(c, num_envs: int, chunk: int = 64):
+    """(call, close): one call runs `chunk` steps of `--loop compiled` before learning starts: policy, ALE's FFI
+    step and replay add in one jitted scan."""
     c = dataclasses.replace(c, num_envs=num_envs, loop="compiled", total_env_steps=10**9)
     learner = make_learner(c, 6)
     state = learner.init(jax.random.PRNGKey(0))
@@ -110,14 +125,20 @@ def bench_env_compiled(c, num_envs: int, steps: int, chunk: int = 64) -> float:
         holder["i"] += n
         jax.block_until_ready(holder["buf"].size)
 
+    return call, stepper.close
+
+
+def bench_env_compiled(c, num_envs: int, steps: int, chunk: int = 64) -> float:
+    """Seconds per step of `compiled_env_program`."""
+    call, close = compiled_env_program(c, num_envs, chunk)
     seconds = timed(call, max(1, steps // chunk)) / chunk
-    stepper.close()
+    close()
     return seconds
 
 
-def bench_env_xla(c, num_envs: int, steps: int, chunk: int = 64) -> float:
-    """Seconds per step of ale-py's XLA FFI step inside a jitted lax.scan, random actions drawn in-graph:
-    the env half of a fully compiled loop, with no host round trip at all."""
+def xla_env_program(c, num_envs: int, chunk: int = 64):
+    """(call, close): one call runs `chunk` steps of ale-py's XLA FFI step inside a jitted lax.scan, random actions
+    drawn in-graph: the env half of a fully compiled loop, with no host round trip at all."""
     env = make_vector_env(c, num_envs)
     handle, xla_reset, xla_step = env.xla()
     handle, _ = xla_reset(handle, seed=0)
@@ -137,9 +158,7 @@ def bench_env_xla(c, num_envs: int, steps: int, chunk: int = 64) -> float:
         jax.block_until_ready(rewards)
         holder["i"] += 1
 
-    seconds = timed(call, max(1, steps // chunk)) / chunk
-    env.close()
-    return seconds
+    return call, env.close
 
 
 # --- learner side -------------------------------------------------------------------------
@@ -291,22 +310,15 @@ def faults_per_call(call, calls: int = 4) -> float:
     return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / calls
 
 
-def per_update_ms(programs: dict, updates_per_round: int, rounds: int) -> dict[str, float]:
-    """Median ms per update of each (call, updates per call) program, the programs alternating round by round so
-    that drift in the machine's speed hits them alike; each round runs `updates_per_round` updates of each."""
+def per_update_ms(programs: dict, updates_per_round: int, rounds: int) -> dict[str, list[float]]:
+    """Each round's ms per update of each (call, updates per call) program, the programs alternating round by round
+    so that drift in the machine's speed hits them alike; each round runs `updates_per_round` updates of each."""
     repeats = {name: max(1, updates_per_round // k) for name, (_, k) in programs.items()}
-
-    def repeated(call, n):
-        def run():
-            for _ in range(n):
-                call()
-        return run
-
     batched = {name: repeated(call, repeats[name]) for name, (call, _) in programs.items()}
     for run in batched.values():
         run()  # compile and warm
     times = interleaved_ms(batched, rounds, 1)
-    return {name: statistics.median(times[name]) / (repeats[name] * k) for name, (_, k) in programs.items()}
+    return {name: [t / (repeats[name] * k) for t in times[name]] for name, (_, k) in programs.items()}
 
 
 def bench_learners(quick: bool) -> list[dict]:
@@ -324,12 +336,14 @@ def bench_learners(quick: bool) -> list[dict]:
                         unrolled_k8=unrolled_program(k8), plain_jax=plain_jax_program(xla))
         if (torch_update := torch_program(k2)) is not None:
             programs["torch"] = torch_update
-        ms = per_update_ms(programs, updates_per_round=8 if quick else 16, rounds=5 if quick else 7)
+        rounds_ms = per_update_ms(programs, updates_per_round=8 if quick else 16, rounds=5 if quick else 7)
+        ms = {name: statistics.median(v) for name, v in rounds_ms.items()}
         faults = {name: faults_per_call(programs[name][0]) for name in ("fused_k1", "fused_k8", "plain_jax", "torch")
                   if name in programs}
         rows.append(dict(architecture=architecture, screen=side, batch=batch, update_gflop=update_flops(k2) / 1e9,
                          torch_ms=ms.get("torch"), **{f"{name}_ms": v for name, v in ms.items() if name != "torch"},
-                         **{f"{name}_faults_per_call": v for name, v in faults.items()}))
+                         **{f"{name}_faults_per_call": v for name, v in faults.items()},
+                         rounds_ms=rounds_ms))
         print(rows[-1], flush=True)
     return rows
 
@@ -400,6 +414,17 @@ def _learner_row(r: dict, architecture: str, screen: int) -> dict | None:
                  and l["batch"] == 32), None)
 
 
+def ratio_text(l: dict, baseline: str) -> tuple[float, str]:
+    """baseline time / ours (median), with the range of the per-round ratios when the run kept its rounds: the
+    variants alternate within a round, so a round's ratio compares two measurements seconds apart."""
+    ratio = l[f"{baseline}_ms"] / l[f"{TARGET_LEARNER}_ms"]
+    rounds = l.get("rounds_ms", {})
+    if baseline not in rounds or TARGET_LEARNER not in rounds:
+        return ratio, f"{ratio:.2f}x"
+    paired = [b / o for b, o in zip(rounds[baseline], rounds[TARGET_LEARNER])]
+    return ratio, f"{ratio:.2f}x (rounds {min(paired):.2f}-{max(paired):.2f})"
+
+
 def targets(r: dict) -> list[tuple[str, str, bool, str]]:
     """The speed issue's targets, each as (target, what this run measured, met?, why, from this run's figures)."""
     rows = []
@@ -411,7 +436,9 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
         gap_ms = 8e3 / env8[sps_key] - raw_step_ms
         why = "-" if env8[key] >= 0.9 or "policy_ms" not in env8 else (
             f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward that picks "
-            f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own")
+            f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own, on the same "
+            f"2 cores as ALE, so with nothing else added the ratio could reach "
+            f"{raw_step_ms / (raw_step_ms + env8['policy_ms']):.2f}x")
         rows.append((f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)", f"{env8[key]:.2f}x",
                      env8[key] >= 0.9, why))
     ours = TARGET_LEARNER
@@ -421,17 +448,17 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
         net = f"{l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32, fused K=8"
         rate = {name: gflop_per_s(l, name) for name in LEARNER_NAMES}
         if l.get("torch_ms") is not None:
-            ratio = l["torch_ms"] / l[f"{ours}_ms"]
+            ratio, measured = ratio_text(l, "torch")
             why = "-" if ratio >= 1.0 or rate[ours] is None else (
                 f"arithmetic rate on the same {l['update_gflop']:.2f} GFLOP update: {rate[ours]:.0f} GFLOP/s here "
                 f"against PyTorch's {rate['torch']:.0f}")
-            rows.append((f"learner >= 1.0x PyTorch CPU ({net})", f"{ratio:.2f}x", ratio >= 1.0, why))
-        ratio = l["plain_jax_ms"] / l[f"{ours}_ms"]
+            rows.append((f"learner >= 1.0x PyTorch CPU ({net})", measured, ratio >= 1.0, why))
+        ratio, measured = ratio_text(l, "plain_jax")
         fastest = max((v, LEARNER_NAMES[k]) for k, v in rate.items() if v is not None)
         why = "-" if ratio >= 2.0 or rate[ours] is None else (
             f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
             f"update measured here ({fastest[1]}) runs {fastest[0]:.0f}")
-        rows.append((f"learner >= 2x plain JAX ({net})", f"{ratio:.2f}x", ratio >= 2.0, why))
+        rows.append((f"learner >= 2x plain JAX ({net})", measured, ratio >= 2.0, why))
 
     def fastest_run(name):  # the preset's faster loop: what a user choosing `--loop` gets
         runs = [e for e in r["end_to_end"] if e["preset"] == name and e["learning_steps_per_s"]]
@@ -454,8 +481,9 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
     if (default := fastest_run("default")) is not None:
         share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
         cap = update_cap("default", preset("default").architecture, preset("default").screen_size)
+        of_cap = "" if cap is None else f" ({default['learning_steps_per_s'] / cap[2]:.2f}x of the update-bound, {cap[2]:.0f} steps/s)"
         rows.append((f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
-                     f"{share:.2f}x of raw 8-env steps/s", share >= 0.7,
+                     f"{share:.2f}x of raw 8-env steps/s{of_cap}", share >= 0.7,
                      "-" if share >= 0.7 or cap is None else update_bound(cap, 0.7 * env8["raw_steps_per_s"])))
     for side in sorted({x["screen"] for x in r["replay"]}):
         at = {x["capacity"]: x for x in r["replay"] if x["screen"] == side}
