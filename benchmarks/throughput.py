@@ -349,28 +349,34 @@ def bench_learners(quick: bool) -> list[dict]:
 
 
 def bench_replay() -> list[dict]:
-    rows = []
+    """add and sample cost at each capacity and screen, all interleaved round by round (the target is a ratio
+    between capacities, so drift must hit them alike)."""
+    buffers, programs = {}, {}
     for capacity in (10_000, 100_000, 1_000_000):
         for side in (42, 84):
-            buf = replay.init(capacity, 8, (side, side), 4)
+            key = (capacity, side)
+            buffers[key] = replay.init(capacity, 8, (side, side), 4)
             add = jax.jit(replay.add, donate_argnums=0)
             sample = jax.jit(lambda b, k: replay.sample(b, k, 32, 4))
             row = replay.StepRow(jnp.zeros((8, side, side), jnp.uint8), jnp.zeros(8, jnp.int32), jnp.zeros(8),
                                  jnp.zeros(8, bool), jnp.ones(8, bool), jnp.zeros(8, bool))
-            holder = {"buf": buf}
             for _ in range(16):
-                holder["buf"] = add(holder["buf"], row)
+                buffers[key] = add(buffers[key], row)
 
-            def do_add():
-                holder["buf"] = add(holder["buf"], row)
-                jax.block_until_ready(holder["buf"].size)
+            def do_add(key=key, add=add, row=row):
+                buffers[key] = add(buffers[key], row)
+                return jax.block_until_ready(buffers[key].size)
 
-            add_s = timed(do_add, 200)
-            sample_s = timed(lambda: jax.block_until_ready(sample(holder["buf"], jax.random.PRNGKey(0))), 200)
-            rows.append(dict(capacity=capacity, screen=side, add_us=add_s * 1e6, sample_us=sample_s * 1e6,
-                             bytes_per_transition=replay.bytes_per_transition(holder["buf"]),
-                             buffer_gib=sum(x.nbytes for x in holder["buf"]) / 2**30))
-            print(rows[-1], flush=True)
+            programs[("add", key)] = do_add
+            programs[("sample", key)] = lambda key=key, sample=sample: jax.block_until_ready(
+                sample(buffers[key], jax.random.PRNGKey(0)))
+    for run in programs.values():
+        run()  # compile and warm
+    us = {name: statistics.median(v) * 1e3 for name, v in interleaved_ms(programs, 5, 200).items()}
+    rows = [dict(capacity=capacity, screen=side, add_us=us[("add", (capacity, side))],
+                 sample_us=us[("sample", (capacity, side))], bytes_per_transition=replay.bytes_per_transition(buf),
+                 buffer_gib=sum(x.nbytes for x in buf) / 2**30) for (capacity, side), buf in buffers.items()]
+    print(rows, flush=True)
     return rows
 
 
