@@ -524,12 +524,15 @@ def write_markdown(result: dict, path: Path) -> None:
              "raw = `AtariVectorEnv.step` with random actions; host = the `--loop host` env half (jitted policy, "
              "replay add, bookkeeping, envs stepped from Python); compiled = the `--loop compiled` env half (the same "
              "work in one jitted `lax.scan` per 64 steps, ALE stepped through its XLA FFI call); XLA scan = that FFI "
-             "call alone in a scan with in-graph random actions, the ceiling of a compiled loop.", "",
-             "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "call alone in a scan with in-graph random actions, the ceiling of a compiled loop; policy = the jitted "
+             "Q-network forward that picks one step's actions, alone. All the columns of a row were measured "
+             "interleaved, round by round.", "",
+             "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw | policy ms per step |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} | "
               f"{fmt(e.get('compiled_steps_per_s'), '.0f')} | {fmt(e.get('compiled_ratio'), '.2f')} | "
-              f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} |" for e in r["env"]]
+              f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} | "
+              f"{fmt(e.get('policy_ms'), '.2f')} |" for e in r["env"]]
     lines += ["", "## Learner: ms per gradient update (Adam, Double-DQN)", "",
               "network: `nature` is the Nature CNN (the speed issue's network); `a3c42` is the default preset's "
               "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).", "",
