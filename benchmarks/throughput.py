@@ -163,6 +163,16 @@ def xla_env_program(c, num_envs: int, chunk: int = 64):
 
 # --- learner side -------------------------------------------------------------------------
 
+# The learner figure the targets judge: K=8 updates per call, the default preset's own, and the closest to how
+# training runs them (the compiled loop does every update of 64 env steps inside one call). K=1 and K=2 calls
+# also pay a per-call cost that training does not (the faults columns), so they stay in the table as context.
+TARGET_LEARNER = "fused_k8"
+LEARNER_NAMES = {"fused_k8": "fused K=8", "fused_k2": "fused K=2", "fused_k1": "fused K=1",
+                 "fused_xla_conv_k2": "fused K=2, XLA convs", "unrolled_k2": "unrolled K=2", "unrolled_k8": "unrolled K=8",
+                 "plain_jax": "plain JAX", "torch": "PyTorch"}  # the learner table's columns, in its order
+FAULT_COLUMNS = ("fused_k1", "fused_k8", "plain_jax", "torch")  # whose page faults per call the table shows
+
+
 def _filled_buffer(c, rows: int):
     buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
     rng = np.random.default_rng(0)
@@ -338,10 +348,9 @@ def bench_learners(quick: bool) -> list[dict]:
             programs["torch"] = torch_update
         rounds_ms = per_update_ms(programs, updates_per_round=8 if quick else 16, rounds=5 if quick else 7)
         ms = {name: statistics.median(v) for name, v in rounds_ms.items()}
-        faults = {name: faults_per_call(programs[name][0]) for name in ("fused_k1", "fused_k8", "plain_jax", "torch")
-                  if name in programs}
+        faults = {name: faults_per_call(programs[name][0]) for name in FAULT_COLUMNS if name in programs}
         rows.append(dict(architecture=architecture, screen=side, batch=batch, update_gflop=update_flops(k2) / 1e9,
-                         torch_ms=ms.get("torch"), **{f"{name}_ms": v for name, v in ms.items() if name != "torch"},
+                         **{f"{name}_ms": ms.get(name) for name in LEARNER_NAMES},
                          **{f"{name}_faults_per_call": v for name, v in faults.items()},
                          rounds_ms=rounds_ms))
         print(rows[-1], flush=True)
@@ -401,15 +410,6 @@ def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> di
                 peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
 
 
-# The learner figure the targets judge: K=8 updates per call, the default preset's own, and the closest to how
-# training runs them (the compiled loop does every update of 64 env steps inside one call). K=1 and K=2 calls
-# also pay a per-call cost that training does not (the faults columns), so they stay in the table as context.
-TARGET_LEARNER = "fused_k8"
-LEARNER_NAMES = {"fused_k8": "fused K=8", "fused_k2": "fused K=2", "fused_k1": "fused K=1",
-                 "fused_xla_conv_k2": "fused K=2, XLA convs", "unrolled_k2": "unrolled K=2", "unrolled_k8": "unrolled K=8",
-                 "plain_jax": "plain JAX", "torch": "PyTorch"}  # the learner table's columns, in its order
-
-
 def gflop_per_s(l: dict, name: str) -> float | None:
     ms = l.get(f"{name}_ms")
     return None if ms is None or l.get("update_gflop") is None else l["update_gflop"] / ms * 1e3
@@ -418,6 +418,11 @@ def gflop_per_s(l: dict, name: str) -> float | None:
 def _learner_row(r: dict, architecture: str, screen: int) -> dict | None:
     return next((l for l in r["learner"] if l.get("architecture", "nature") == architecture and l["screen"] == screen
                  and l["batch"] == 32), None)
+
+
+def fastest_update(l: dict) -> tuple[float, str]:
+    """(ms, column name) of the row's fastest update, any implementation."""
+    return min((l[f"{name}_ms"], label) for name, label in LEARNER_NAMES.items() if l.get(f"{name}_ms"))
 
 
 def ratio_text(l: dict, baseline: str) -> tuple[float, str]:
@@ -451,8 +456,8 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
     for l in r["learner"]:
         if l["batch"] != 32:
             continue
-        net = f"{l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32, fused K=8"
-        rate = {name: gflop_per_s(l, name) for name in LEARNER_NAMES}
+        net = f"{l.get('architecture', 'nature')} {l['screen']}x{l['screen']}, batch 32, {LEARNER_NAMES[ours]}"
+        rate = {name: gflop_per_s(l, name) for name in (ours, "plain_jax", "torch")}
         if l.get("torch_ms") is not None:
             ratio, measured = ratio_text(l, "torch")
             why = "-" if ratio >= 1.0 or rate[ours] is None else (
@@ -460,42 +465,39 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
                 f"against PyTorch's {rate['torch']:.0f}")
             rows.append((f"learner >= 1.0x PyTorch CPU ({net})", measured, ratio >= 1.0, why))
         ratio, measured = ratio_text(l, "plain_jax")
-        fastest = max((v, LEARNER_NAMES[k]) for k, v in rate.items() if v is not None)
+        best_ms, best = fastest_update(l)
         why = "-" if ratio >= 2.0 or rate[ours] is None else (
             f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
-            f"update measured here ({fastest[1]}) runs {fastest[0]:.0f}")
+            f"update measured here ({best}) runs {l['update_gflop'] / best_ms * 1e3:.0f}")
         rows.append((f"learner >= 2x plain JAX ({net})", measured, ratio >= 2.0, why))
 
     def fastest_run(name):  # the preset's faster loop: what a user choosing `--loop` gets
         runs = [e for e in r["end_to_end"] if e["preset"] == name and e["learning_steps_per_s"]]
         return max(runs, key=lambda e: e["learning_steps_per_s"], default=None)
 
-    def update_cap(name, architecture, screen):  # agent steps/s if the update were the only cost
-        l = _learner_row(r, architecture, screen)
-        steps = preset(name).env_steps_per_update
-        return None if l is None else (l[f"{ours}_ms"], steps, steps * 1e3 / l[f"{ours}_ms"])
-
-    def update_bound(cap, needed_sps, run, row):  # why an end-to-end figure falls short: the update's own cost
-        ms, steps, sps = cap
-        best = min((row[f"{name}_ms"], label) for name, label in LEARNER_NAMES.items() if row.get(f"{name}_ms"))
+    def update_bound(name, architecture, screen, run, needed_sps):  # why an end-to-end figure falls short
+        if (l := _learner_row(r, architecture, screen)) is None:
+            return "-"
+        ms, steps = l[f"{ours}_ms"], preset(name).env_steps_per_update
+        sps = steps * 1e3 / ms  # agent steps/s if the update were the only cost
+        best_ms, best = fastest_update(l)
         return (f"update-bound: the update alone ({ms:.1f} ms, one per {steps} agent step{'s' * (steps > 1)}) caps it at "
                 f"{sps:.0f} steps/s (the training run, minutes apart, reached {run['learning_steps_per_s'] / sps:.2f}x of "
                 f"that); {needed_sps:.0f} steps/s needs an update under {steps * 1e3 / needed_sps:.2f} ms, and the fastest "
-                f"update of this network measured here ({best[1]}) took {best[0]:.1f}")
+                f"update of this network measured here ({best}) took {best_ms:.1f}")
 
     if (cleanrl := fastest_run("cleanrl")) is not None:
-        sps, cap = cleanrl["learning_steps_per_s"], update_cap("cleanrl", "nature", 84)
+        sps = cleanrl["learning_steps_per_s"]
         rows.append((f"`--preset cleanrl` end to end >= 150 agent steps/s (`--loop {cleanrl.get('loop', 'host')}`)",
                      f"{sps:.0f} steps/s", sps >= 150,
-                     "-" if sps >= 150 or cap is None else update_bound(cap, 150, cleanrl, _learner_row(r, "nature", 84))))
+                     "-" if sps >= 150 else update_bound("cleanrl", "nature", 84, cleanrl, 150)))
     if (default := fastest_run("default")) is not None:
         share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
-        cap = update_cap("default", preset("default").architecture, preset("default").screen_size)
+        d = preset("default")
         rows.append((f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
                      f"{share:.2f}x of raw 8-env steps/s", share >= 0.7,
-                     "-" if share >= 0.7 or cap is None else update_bound(
-                         cap, 0.7 * env8["raw_steps_per_s"], default,
-                         _learner_row(r, preset("default").architecture, preset("default").screen_size))))
+                     "-" if share >= 0.7 else update_bound("default", d.architecture, d.screen_size, default,
+                                                           0.7 * env8["raw_steps_per_s"])))
     for side in sorted({x["screen"] for x in r["replay"]}):
         at = {x["capacity"]: x for x in r["replay"] if x["screen"] == side}
         lo, hi = at[min(at)], at[max(at)]
@@ -552,10 +554,10 @@ def write_markdown(result: dict, path: Path) -> None:
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
 
     def ratio(l, name):
-        return "n/a" if l.get(f"{name}_ms") is None else f"{l[f'{name}_ms'] / l[f'{TARGET_LEARNER}_ms']:.2f}x"
+        return "n/a" if l.get(f"{name}_ms") is None else f"{ratio_text(l, name)[0]:.2f}x"
 
     def faults(l):
-        return " / ".join(fmt(l.get(f"{name}_faults_per_call"), ".0f") for name in ("fused_k1", "fused_k8", "plain_jax", "torch"))
+        return " / ".join(fmt(l.get(f"{name}_faults_per_call"), ".0f") for name in FAULT_COLUMNS)
 
     lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | "
               + " | ".join(fmt(l.get(f"{name}_ms")) for name in LEARNER_NAMES)
