@@ -13,7 +13,7 @@ import sys
 
 import tyro
 
-from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, preset
+from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, resume_config, train
@@ -31,7 +31,7 @@ def parse(argv: list[str]) -> tuple[Config, bool]:
         return resume_config(saved, tyro.cli(Config, args=asked, default=saved, description=__doc__)), True
     name = known.preset or "default"
     help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{name}')."
-    config = tyro.cli(Config, args=["--preset", name, *rest], default=preset(name), description=help_text)
+    config = tyro.cli(Config, args=["--preset", name, *rest], default=cli_default(name), description=help_text)
     check_game(config.game)
     return config, False
 

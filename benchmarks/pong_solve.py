@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
 
 from jax_ddqn.config import preset
 from jax_ddqn.loop import train
+from jax_ddqn.machine import machine_info
+from jax_ddqn.plot import plot_runs
 from jax_ddqn.run_log import read_metrics
 
 
@@ -77,30 +77,9 @@ def _median(hits: list[dict]) -> str:
             f"{statistics.median(h['wall_s'] for h in hits) / 60:.0f} min")
 
 
-def plot(run_dir: Path, summary: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    episodes = [r for r in read_metrics(run_dir) if r["kind"] == "episode"]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    ev = summary["evals"]
-    for ax, key, label in ((axes[0], "env_step", "agent steps"), (axes[1], "wall_s", "wall-clock seconds")):
-        ax.errorbar([e[key] for e in ev], [e["mean"] for e in ev], yerr=[e["std"] for e in ev], marker="o",
-                    capsize=3, label="eval mean +- std (10 ep, eps 0.01)")
-        ax.axhline(18, ls="--", c="gray")
-        ax.axhline(20, ls=":", c="gray")
-        ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter())
-        ax.set_xlabel(label)
-        ax.set_ylabel("score")
-    axes[0].plot([r["env_step"] for r in episodes], [r["rolling100"] for r in episodes], alpha=0.6,
-                 label="training rolling-100 mean")
-    axes[0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(run_dir.name)
-    fig.tight_layout()
-    fig.savefig(run_dir / "curve.png", dpi=90)
+def plot(run_dir: Path) -> None:
+    """RUN_DIR/curve.png, drawn by the package's plotter (python -m jax_ddqn.plot draws the same for any run)."""
+    plot_runs([run_dir], run_dir / "curve.png", hlines=(18, 20), title=run_dir.name)
 
 
 def main() -> None:
@@ -125,10 +104,10 @@ def main() -> None:
         wall = max((r.get("wall_s", 0.0) for r in records), default=0.0)
         config = json.loads((run_dir / "config.json").read_text())
         summary = dict(config=config["config"], git_commit=config["git_commit"], versions=config["versions"],
-                       machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
+                       machine=config.get("machine") or machine_info(),  # where the run trained, if recorded
                        last_env_step=max((r["env_step"] for r in records), default=0), **summarise(run_dir, wall))
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-        plot(run_dir, summary)
+        plot(run_dir)
         print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "last_env_step")}))
         print(eval_table(summary))
         return
@@ -141,11 +120,11 @@ def main() -> None:
     train(c)
     wall = time.perf_counter() - t0
     started = json.loads((Path(run_dir) / "config.json").read_text())  # the commit the run started from, not HEAD now
-    summary = dict(preset=args.preset, seed=args.seed, overrides=overrides, machine=platform.processor() or platform.machine(),
-                   cpus=os.cpu_count(), git_commit=started["git_commit"], versions=started["versions"],
+    summary = dict(preset=args.preset, seed=args.seed, overrides=overrides, machine=started["machine"],
+                   git_commit=started["git_commit"], versions=started["versions"],
                    **summarise(Path(run_dir), wall))
     (Path(run_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
-    plot(Path(run_dir), summary)
+    plot(Path(run_dir))
     print(json.dumps({k: summary[k] for k in ("first_eval_ge_18", "first_eval_ge_20", "best_eval", "wall_s")}))
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Annotated, Literal, get_args
@@ -14,13 +15,36 @@ ConvImpl = Literal["im2col", "xla"]
 ComputeDtype = Literal["float32", "bfloat16"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
+TargetRule = Literal["double", "max"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
 COMPUTE_DTYPES: tuple[str, ...] = get_args(ComputeDtype)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
+TARGET_RULES: tuple[str, ...] = get_args(TargetRule)
 NATIVE_HEIGHT = 210  # ALE screen rows
 MIN_KEPT_ROWS = 50
+
+# Native rows (top, bottom) a game's default crop drops; a game not listed keeps the whole frame. Pong's score bar
+# and borders carry nothing the agent needs, but other games play up to the edges (Ms. Pac-Man's maze starts at row 0).
+GAME_CROPS: dict[str, tuple[int, int]] = {"pong": (34, 16)}
+CROP_FIELDS = ("crop_top", "crop_bottom")
+
+
+def game_id(game: str) -> str:
+    """snake_case ROM id for a game name as users type it: Pong, MsPacman, ms-pacman, PongNoFrameskip-v4."""
+    snake = "".join("_" + ch.lower() if ch.isupper() else ch for ch in game).strip("_").replace("-", "_")
+    return snake.removesuffix("_no_frameskip_v4").removesuffix("no_frameskip_v4")
+
+
+def game_crop(game: str) -> tuple[int, int]:
+    """(crop_top, crop_bottom) that `game` gets when the config leaves them unset."""
+    return GAME_CROPS.get(game_id(game), (0, 0))
+
+
+def _crop_hint(default: str) -> str:
+    crops = ", ".join(f"{game} {top}/{bottom}" for game, (top, bottom) in GAME_CROPS.items())
+    return f"(default: the game's: {crops}, every other game 0/0)" if default == "None" else f"(default: {default})"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,8 +63,9 @@ class Config:
     """ALE game, snake_case ROM name (pong, breakout, ms_pacman, ...)."""
     seed: int = 0
     """Root seed: network init, exploration and env no-op starts all derive from it."""
-    total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 1_000_000
-    """Agent steps to train for, summed over all envs."""
+    total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
+    """Agent steps to train for, summed over all envs (600k: the default preset's Pong seeds first reached an
+    evaluation >= 20 at 501k-551k agent steps, docs/results/pong.md)."""
     run_dir: str = ""
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
@@ -57,10 +82,12 @@ class Config:
     """C++ threads ALE steps the envs on."""
     screen_size: int = 42
     """Square side of the grayscale, resized observation (42 as the report, 84 as DQN)."""
-    crop_top: int = 34
-    """Rows of the native 210-row frame dropped from the top before resizing (34 drops Pong's score bar; 0 keeps all)."""
-    crop_bottom: int = 16
-    """Rows of the native frame dropped from the bottom before resizing (16 drops Pong's lower border; 0 keeps all)."""
+    crop_top: Annotated[int | None, tyro.conf.arg(help_behavior_hint=_crop_hint)] = None
+    """Rows of the native 210-row frame dropped from the top before resizing (34 drops Pong's score bar; 0 keeps
+    all); left unset, the game's (GAME_CROPS), an int once the config is built."""
+    crop_bottom: Annotated[int | None, tyro.conf.arg(help_behavior_hint=_crop_hint)] = None
+    """Rows of the native frame dropped from the bottom before resizing (16 drops Pong's lower border; 0 keeps
+    all); left unset, the game's (GAME_CROPS), an int once the config is built."""
     frame_stack: int = 4
     """Frames per observation."""
     frame_skip: int = 4
@@ -118,6 +145,25 @@ class Config:
     target_hard_copy_every_updates: int = 0
     """Extra hard copy every this many updates (0 = never; the report's code uses both)."""
 
+    # --- extensions (the report's future work; all off by default) ----------------
+    target: TargetRule = "double"
+    """double: r + gamma Q_target(s', argmax_a Q_online(s', a)) (Double DQN); max: r + gamma max_a Q_target(s', a)
+    (plain DQN, to measure what Double DQN buys)."""
+    n_step: int = 1
+    """Steps of reward summed before bootstrapping, computed at sample time from the flat buffer (1 = one-step)."""
+    dueling: bool = False
+    """Dueling head: Q = V + A - mean_a A (Wang et al. 2016), for every architecture."""
+    noisy: bool = False
+    """Factorised-Gaussian noisy dense layers (Fortunato et al. 2018), fresh noise per update and acting step."""
+    noisy_sigma0: float = 0.5
+    """Initial noise scale of the noisy layers (sigma0 / sqrt(fan_in))."""
+    per_alpha: float = 0.0
+    """Prioritized replay exponent: sample in proportion to |TD|^alpha (0 = uniform replay, no sum tree)."""
+    per_beta_start: float = 0.4
+    """Importance-weight exponent at the first update, annealed linearly to 1 at total_env_steps."""
+    per_eps: float = 1e-6
+    """Added to |TD| before the exponent, so no transition's priority is exactly zero."""
+
     # --- exploration -----------------------------------------------------------
     eps_schedule: EpsSchedule = "linear"
     """linear: anneal over eps_decay_env_steps; per-episode: multiply by eps_decay_factor per finished episode (report)."""
@@ -150,6 +196,11 @@ class Config:
     """Show a live progress bar."""
 
     def __post_init__(self) -> None:
+        # An unset crop becomes the game's here, so config.json and every consumer see concrete rows. Note that
+        # dataclasses.replace(c, game=...) keeps the resolved crop; pass crop_top=None, crop_bottom=None to re-resolve.
+        for name, rows in zip(CROP_FIELDS, game_crop(self.game)):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, rows)
         validate(self)
 
     @property
@@ -174,6 +225,7 @@ def validate(c: Config) -> None:
     _require(c.compute_dtype in COMPUTE_DTYPES, "compute_dtype", c.compute_dtype, f"must be one of {COMPUTE_DTYPES}")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
+    _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
     if c.loop == "compiled":
         # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
         _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled' (use --loop host for it)")
@@ -181,13 +233,14 @@ def validate(c: Config) -> None:
     for name in ("total_env_steps", "num_envs", "num_env_threads", "frame_stack", "frame_skip",
                  "replay_capacity", "batch_size", "lr_decay_every_updates", "env_steps_per_update",
                  "target_update_every_updates", "eval_episodes", "log_every_env_steps",
-                 "max_episode_frames"):
+                 "max_episode_frames", "n_step"):
         _require(getattr(c, name) > 0, name, getattr(c, name), "must be > 0")
     for name in ("noop_max", "warmup_env_steps", "eps_decay_env_steps", "eval_every_env_steps",
                  "checkpoint_every_env_steps", "target_hard_copy_every_updates"):
         _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
-    for name in ("crop_top", "crop_bottom"):
-        _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
+    for name in CROP_FIELDS:
+        _require(isinstance(getattr(c, name), int) and getattr(c, name) >= 0, name, getattr(c, name),
+                 "must be an int >= 0 (or unset for the game's)")
     _require(NATIVE_HEIGHT - c.crop_top - c.crop_bottom >= MIN_KEPT_ROWS, "crop_bottom", c.crop_bottom,
              f"crop_top + crop_bottom must leave at least {MIN_KEPT_ROWS} of the {NATIVE_HEIGHT} native rows "
              f"(crop_top={c.crop_top})")
@@ -198,6 +251,12 @@ def validate(c: Config) -> None:
         v = getattr(c, name)
         _require(math.isfinite(v) and v > 0, name, v, "must be a finite number > 0")
     _require(0.0 < c.lr_decay_factor <= 1.0, "lr_decay_factor", c.lr_decay_factor, "must be in (0, 1]")
+    _require(math.isfinite(c.noisy_sigma0) and c.noisy_sigma0 > 0, "noisy_sigma0", c.noisy_sigma0,
+             "must be a finite number > 0")
+    _require(math.isfinite(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha,
+             "must be a finite number >= 0 (0 = uniform replay)")
+    _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
+    _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")
     _require(0.0 <= c.sticky_action_prob < 1.0, "sticky_action_prob", c.sticky_action_prob, "must be in [0, 1)")
     for name in ("eps_start", "eps_end", "eval_eps"):
         _require(0.0 <= getattr(c, name) <= 1.0, name, getattr(c, name), "must be in [0, 1]")
@@ -206,8 +265,9 @@ def validate(c: Config) -> None:
     _require(c.replay_capacity % c.num_envs == 0, "replay_capacity", c.replay_capacity,
              f"must be a multiple of num_envs={c.num_envs} (each env owns an equal lane)")
     slots_per_lane = c.replay_capacity // c.num_envs
-    _require(slots_per_lane >= c.frame_stack + 2, "replay_capacity", c.replay_capacity,
-             f"must leave each of the {c.num_envs} lanes at least frame_stack+2={c.frame_stack + 2} slots")
+    need = c.frame_stack + c.n_step + 1
+    _require(slots_per_lane >= need, "replay_capacity", c.replay_capacity,
+             f"must leave each of the {c.num_envs} lanes at least frame_stack+n_step+1={need} slots")
     _require(c.warmup_env_steps <= c.replay_capacity, "warmup_env_steps", c.warmup_env_steps,
              f"must be <= replay_capacity={c.replay_capacity}")
     # Each lane must hold a few valid transitions per sampled batch before learning starts.
@@ -231,7 +291,8 @@ def default_run_dir(c: Config) -> str:
 
 PRESETS: dict[str, dict] = {
     # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md, run tuneJ): the field
-    # defaults above. The other presets name every field they take from elsewhere, network and crop included.
+    # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
+    # elsewhere, network and crop included.
     "default": {},
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
@@ -269,6 +330,17 @@ def preset(name: str, **overrides) -> Config:
     if unknown:
         raise ConfigError(f"unknown config field(s) {unknown}")
     return Config(**{"preset": name, **PRESETS[name], **overrides})
+
+
+def cli_default(name: str) -> Config:
+    """`preset(name)` as the CLI's defaults: its crop fields as the preset names them (None: the game's), so that
+    `--game` picks the crop unless `--crop-top`/`--crop-bottom` is given. Only for tyro's `default=`: the config
+    the CLI builds from it resolves (and validates) in `__post_init__`."""
+    c = preset(name)
+    unresolved = copy.copy(c)  # copy.copy skips __init__, so nothing re-resolves the crop
+    for field in CROP_FIELDS:
+        object.__setattr__(unresolved, field, PRESETS[name].get(field))
+    return unresolved
 
 
 def to_dict(c: Config) -> dict:

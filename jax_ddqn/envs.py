@@ -15,7 +15,7 @@ import numpy as np
 from ale_py import roms
 from ale_py.vector_env import AtariVectorEnv
 
-from jax_ddqn.config import NATIVE_HEIGHT, Config
+from jax_ddqn.config import NATIVE_HEIGHT, Config, game_id
 from jax_ddqn.replay import StepRow
 
 
@@ -28,8 +28,7 @@ def check_game(game: str) -> str:
     ids = roms.get_all_rom_ids()
     if game in ids:
         return game
-    normalised = "".join("_" + ch.lower() if ch.isupper() else ch for ch in game).strip("_").replace("-", "_")
-    normalised = normalised.removesuffix("_no_frameskip_v4").removesuffix("no_frameskip_v4")
+    normalised = game_id(game)
     if normalised in ids:
         return normalised
     close = difflib.get_close_matches(normalised, ids, n=5, cutoff=0.5)

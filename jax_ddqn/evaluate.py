@@ -1,6 +1,11 @@
 """Evaluation (report sections 6.2-6.3): score mean +- std, min/max, episode length, action distribution.
 
-    python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --episodes 10 --eps 0.01 [--video agent.gif]
+    python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --episodes 10 --eps 0.01 [--video agent.gif] [--json-out PATH]
+
+The JSON summary goes to --json-out when given. Otherwise a checkpoint of a run directory (RUN/checkpoints/step_N/
+or RUN/best/, RUN holding config.json and metrics.jsonl) gets RUN/eval-<step_N or best>.json, and anything else
+(a shipped agent under the repository's pretrained/, a loose checkpoint directory) is only printed: evaluating
+never writes into a directory training did not make.
 """
 
 from __future__ import annotations
@@ -19,6 +24,10 @@ from jax_ddqn import checkpoint
 from jax_ddqn.config import Config, from_dict
 from jax_ddqn.envs import AtariEnvs, make_vector_env
 from jax_ddqn.learner import make_learner
+from jax_ddqn.run_log import METRICS_FILE
+
+# Shipped agents (pretrained/pong) are committed files: evaluating one must leave them byte-for-byte as they are.
+PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
 def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_max: int | None = None,
@@ -124,6 +133,23 @@ def load_agent(path: str | Path):
     return c, state.params, ckpt
 
 
+def default_json_out(ckpt: Path) -> Path | None:
+    """RUN/eval-<checkpoint name>.json when `ckpt` is RUN/checkpoints/step_*/ or RUN/best/ of a run directory
+    outside pretrained/; None (print only) for anything else."""
+    ckpt = Path(ckpt).resolve()
+    if ckpt.parent.name == "checkpoints" and ckpt.name.startswith("step_"):
+        run_dir = ckpt.parent.parent
+    elif ckpt.name == checkpoint.BEST:
+        run_dir = ckpt.parent
+    else:
+        return None
+    if not ((run_dir / "config.json").is_file() and (run_dir / METRICS_FILE).is_file()):
+        return None
+    if run_dir.is_relative_to(PRETRAINED):
+        return None
+    return run_dir / f"eval-{ckpt.name}.json"
+
+
 @dataclasses.dataclass
 class EvalArgs:
     path: tyro.conf.Positional[str]
@@ -139,7 +165,8 @@ class EvalArgs:
     sticky_action_prob: float | None = None
     """Override the run's sticky-action probability (0.25 for the Machado et al. protocol)."""
     json_out: str = ""
-    """Where to write the JSON summary (default: <checkpoint>/eval.json)."""
+    """Where to write the JSON summary (default: RUN/eval-<checkpoint>.json for a checkpoint of a run directory;
+    nothing, only printed, for a shipped agent under pretrained/ or a loose checkpoint)."""
     video: str = ""
     """Also record one episode to this .gif or .mp4 path."""
 
@@ -157,13 +184,19 @@ def main(argv: list[str] | None = None) -> dict:
     result["checkpoint"] = str(ckpt)
     if args.video:
         result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
-    out = Path(args.json_out) if args.json_out else ckpt / "eval.json"
-    out.write_text(json.dumps(result, indent=1))
+    out = Path(args.json_out) if args.json_out else default_json_out(ckpt)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1))
     dist = ", ".join(f"{k} {v:.1%}" for k, v in sorted(result["action_distribution"].items(), key=lambda kv: -kv[1]))
     print(f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
           f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}")
     print(f"actions: {dist}")
-    print(f"wrote {out}")
+    if out is None:
+        print(json.dumps(result))
+        print(f"nothing written ({ckpt} is not in a run directory training made); --json-out PATH saves the JSON")
+    else:
+        print(f"wrote {out}")
     return result
 
 

@@ -23,10 +23,11 @@ import numpy as np
 
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.config import Config, default_run_dir, from_dict, to_dict, updates_per_iteration
+from jax_ddqn.config import Config, default_run_dir, from_dict, preset, to_dict, updates_per_iteration
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
 from jax_ddqn.learner import make_learner
+from jax_ddqn.machine import machine_info
 from jax_ddqn.run_log import RunLogger, truncate_metrics
 from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations
 
@@ -51,7 +52,7 @@ def run_info() -> dict:
                                 cwd=Path(__file__).parent).stdout.strip()
     except OSError:
         commit = ""
-    return dict(versions=versions, git_commit=commit or None)
+    return dict(versions=versions, git_commit=commit or None, machine=machine_info())
 
 
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
@@ -97,6 +98,29 @@ def resume_config(saved: Config, asked: Config) -> Config:
             f"cannot apply (the run has {', '.join(f'{k}={old[k]!r}' for k in changed)}); on resume only "
             f"{', '.join(RESUME_CHANGES)} may change; start a new run with --run-dir for other settings")
     return dataclasses.replace(saved, **{k: new[k] for k in RESUME_CHANGES})
+
+
+def start_lines(c: Config, run_dir: Path, n_actions: int, note: str) -> list[str]:
+    """What a run prints first: where it writes, what it resolved to (config.json holds all of it), and the
+    commands to watch, evaluate and resume it."""
+    base = preset(c.preset, game=c.game)  # the crop the preset gives this game, so only real overrides show
+    quiet = {"game", "run_dir", "overwrite", "progress"}
+    changed = [f"{k}={v!r}" for k, v in to_dict(c).items() if k not in quiet and to_dict(base)[k] != v]
+    if c.eval_every_env_steps:
+        agent, where = f"{run_dir}/{checkpoint.BEST}", f"{run_dir}/eval-{checkpoint.BEST}.json"
+    else:  # a run that never evaluates has no best/: its latest checkpoint instead
+        agent, where = f"{run_dir}", f"{run_dir}/eval-step_<N>.json"
+    return [
+        f"{c.game} ({n_actions} actions), run dir {run_dir}: {note}",
+        f"config: preset {c.preset}, game {c.game}, crop rows {c.crop_top} top / {c.crop_bottom} bottom, "
+        f"screen {c.screen_size}x{c.screen_size}, architecture {c.architecture}, {c.total_env_steps:,} agent steps "
+        f"({c.num_envs} envs, seed {c.seed}); the whole config is in {run_dir}/config.json",
+        f"changed from preset {c.preset!r}: {', '.join(changed) if changed else 'nothing'}",
+        f"watch:    tensorboard --logdir {run_dir}/tb",
+        f"evaluate: python -m jax_ddqn.evaluate {agent} --episodes 10 --eps 0.01   (writes {where})",
+        f"resume:   python train.py --resume {run_dir}   (Ctrl-C saves a checkpoint first; "
+        f"--total-steps N continues further)",
+    ]
 
 
 @dataclasses.dataclass
@@ -183,7 +207,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
     log = RunLogger(run_dir)
     log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions, loop=c.loop,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
-    print(f"[jax-ddqn] {c.game} ({n_actions} actions), run dir {run_dir}: {logger_note}", flush=True)
+    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run_dir, n_actions, logger_note)), flush=True)
 
     def checkpoint_meta() -> dict:
         counters.wall_s = time.perf_counter() - t_start

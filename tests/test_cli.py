@@ -42,14 +42,28 @@ def test_help_lists_every_setting_with_defaults():
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("cli") / "pong-tiny"
-    run("train.py", *TINY, "--run-dir", str(run_dir), "--total-steps", "2000", "--checkpoint-every", "1000")
+    out = run("train.py", *TINY, "--run-dir", str(run_dir), "--total-steps", "2000", "--checkpoint-every", "1000").stdout
+    (run_dir.parent / "train-stdout.txt").write_text(out)  # beside the run dir, so the run's own files are as written
     return run_dir
+
+
+def test_train_first_lines_say_where_and_how_to_watch_evaluate_and_resume(trained_run):
+    out = (trained_run.parent / "train-stdout.txt").read_text()
+    head = out[: out.index("resume:")]  # the start-up lines, before any training output
+    assert f"run dir {trained_run}: fresh run" in head
+    assert "preset tiny, game pong, crop rows 0 top / 0 bottom" in head and "2,000 agent steps" in head
+    assert f"tensorboard --logdir {trained_run}/tb" in head
+    # tiny never evaluates, so there is no best/: the command names the run dir (its latest checkpoint)
+    assert f"python -m jax_ddqn.evaluate {trained_run} --episodes 10 --eps 0.01" in head
+    assert f"python train.py --resume {trained_run}" in out
 
 
 def test_train_writes_run_directory(trained_run):
     cfg = json.loads((trained_run / "config.json").read_text())
     assert cfg["config"]["preset"] == "tiny" and cfg["config"]["game"] == "pong"
     assert {"jax", "flax", "ale-py"} <= set(cfg["versions"]) and "git_commit" in cfg
+    assert cfg["machine"]["cpu_model"] and cfg["machine"]["logical_cores"] >= 1
+    assert checkpoint.read_meta(checkpoint.resolve(trained_run))["machine"] == cfg["machine"]
     records = read_metrics(trained_run)
     kinds = {r["kind"] for r in records}
     assert {"start", "episode", "train", "end"} <= kinds
