@@ -245,8 +245,8 @@ def plain_jax_program(c):
     def call():
         idx = rng.integers(0, cap, c.batch_size)
         batch = replay.Batch(host_obs[idx], rng.integers(0, 6, c.batch_size).astype(np.int32),
-                             np.zeros(c.batch_size, np.float32), np.zeros(c.batch_size, np.float32), host_next[idx],
-                             np.ones(c.batch_size, np.float32))
+                             np.zeros(c.batch_size, np.float32), np.zeros(c.batch_size, np.float32),
+                             np.full(c.batch_size, c.gamma, np.float32), host_next[idx], np.ones(c.batch_size, np.float32))
         holder["state"], m = update(holder["state"], batch)
         jax.block_until_ready(m)
 
@@ -307,7 +307,7 @@ def update_flops(c) -> float:
     state = learner.init(jax.random.PRNGKey(0))
     stack = jnp.zeros((c.batch_size, c.frame_stack, c.screen_size, c.screen_size), jnp.uint8)
     zeros = jnp.zeros(c.batch_size, jnp.float32)
-    batch = replay.Batch(stack, jnp.zeros(c.batch_size, jnp.int32), zeros, zeros, stack, zeros + 1)
+    batch = replay.Batch(stack, jnp.zeros(c.batch_size, jnp.int32), zeros, zeros, zeros + c.gamma, stack, zeros + 1)
     cost = jax.jit(learner.update).lower(state, batch).compile().cost_analysis()
     return float((cost[0] if isinstance(cost, list) else cost)["flops"])
 

@@ -47,6 +47,7 @@ class Batch(NamedTuple):
     action_tm1: jax.Array  # [B] int32
     reward_t: jax.Array  # [B] float32
     done_t: jax.Array  # [B] float32 (1.0 = do not bootstrap)
+    discount_t: jax.Array  # [B] float32: gamma^k, k = rewards summed (the bootstrap's discount)
     obs_t: jax.Array  # [B, C, H, W] uint8
     mask: jax.Array  # [B] float32: 1.0 for a real transition (0.0 only if resampling ran out)
 
@@ -124,8 +125,8 @@ def _stack(frames: jax.Array, first: jax.Array) -> jax.Array:
 
 
 def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int,
-           draws_per_item: int = 8) -> Batch:
-    """Uniform over valid transitions.
+           draws_per_item: int = 8, *, n_step: int = 1, gamma: float = 0.99) -> Batch:
+    """Uniform over valid transitions, as n-step windows from them (see `transitions_at`).
 
     Each item takes the first valid one of `draws_per_item` uniform draws: invalid slots
     (auto-reset steps) are about 1 in an episode length, so a miss on all draws is
@@ -143,24 +144,64 @@ def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: 
     pick = jnp.argmax(ok, axis=0)  # first valid draw (0 when none is)
     t = jnp.take_along_axis(ts, pick[None], axis=0)[0]  # [B]
     lane = jnp.take_along_axis(lanes_drawn, pick[None], axis=0)[0]  # [B]
-    return transitions_at(state, t, lane, frame_stack)
+    return transitions_at(state, t, lane, frame_stack, n_step=n_step, gamma=gamma)
 
 
-def transitions_at(state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int) -> Batch:
-    """The transitions starting at slots `t` [B] of lanes `lane` [B], stacks rebuilt; mask marks the valid ones."""
+def _window_steps(state: ReplayState, steps: jax.Array, lane: jax.Array) -> jax.Array:
+    """Slots [B, n] of a window's steps -> k [B], how many of them it sums (1..n)."""
     slots = state.action.shape[0]
-    mask = _is_sampleable(state, t, lane, frame_stack)
-    offsets = jnp.arange(-(frame_stack - 1), 2)  # [C + 1]: the stack and its successor frame
-    rows = (t[:, None] + offsets[None, :]) % slots  # [B, C + 1]
-    window = state.frames[rows, lane[:, None]]  # [B, C + 1, H, W]
-    first = state.first[rows, lane[:, None]]  # [B, C + 1]
+    nexts = (steps + 1) % slots  # [B, n]: the obs each step reaches
+    ends = (state.done[steps, lane[:, None]]  # a terminal or life loss: nothing to bootstrap from
+            | ~state.valid[nexts, lane[:, None]]  # reached an episode's final obs: the next slot is a reset step
+            | (nexts == (state.write_index - 1) % slots))  # reached the newest row: unwritten or oldest rows follow
+    ends = ends | (jnp.arange(ends.shape[1]) == ends.shape[1] - 1)  # the n-th step ends it anyway
+    return jnp.argmax(ends, axis=1) + 1  # up to and including the first step that ends it
+
+
+def _stack_at(state: ReplayState, newest: jax.Array, lane: jax.Array, frame_stack: int) -> jax.Array:
+    """The obs [B, C, H, W] whose newest frames are at slots `newest` [B] of lanes `lane` [B]."""
+    rows = (newest[:, None] + jnp.arange(-(frame_stack - 1), 1)[None, :]) % state.action.shape[0]  # [B, C]
+    return _stack(state.frames[rows, lane[:, None]], state.first[rows, lane[:, None]])
+
+
+def transitions_at(state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int, *,
+                   n_step: int = 1, gamma: float = 0.99) -> Batch:
+    """The n-step transitions starting at slots `t` [B] of lanes `lane` [B], stacks rebuilt; mask marks the valid ones.
+
+    A start t is valid as for one step (`_is_sampleable`). Step j = 0, 1, ... of the window is slot
+    t+j: it adds gamma^j reward[t+j], and the window ends after it, so k = j+1 steps count, at the
+    first j where
+      - done[t+j]: obs_{t+j+1} is a terminal or a life loss; done_t = 1, no bootstrap;
+      - not valid[t+j+1]: obs_{t+j+1} is an episode's final obs (a truncation, as a terminal is
+        caught above), and slot t+j+2 is ALE's reset step: bootstrap from that last real obs;
+      - slot t+j+1 is the newest written row (the write head's predecessor): its successor is
+        unwritten (or, once wrapped, the oldest row), so bootstrap from it;
+      - j = n_step-1.
+    Then obs_t is the stack at slot t+k, discount_t = gamma^k and done_t = done[t+k-1]. Every slot the
+    window uses lies from t-(frame_stack-1) to the newest row, inside one episode; the steps after
+    its end are gathered too (fixed shape [B, n], no loop) but masked out. n_step=1 gives k = 1: the
+    one-step transition, with discount_t = gamma.
+    """
+    if n_step < 1:
+        raise ValueError(f"n_step={n_step} must be >= 1")
+    slots = state.action.shape[0]
+    steps = (t[:, None] + jnp.arange(n_step)[None, :]) % slots  # [B, n]: slots t .. t+n-1
+    k = _window_steps(state, steps, lane)  # [B]
+    rewards = state.reward[steps, lane[:, None]]  # [B, n]
+    discounts = jnp.cumprod(jnp.full(n_step, gamma, jnp.float32))  # [n]: gamma^1 .. gamma^n
+    # Summed from the first reward rather than from 0.0, so n_step=1 returns reward[t] bit for bit (-0.0 too).
+    reward_t = rewards[:, 0]
+    for j in range(1, n_step):
+        reward_t = reward_t + jnp.where(j < k, discounts[j - 1] * rewards[:, j], 0.0)
+    bootstrap = (t + k) % slots  # [B]
     return Batch(
-        obs_tm1=_stack(window[:, :-1], first[:, :-1]),
+        obs_tm1=_stack_at(state, t, lane, frame_stack),
         action_tm1=state.action[t, lane].astype(jnp.int32),
-        reward_t=state.reward[t, lane],
-        done_t=state.done[t, lane].astype(jnp.float32),
-        obs_t=_stack(window[:, 1:], first[:, 1:]),
-        mask=mask.astype(jnp.float32),
+        reward_t=reward_t,
+        done_t=state.done[(bootstrap - 1) % slots, lane].astype(jnp.float32),
+        discount_t=discounts[k - 1],
+        obs_t=_stack_at(state, bootstrap, lane, frame_stack),
+        mask=_is_sampleable(state, t, lane, frame_stack).astype(jnp.float32),
     )
 
 

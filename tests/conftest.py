@@ -24,14 +24,18 @@ class ScriptedVectorEnv:
     """Lane i plays episodes of lengths `lengths[i]` (cycled); frame stacks are zero-padded at reset, like ALE.
 
     NEXT_STEP auto-reset: the step that ends an episode returns its final obs; the next step ignores
-    the action and returns the first obs of a new episode with reward 0.
+    the action and returns the first obs of a new episode with reward 0. `lives_lost_at` and
+    `truncate_at` map a lane to the per-episode steps t at which its episodes lose a life, or are
+    truncated (a time limit, not a terminal) if they have not terminated by then.
     """
 
-    def __init__(self, lengths: list[list[int]], frame_stack: int, lives_lost_at: dict | None = None, n_actions=4):
+    def __init__(self, lengths: list[list[int]], frame_stack: int, lives_lost_at: dict | None = None, n_actions=4,
+                 truncate_at: dict | None = None):
         self.lengths, self.frame_stack = lengths, frame_stack
         self.num_envs = len(lengths)
         self.single_action_space = Discrete(n_actions)
         self.lives_lost_at = lives_lost_at or {}
+        self.truncate_at = truncate_at or {}
         self.emitted = {}  # newest frame bytes -> the full obs stack shown
         self.log = []  # (lane, episode, t) of every obs shown, in order
 
@@ -61,6 +65,7 @@ class ScriptedVectorEnv:
     def step(self, actions):
         reward = np.zeros(self.num_envs, np.float32)
         terminated = np.zeros(self.num_envs, bool)
+        truncated = np.zeros(self.num_envs, bool)
         for lane in range(self.num_envs):
             if self.ended[lane]:
                 self.episode[lane] += 1
@@ -72,8 +77,9 @@ class ScriptedVectorEnv:
             reward[lane] = 5.0 * ((self.t[lane] % 3) - 1)  # raw scores beyond [-1, 1], to see clipping
             lengths = self.lengths[lane]
             terminated[lane] = self.t[lane] >= lengths[self.episode[lane] % len(lengths)]
-            self.ended[lane] = terminated[lane]
-        return np.stack(self.stack), reward, terminated, np.zeros(self.num_envs, bool), {"lives": self._lives()}
+            truncated[lane] = not terminated[lane] and self.t[lane] in self.truncate_at.get(lane, [])
+            self.ended[lane] = terminated[lane] or truncated[lane]
+        return np.stack(self.stack), reward, terminated, truncated, {"lives": self._lives()}
 
     def close(self):
         pass

@@ -1,4 +1,7 @@
-"""The Double-DQN math against numpy, and the update step on hand-made batches (no env)."""
+"""The Double-DQN math against numpy, and the update step on hand-made batches (no env).
+
+The whole update against an independent reference (loss, gradient, clip, Adam, target updates) is in
+tests/test_update_reference.py."""
 
 from __future__ import annotations
 
@@ -80,6 +83,7 @@ def make_batch(c, n_actions=4, seed=0, batch=8):
         action_tm1=jnp.asarray(rng.integers(0, n_actions, batch), jnp.int32),
         reward_t=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], batch), jnp.float32),
         done_t=jnp.asarray(rng.integers(0, 2, batch), jnp.float32),
+        discount_t=jnp.full(batch, c.gamma, jnp.float32),
         obs_t=jnp.asarray(rng.integers(0, 256, shape, dtype=np.uint8)),
         mask=jnp.ones(batch, jnp.float32),
     )
@@ -119,78 +123,11 @@ def test_gradients_reach_only_online_params():
     assert all(jax.tree.leaves(changed))
 
 
-def test_soft_update_math_every_step():
-    c = cfg(target_tau=0.1, target_update_every_updates=1)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(2))
-    state = state._replace(target_params=jax.tree.map(jnp.zeros_like, state.params))
-    new, _ = jax.jit(learner.update)(state, make_batch(c))
-    chex.assert_trees_all_close(new.target_params, jax.tree.map(lambda p: 0.1 * p, new.params), rtol=1e-6)
-
-
-def test_hard_copy_fires_on_its_period_only():
-    c = cfg(target_update_every_updates=3)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(3))
-    initial_target = state.target_params
-    update = jax.jit(learner.update)
-    batch = make_batch(c)
-    for step in (1, 2):
-        state, _ = update(state, batch)
-        chex.assert_trees_all_equal(state.target_params, initial_target)
-    state, _ = update(state, batch)
-    assert int(state.update_count) == 3
-    chex.assert_trees_all_equal(state.target_params, state.params)
-
-
-def test_report_code_does_soft_and_hard_updates():
-    c = cfg(target_tau=0.01, target_update_every_updates=1, target_hard_copy_every_updates=2)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(4))
-    state = state._replace(target_params=jax.tree.map(jnp.zeros_like, state.params))
-    update = jax.jit(learner.update)
-    state, _ = update(state, make_batch(c))
-    chex.assert_trees_all_close(state.target_params, jax.tree.map(lambda p: 0.01 * p, state.params), rtol=1e-6)
-    state, _ = update(state, make_batch(c))
-    chex.assert_trees_all_equal(state.target_params, state.params)
-
-
 @pytest.mark.parametrize("update_count,expected", [(0, 2.5e-4), (4999, 2.5e-4), (5000, 2.5e-4 * 0.95),
                                                     (12_000, 2.5e-4 * 0.95**2)])
 def test_step_lr_schedule_like_torch_steplr(update_count, expected):
     c = preset("seed")
     np.testing.assert_allclose(float(lr_schedule(c)(update_count)), expected, rtol=1e-6)
-
-
-def test_metrics_and_lr_reported_per_update():
-    c = cfg(learning_rate=1e-3, lr_decay_every_updates=1, lr_decay_factor=0.5)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(5))
-    update = jax.jit(learner.update)
-    state, m0 = update(state, make_batch(c))
-    state, m1 = update(state, make_batch(c))
-    assert set(m0) == {"loss", "td_abs", "q_taken", "target", "grad_norm", "lr"}
-    np.testing.assert_allclose([float(m0["lr"]), float(m1["lr"])], [1e-3, 5e-4], rtol=1e-6)
-
-
-def test_masked_items_do_not_contribute():
-    c = cfg()
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(6))
-    batch = make_batch(c)
-    half = batch._replace(mask=jnp.array([1.0] * 4 + [0.0] * 4))
-    garbage = half._replace(reward_t=half.reward_t.at[4:].set(1e6))
-    _, m_half = learner.update(state, half)
-    _, m_garbage = learner.update(state, garbage)
-    np.testing.assert_allclose(float(m_half["loss"]), float(m_garbage["loss"]), rtol=1e-6)
-
-
-def test_grad_norm_is_clipped_in_the_applied_update():
-    c = cfg(max_grad_norm=1e-3, learning_rate=1.0, adam_eps=1e-8)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(7))
-    _, m = learner.update(state, make_batch(c))
-    assert float(m["grad_norm"]) > 1e-3  # the raw norm is reported; Adam sees the clipped one
 
 
 def test_fused_learn_compiles_once_and_samples_inside_jit():
