@@ -1,4 +1,4 @@
-"""Double-DQN learner: targets, loss, the pure update step and the fused sample-and-update step."""
+"""Double-DQN learner: targets (double or max), loss, the pure update step and the fused sample-and-update step."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ class LearnerState(NamedTuple):
 def double_q_targets(rewards, dones, q_next_online, q_next_target, gamma):
     """y = r + gamma * (1 - done) * Q_target(s', argmax_a Q_online(s', a)).
 
-    rewards [B], dones [B] (bool or float), q_next_online [B, A], q_next_target [B, A] -> [B] float32.
+    rewards [B], dones [B] (bool or float), q_next_online [B, A], q_next_target [B, A] -> [B] float32;
+    gamma a scalar or [B] (an n-step batch's discount_t, gamma^k).
     """
     chex.assert_rank([rewards, dones, q_next_online, q_next_target], [1, 1, 2, 2])
     chex.assert_equal_shape([q_next_online, q_next_target])
@@ -34,6 +35,17 @@ def double_q_targets(rewards, dones, q_next_online, q_next_target, gamma):
     q_eval = jnp.take_along_axis(q_next_target, best_next[:, None], axis=-1)[:, 0]  # [B]: target net scores
     not_done = 1.0 - jnp.asarray(dones, jnp.float32)
     return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * q_eval).astype(jnp.float32)
+
+
+def max_q_targets(rewards, dones, q_next_target, gamma):
+    """y = r + gamma * (1 - done) * max_a Q_target(s', a): plain DQN, the target net both selects and scores.
+
+    rewards [B], dones [B] (bool or float), q_next_target [B, A] -> [B] float32; gamma a scalar or [B].
+    """
+    chex.assert_rank([rewards, dones, q_next_target], [1, 1, 2])
+    chex.assert_equal_shape_prefix([rewards, dones, q_next_target], 1)
+    not_done = 1.0 - jnp.asarray(dones, jnp.float32)
+    return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * jnp.max(q_next_target, axis=-1)).astype(jnp.float32)
 
 
 def huber(x: jax.Array, delta: float) -> jax.Array:
@@ -79,7 +91,8 @@ class Learner(NamedTuple):
 
 
 def make_learner(c: Config, n_actions: int) -> Learner:
-    network = make_network(c.architecture, n_actions, c.conv_impl, c.compute_dtype)
+    network = make_network(c.architecture, n_actions, c.conv_impl, c.compute_dtype, dueling=c.dueling,
+                           noisy=c.noisy, noisy_sigma0=c.noisy_sigma0)
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
     num_updates, _ = updates_per_iteration(c)
@@ -89,12 +102,19 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         params = network.init(init_rng, jnp.zeros((1,) + c.obs_shape, jnp.uint8))
         return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng)
 
-    def loss_fn(params, target_params, batch: replay.Batch):
-        q_tm1 = network.apply(params, batch.obs_tm1)  # [B, A]
-        q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t)  # [B, A]: online net selects
-        q_t_target = network.apply(target_params, batch.obs_t)  # [B, A]
-        target = jax.lax.stop_gradient(double_q_targets(
-            rewards=batch.reward_t, dones=batch.done_t, q_next_online=q_t, q_next_target=q_t_target, gamma=c.gamma))
+    def loss_fn(params, target_params, batch: replay.Batch, noise_key):
+        # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
+        k_tm1, k_t, k_target = jax.random.split(noise_key, 3) if c.noisy else (None, None, None)
+        q_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A]
+        q_t_target = network.apply(target_params, batch.obs_t, k_target)  # [B, A]
+        if c.target == "max":
+            target = max_q_targets(rewards=batch.reward_t, dones=batch.done_t, q_next_target=q_t_target,
+                                   gamma=batch.discount_t)
+        else:
+            q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)  # [B, A]: online net selects
+            target = double_q_targets(rewards=batch.reward_t, dones=batch.done_t, q_next_online=q_t,
+                                      q_next_target=q_t_target, gamma=batch.discount_t)
+        target = jax.lax.stop_gradient(target)
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
         weight = batch.mask / jnp.maximum(batch.mask.sum(), 1.0)
@@ -106,16 +126,21 @@ def make_learner(c: Config, n_actions: int) -> Learner:
     def update(state: LearnerState, batch: replay.Batch):
         chex.assert_rank(batch.obs_tm1, 4)
         chex.assert_type([batch.obs_tm1, batch.obs_t, batch.action_tm1], [jnp.uint8, jnp.uint8, jnp.int32])
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, state.target_params, batch)
+        rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, state.target_params, batch,
+                                                                       noise_key)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
         metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
-        return LearnerState(params, target_params, opt_state, update_count, state.rng), metrics
+        return LearnerState(params, target_params, opt_state, update_count, rng), metrics
 
     def act(params, obs, key, eps):
-        q = network.apply(params, obs)
+        noise_key = None
+        if c.noisy:  # fresh weight noise at every acting step, shared by the lanes
+            key, noise_key = jax.random.split(key)
+        q = network.apply(params, obs, noise_key)
         greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
         k_explore, k_action = jax.random.split(key)
         explore = jax.random.uniform(k_explore, greedy.shape) < eps
@@ -124,7 +149,7 @@ def make_learner(c: Config, n_actions: int) -> Learner:
 
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
         rng, sample_rng = jax.random.split(state.rng)
-        batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack)
+        batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma)
         return update(state._replace(rng=rng), batch)
 
     def learn(state: LearnerState, buffer: replay.ReplayState):

@@ -59,19 +59,67 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     return jnp.dot(patches, kernel.reshape(k * k * c, -1))
 
 
+class NoisyDense(nn.Module):
+    """Dense layer with factorised Gaussian noise on its weights and bias (Fortunato et al. 2018, eq. 10-11).
+
+    w = mu_w + sigma_w * (f(e_in) f(e_out)^T), b = mu_b + sigma_b * f(e_out), f(x) = sign(x) sqrt|x|, with
+    e_in, e_out standard normal from `key`. One noise sample per call, shared by the whole batch (the paper's
+    choice for factorised noise). `key=None` gives the mean network, mu alone.
+    """
+
+    features: int
+    sigma0: float = 0.5
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array, key: jax.Array | None) -> jax.Array:
+        fan_in = x.shape[-1]
+        bound = 1.0 / jnp.sqrt(fan_in)
+        uniform = lambda k, shape: jax.random.uniform(k, shape, jnp.float32, -bound, bound)  # noqa: E731
+        sigma = nn.initializers.constant(self.sigma0 / jnp.sqrt(fan_in))
+        mu_w = self.param("mu_kernel", uniform, (fan_in, self.features))
+        mu_b = self.param("mu_bias", uniform, (self.features,))
+        sigma_w = self.param("sigma_kernel", sigma, (fan_in, self.features))
+        sigma_b = self.param("sigma_bias", sigma, (self.features,))
+        w, b = mu_w, mu_b
+        if key is not None:
+            k_in, k_out = jax.random.split(key)
+            f = lambda e: jnp.sign(e) * jnp.sqrt(jnp.abs(e))  # noqa: E731
+            e_in, e_out = f(jax.random.normal(k_in, (fan_in,))), f(jax.random.normal(k_out, (self.features,)))
+            w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out
+        return jnp.dot(x.astype(self.dtype), w.astype(self.dtype)) + b.astype(self.dtype)
+
+
+def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
+    """Q = V + A - mean_a A (Wang et al. 2016, eq. 9): value [B, 1], advantage [B, A] -> [B, A]."""
+    chex.assert_rank([value, advantage], 2)
+    chex.assert_axis_dimension(value, 1, 1)
+    return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+
+
 class QNetwork(nn.Module):
     """uint8 frame stacks [B, C, H, W] in, Q-values [B, n_actions] float32 out.
 
     `dtype` is what the layers compute in (flax's convention); params and Q-values stay float32 either way.
+    `dueling` splits the dense part into a value and an advantage stream of the same width; `noisy` makes the
+    dense layers `NoisyDense`, whose noise comes from `noise_key` (None: the mean network, as evaluation uses).
     """
 
     n_actions: int
     architecture: str = "nature"
     conv_impl: str = "im2col"
     dtype: jnp.dtype = jnp.float32
+    dueling: bool = False
+    noisy: bool = False
+    noisy_sigma0: float = 0.5
+
+    def _dense(self, x: jax.Array, features: int, name: str, key: jax.Array | None) -> jax.Array:
+        if self.noisy:
+            return NoisyDense(features, self.noisy_sigma0, self.dtype, name=name)(x, key)
+        return nn.Dense(features, dtype=self.dtype, name=name)(x)
 
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
+    def __call__(self, obs: jax.Array, noise_key: jax.Array | None = None) -> jax.Array:
         chex.assert_rank(obs, 4)
         chex.assert_type(obs, jnp.uint8)
         convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
@@ -85,12 +133,19 @@ class QNetwork(nn.Module):
                 conv = Im2ColConv(features, kernel, stride, padding, self.dtype, name=f"conv_{i}")
             x = nn.relu(conv(x))
         x = x.reshape((x.shape[0], -1))
-        x = nn.relu(nn.Dense(hidden, dtype=self.dtype, name="hidden")(x))
-        return nn.Dense(self.n_actions, dtype=self.dtype, name="q")(x).astype(jnp.float32)
+        keys = list(jax.random.split(noise_key, 4)) if noise_key is not None else [None] * 4
+        if not self.dueling:
+            x = nn.relu(self._dense(x, hidden, "hidden", keys[0]))
+            return self._dense(x, self.n_actions, "q", keys[1]).astype(jnp.float32)
+        value = self._dense(nn.relu(self._dense(x, hidden, "value_hidden", keys[0])), 1, "value", keys[1])
+        advantage = self._dense(nn.relu(self._dense(x, hidden, "advantage_hidden", keys[2])), self.n_actions,
+                                "advantage", keys[3])
+        return dueling_q(value.astype(jnp.float32), advantage.astype(jnp.float32))
 
 
 def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col",
-                 compute_dtype: str = "float32") -> QNetwork:
+                 compute_dtype: str = "float32", *, dueling: bool = False, noisy: bool = False,
+                 noisy_sigma0: float = 0.5) -> QNetwork:
     if architecture not in ARCHITECTURE_LAYERS:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
@@ -98,4 +153,4 @@ def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col",
     if compute_dtype not in COMPUTE_DTYPES:
         raise ValueError(f"unknown compute_dtype {compute_dtype!r}: must be one of {COMPUTE_DTYPES}")
     return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl,
-                    dtype=jnp.dtype(compute_dtype))
+                    dtype=jnp.dtype(compute_dtype), dueling=dueling, noisy=noisy, noisy_sigma0=noisy_sigma0)
