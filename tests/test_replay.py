@@ -186,3 +186,66 @@ def test_crop_keeps_the_chosen_native_rows():
     envs.close()
     assert raw_obs.shape == (1, 4, 55, 42) and obs.shape == (1, 4, 42, 42) and obs.flags["C_CONTIGUOUS"]
     assert np.array_equal(obs, raw_obs[:, :, 9:51])
+
+
+def scripted_reward(t: int) -> float:
+    """The raw reward ScriptedVectorEnv pays on the step that reaches t (see conftest)."""
+    return 5.0 * ((t % 3) - 1)
+
+
+def test_sampled_actions_rewards_and_terminals_are_what_the_env_produced():
+    """Each sampled transition's action is the one sent from obs_tm1, its reward the clipped reward of that step
+    and done_t whether that step ended the episode. Catches: done_t read one slot late (done[t+1]); rewards clipped
+    to [0, 1]; the action of the next or previous slot; rewards stored unclipped."""
+    lengths, frame_stack = [[5, 3], [7], [4, 6]], 2
+    c = preset("tiny", num_envs=3, frame_stack=frame_stack, replay_capacity=3 * 40, warmup_env_steps=3,
+               batch_size=1, env_steps_per_update=3)
+    env = ScriptedVectorEnv(lengths, frame_stack)
+    envs = AtariEnvs(c, 3, 0, training=True, env=env)
+    obs = envs.reset()
+    state = replay.init(c.replay_capacity, 3, (4, 4), frame_stack)
+    sent = {}  # (lane, episode, t) of the obs acted from -> action
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        actions = rng.integers(0, 4, 3)
+        for lane in range(3):
+            sent.setdefault(decode(obs[lane, -1]), int(actions[lane]))
+        obs, row, _ = envs.step(actions)
+        state = replay.add(state, jax.tree.map(jnp.asarray, row))
+    batch = jax.device_get(all_slots(state, frame_stack))
+    checked = rewards_seen = 0
+    for i in np.flatnonzero(batch.mask):
+        lane, episode, t = decode(batch.obs_tm1[i][-1])
+        length = lengths[lane][episode % len(lengths[lane])]
+        assert batch.action_tm1[i] == sent[(lane, episode, t)]
+        assert batch.reward_t[i] == np.clip(scripted_reward(t + 1), -1.0, 1.0)
+        assert batch.done_t[i] == float(t + 1 == length)
+        rewards_seen |= 1 << int(batch.reward_t[i] + 1)
+        checked += 1
+    assert checked > 50 and rewards_seen == 0b111  # -1, 0 and +1 all seen
+    assert batch.done_t[batch.mask > 0].sum() >= 6
+
+
+def test_uniform_sampling_is_uniform_over_valid_transitions():
+    """Chi-square of sampled (slot, lane) counts against uniform over the valid transitions. Catches: a sampler
+    that draws only lane 0, or only some slots, or that favours slots next to an invalid one (a resample that
+    steps to the neighbour instead of redrawing)."""
+    from scipy.stats import chisquare
+
+    state, env, _ = fill([[6], [4], [9], [5]], 2, 24, 40)  # wrapped: 40 steps into 24 slots
+    valid = jax.device_get(all_slots(state, 2)).mask.reshape(24, 4)
+    sample = jax.jit(lambda key: replay.sample(state, key, 512, 2))
+    step_of = {}  # (lane, episode, t) of an obs -> the lane's env step that showed it, i.e. the row it was added in
+    for lane in range(4):
+        for step, entry in enumerate(e for e in env.log if e[0] == lane):
+            step_of[entry] = step
+    counts = np.zeros((24, 4))
+    for k in range(40):
+        batch = jax.device_get(sample(jax.random.PRNGKey(k)))
+        assert batch.mask.all()
+        for obs in batch.obs_tm1:
+            lane, episode, t = decode(obs[-1])
+            counts[step_of[(lane, episode, t)] % 24, lane] += 1
+    assert counts[~valid.astype(bool)].sum() == 0
+    observed = counts[valid.astype(bool)]
+    assert chisquare(observed).pvalue > 1e-3

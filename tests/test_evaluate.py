@@ -1,0 +1,96 @@
+"""Evaluation, Q traces and discounted returns on a scripted env whose returns are known in advance."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jax_ddqn.evaluate as evaluate_module
+from jax_ddqn.config import preset
+from jax_ddqn.envs import AtariEnvs
+from jax_ddqn.evaluate import discounted_returns, evaluate, q_trace
+from tests.conftest import ScriptedVectorEnv
+
+
+def raw_return(length: int) -> float:
+    """ScriptedVectorEnv's raw score over an episode of `length` steps: 5 * ((t % 3) - 1) for t = 1..length."""
+    return float(sum(5.0 * ((t % 3) - 1) for t in range(1, length + 1)))
+
+
+class FakeLearner(NamedTuple):
+    act: object
+    q_values: object
+
+
+def lane_policy(params, obs, key, eps):
+    """Lane i always plays action i % 4, whatever eps: the action distribution is known."""
+    return jnp.arange(obs.shape[0], dtype=jnp.int32) % 4
+
+
+def step_values(params, obs):
+    """Q(s, a) = a + t(s), t read from the newest frame's pixels (see conftest.frame_id)."""
+    t = (obs[:, -1, 0, 2].astype(jnp.float32) - 1) * 250 + obs[:, -1, 0, 3].astype(jnp.float32) - 1
+    return jnp.arange(4, dtype=jnp.float32)[None, :] + t[:, None]
+
+
+@pytest.fixture
+def scripted(monkeypatch):
+    """Route evaluate's envs and learner to a scripted env and fixed functions; returns a setter for the script."""
+    script = {}
+
+    def envs(c, num_envs, seed, *, training, sticky_action_prob=None, noop_max=None, env=None):
+        env = ScriptedVectorEnv(script["lengths"][:num_envs], c.frame_stack, truncate_at=script.get("truncate_at"))
+        return AtariEnvs(c, num_envs, seed, training=training, env=env)
+
+    monkeypatch.setattr(evaluate_module, "AtariEnvs", envs)
+    monkeypatch.setattr(evaluate_module, "make_learner", lambda c, n: FakeLearner(lane_policy, step_values))
+    return script
+
+
+def test_evaluate_reports_each_lanes_first_episode(scripted):
+    """Catches: recording a later episode of a lane that finished early; lengths off by the reset step; counting
+    the actions of lanes already done (or of reset steps) in the action distribution."""
+    lengths = [[7, 2], [3, 9], [12], [5]]
+    scripted["lengths"] = lengths
+    result = evaluate(preset("tiny"), None, episodes=4, eps=0.0, seed=0)
+    firsts = [lane[0] for lane in lengths]
+    assert result["returns"] == [raw_return(n) for n in firsts]
+    assert result["lengths"] == firsts
+    np.testing.assert_allclose(result["mean"], np.mean([raw_return(n) for n in firsts]))
+    assert (result["min"], result["max"]) == (min(result["returns"]), max(result["returns"]))
+    total = sum(firsts)
+    expected = {str(a): firsts[a] / total for a in range(4)}  # lane i plays action i
+    assert result["action_distribution"] == pytest.approx(expected)
+
+
+def test_q_trace_and_discounted_returns_on_a_terminal_and_a_truncated_episode(scripted):
+    """Catches: rewards traced raw instead of as learned (clipped); a tail value taken after a terminal; no tail
+    value after a truncation; Q read after the step instead of before it."""
+    c = preset("tiny", gamma=0.9)
+    scripted["lengths"] = [[5]]
+    trace = q_trace(c, None, eps=0.0, seed=0)
+    assert trace["rewards"].tolist() == [float(np.clip(5.0 * ((t % 3) - 1), -1, 1)) for t in range(1, 6)]
+    assert trace["dones"].tolist() == [False] * 4 + [True] and trace["tail_value"] == 0.0
+    np.testing.assert_allclose(trace["q"], np.arange(4)[None, :] + np.arange(5)[:, None])  # Q(s_t) for t = 0..4
+
+    scripted.update(lengths=[[50]], truncate_at={0: [6]})
+    trace = q_trace(c, None, eps=0.0, seed=0)
+    assert len(trace["rewards"]) == 6 and not trace["dones"].any()
+    assert trace["tail_value"] == 3.0 + 6  # max_a Q(s_6), the obs the truncation left
+
+    returns = discounted_returns(trace["rewards"], trace["dones"], 0.9, trace["tail_value"])
+    r = trace["rewards"]
+    expected = [sum(0.9**k * r[t + k] for k in range(6 - t)) + 0.9 ** (6 - t) * 9.0 for t in range(6)]
+    np.testing.assert_allclose(returns, expected, rtol=1e-12)
+
+
+def test_discounted_returns_stop_at_each_terminal():
+    """Catches: a return that runs across a terminal into the next episode; gamma applied to the first reward."""
+    rewards = np.array([1.0, 0.0, 2.0, 5.0, -1.0, 3.0])
+    dones = np.array([False, False, True, False, True, False])
+    got = discounted_returns(rewards, dones, 0.5, tail_value=4.0)
+    expected = [1 + 0.5 * 0 + 0.25 * 2, 0 + 0.5 * 2, 2.0, 5 + 0.5 * -1, -1.0, 3 + 0.5 * 4.0]
+    np.testing.assert_allclose(got, expected, rtol=1e-12)

@@ -1,0 +1,180 @@
+"""The extension switches (target rule, n-step bootstrap, dueling head, noisy layers): the math against numpy,
+their wiring into the learner, and validation. Each docstring names the wrong version the test was run against.
+
+Replay's n-step windows are tested in tests/test_nstep.py, the sum tree in tests/test_prioritized.py.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from jax_ddqn import ConfigError, double_q_targets, make_learner, max_q_targets, preset, replay
+from jax_ddqn.networks import NoisyDense, dueling_q, make_network
+
+N_ACTIONS = 4
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.data(), batch=st.integers(1, 12), actions=st.integers(1, 6), gamma=st.floats(0.0, 1.0))
+def test_max_q_targets_match_numpy(data, batch, actions, gamma):
+    floats = st.floats(-50, 50, width=32)
+    rewards = data.draw(hnp.arrays(np.float32, batch, elements=floats))
+    dones = data.draw(hnp.arrays(np.bool_, batch))
+    q_target = data.draw(hnp.arrays(np.float32, (batch, actions), elements=floats))
+    y = max_q_targets(rewards=rewards, dones=dones, q_next_target=q_target, gamma=gamma)
+    expected = rewards.astype(np.float64) + gamma * (1 - dones) * q_target.max(axis=1)
+    np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-3)
+    assert y.dtype == jnp.float32 and y.shape == (batch,)
+
+
+def obs_batch(c, seed, batch=16):
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.integers(0, 256, (batch,) + c.obs_shape, dtype=np.uint8))
+
+
+def batch_with_discounts(c, seed=0, batch=16):
+    """A hand-made n-step-like batch: discount_t is gamma^k for a k that varies per item."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(1, 4, batch)
+    return replay.Batch(obs_tm1=obs_batch(c, seed, batch), action_tm1=jnp.asarray(rng.integers(0, N_ACTIONS, batch), jnp.int32),
+                        reward_t=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], batch), jnp.float32),
+                        done_t=jnp.asarray(rng.random(batch) < 0.2, jnp.float32),
+                        discount_t=jnp.asarray(c.gamma**k, jnp.float32), obs_t=obs_batch(c, seed + 1, batch),
+                        mask=jnp.ones(batch, jnp.float32))
+
+
+@pytest.mark.parametrize("target", ["double", "max"])
+def test_learner_target_follows_the_rule_and_the_batch_discount(target):
+    """Catches: target=max still computing the double-Q target (or the reverse); the learner bootstrapping with
+    the config's gamma instead of the batch's gamma^k (an n-step batch then over-discounts nothing)."""
+    c = preset("tiny", target=target, gamma=0.9)
+    learner = make_learner(c, N_ACTIONS)
+    state = learner.init(jax.random.PRNGKey(0))
+    state = state._replace(target_params=learner.init(jax.random.PRNGKey(7)).params)
+    batch = batch_with_discounts(c)
+    q_online = np.asarray(learner.q_values(state.params, batch.obs_t), np.float64)
+    q_target = np.asarray(learner.q_values(state.target_params, batch.obs_t), np.float64)
+    picked = q_target[np.arange(len(q_target)), q_online.argmax(1)] if target == "double" else q_target.max(1)
+    assert (q_online.argmax(1) != q_target.argmax(1)).any()  # the two rules really differ on this batch
+    expected = np.asarray(batch.reward_t) + np.asarray(batch.discount_t) * (1 - np.asarray(batch.done_t)) * picked
+    _, metrics = learner.update(state, batch)
+    np.testing.assert_allclose(float(metrics["target"]), expected.mean(), rtol=1e-5, atol=1e-6)
+
+
+def test_dueling_combines_value_and_mean_centred_advantage():
+    """Catches: Q = V + A (no centring); centring on max_a A instead of the mean; the value stream dropped."""
+    rng = np.random.default_rng(0)
+    value, advantage = rng.normal(size=(5, 1)).astype(np.float32), (rng.normal(size=(5, 3)) + 2.0).astype(np.float32)
+    q = np.asarray(dueling_q(jnp.asarray(value), jnp.asarray(advantage)))
+    np.testing.assert_allclose(q, value + advantage - advantage.mean(axis=1, keepdims=True), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(q.mean(axis=1, keepdims=True), value, rtol=1e-5, atol=1e-6)  # V identified
+
+
+@pytest.mark.parametrize("architecture", ["tiny", "a3c42"])
+def test_dueling_network_has_two_streams_and_its_q_is_their_combination(architecture):
+    c = preset("tiny", architecture=architecture, dueling=True)
+    net = make_network(c.architecture, N_ACTIONS, dueling=True)
+    obs = obs_batch(c, 0, 3)
+    params = net.init(jax.random.PRNGKey(0), obs)
+    names = set(params["params"])
+    assert {"value_hidden", "value", "advantage_hidden", "advantage"} <= names and "q" not in names
+    assert params["params"]["value"]["kernel"].shape[-1] == 1
+    assert params["params"]["advantage"]["kernel"].shape[-1] == N_ACTIONS
+    q = net.apply(params, obs)
+    assert q.shape == (3, N_ACTIONS) and q.dtype == jnp.float32
+
+
+def noisy_layer_weights(layer, params, fan_in, key):
+    """The effective weights and bias a NoisyDense applies, read back through identity inputs."""
+    eye = jnp.eye(fan_in, dtype=jnp.float32)
+    zero = jnp.zeros((1, fan_in), jnp.float32)
+    bias = np.asarray(layer.apply(params, zero, key))[0]
+    return np.asarray(layer.apply(params, eye, key)) - bias, bias
+
+
+def test_noisy_dense_is_factorised_and_mean_without_a_key():
+    """Catches: independent (unfactorised) noise per weight; noise missing from the bias; f(x) = x instead of
+    sign(x) sqrt|x| (the bias noise must equal the output factor); sigma not initialised to sigma0 / sqrt(fan_in);
+    a key=None call that still adds noise."""
+    fan_in, features = 6, 5
+    layer = NoisyDense(features, sigma0=0.5)
+    params = layer.init(jax.random.PRNGKey(0), jnp.zeros((1, fan_in)), None)["params"]
+    np.testing.assert_allclose(params["sigma_kernel"], 0.5 / np.sqrt(fan_in), rtol=1e-6)
+    np.testing.assert_allclose(params["sigma_bias"], 0.5 / np.sqrt(fan_in), rtol=1e-6)
+    bound = 1 / np.sqrt(fan_in)
+    assert np.abs(params["mu_kernel"]).max() <= bound and np.abs(params["mu_bias"]).max() <= bound
+    variables = {"params": params}
+    w_mean, b_mean = noisy_layer_weights(layer, variables, fan_in, None)
+    np.testing.assert_allclose(w_mean, params["mu_kernel"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(b_mean, params["mu_bias"], rtol=1e-5, atol=1e-6)
+    w, b = noisy_layer_weights(layer, variables, fan_in, jax.random.PRNGKey(3))
+    noise_w = (w - np.asarray(params["mu_kernel"])) / np.asarray(params["sigma_kernel"])  # f(e_in) f(e_out)^T
+    noise_b = (b - np.asarray(params["mu_bias"])) / np.asarray(params["sigma_bias"])  # f(e_out)
+    assert np.abs(noise_b).min() > 0
+    f_in = noise_w / noise_b[None, :]  # every column gives the same f(e_in) if the noise is factorised
+    np.testing.assert_allclose(f_in, np.repeat(f_in[:, :1], features, axis=1), rtol=1e-3, atol=1e-4)
+    # f(e) = sign(e) sqrt|e| of standard normals: |f|^2 = |e| has mean sqrt(2/pi) ~ 0.80; an f(e) = e has |f|^2
+    # mean 1 and, more tellingly, far more mass near 0: check the law on many draws of the output factor.
+    draws = np.concatenate([noisy_layer_weights(layer, variables, fan_in, jax.random.PRNGKey(s))[1]
+                            for s in range(40)]) - np.tile(np.asarray(params["mu_bias"]), 40)
+    e = np.abs(draws / np.asarray(params["sigma_bias"][0])) ** 2  # |e|, half-normal if f is right
+    np.testing.assert_allclose(e.mean(), np.sqrt(2 / np.pi), rtol=0.15)
+
+
+def test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step():
+    """Catches: one fixed noise key (the same noise every update); the learner's rng not advanced by an update;
+    acting with the mean network (no exploration from noise); evaluation Q-values that are noisy."""
+    c = preset("tiny", noisy=True, eps_start=0.0, eps_end=0.0)
+    learner = make_learner(c, N_ACTIONS)
+    state = learner.init(jax.random.PRNGKey(0))
+    obs = obs_batch(c, 0, 32)
+    np.testing.assert_array_equal(learner.q_values(state.params, obs), learner.q_values(state.params, obs))
+    acts = {tuple(np.asarray(learner.act(state.params, obs, jax.random.PRNGKey(s), 0.0))) for s in range(6)}
+    assert len(acts) > 1  # at eps 0, only the weight noise can change the greedy actions
+    update = jax.jit(learner.update)
+    batch = batch_with_discounts(c)
+    after_one, m1 = update(state, batch)
+    assert not np.array_equal(after_one.rng, state.rng)
+    _, m2 = update(after_one._replace(params=state.params, opt_state=state.opt_state,
+                                      update_count=state.update_count), batch)
+    assert float(m1["loss"]) != float(m2["loss"])  # same params and batch, new noise: another loss
+
+
+def test_with_switches_off_the_rng_is_left_for_sampling():
+    """Catches: the noisy-net key split running when noisy is off (it would move every default run's samples)."""
+    c = preset("tiny")
+    learner = make_learner(c, N_ACTIONS)
+    state = learner.init(jax.random.PRNGKey(0))
+    after, _ = learner.update(state, batch_with_discounts(c))
+    np.testing.assert_array_equal(after.rng, state.rng)
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (dict(target="triple"), "invalid target='triple': must be one of ('double', 'max')"),
+    (dict(n_step=0), "invalid n_step=0: must be > 0"),
+    (dict(n_step=7, replay_capacity=40, num_envs=4, warmup_env_steps=40, batch_size=8),
+     "must leave each of the 4 lanes at least frame_stack+n_step+1=12 slots"),
+    (dict(noisy_sigma0=0.0), "invalid noisy_sigma0=0.0"),
+    (dict(per_alpha=-0.5), "invalid per_alpha=-0.5"),
+    (dict(per_beta_start=1.5), "invalid per_beta_start=1.5: must be in [0, 1]"),
+    (dict(per_eps=0.0), "invalid per_eps=0.0"),
+])
+def test_bad_extension_settings_fail_naming_the_field(overrides, message):
+    with pytest.raises(ConfigError) as info:
+        preset("tiny", **overrides)
+    assert message in str(info.value)
+
+
+def test_double_and_max_differ_where_the_nets_disagree():
+    q_online = np.array([[5.0, 1.0, 0.0]], np.float32)
+    q_target = np.array([[1.0, 3.0, 9.0]], np.float32)
+    r, d = np.array([1.0], np.float32), np.array([0.0], np.float32)
+    np.testing.assert_allclose(max_q_targets(rewards=r, dones=d, q_next_target=q_target, gamma=0.5), [5.5])
+    np.testing.assert_allclose(double_q_targets(rewards=r, dones=d, q_next_online=q_online, q_next_target=q_target,
+                                                gamma=0.5), [1.5])
