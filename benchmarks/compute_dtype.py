@@ -23,7 +23,7 @@ import numpy as np
 
 from jax_ddqn.config import COMPUTE_DTYPES, updates_per_iteration
 from jax_ddqn.learner import make_learner
-from throughput import _filled_buffer, interleaved_ms
+from throughput import _filled_buffer, interleaved_ms, state_and_metrics
 from xla_options import case_config, library_fusions, run_cases_and_write
 
 
@@ -36,7 +36,7 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     programs, fusions, q = {}, {}, {}
     for dtype in COMPUTE_DTYPES:
         learner = make_learner(dataclasses.replace(base, compute_dtype=dtype), 6)
-        compiled = jax.jit(learner.learn).lower(start, buffer).compile()
+        compiled = jax.jit(state_and_metrics(learner)).lower(start, buffer).compile()
         programs[dtype], fusions[dtype] = compiled, library_fusions(compiled.as_text())
         jax.block_until_ready(compiled(start, buffer))  # a first call outside the timing
         q[dtype] = np.asarray(jax.jit(learner.q_values)(start.params, obs))

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shutil
 import statistics
 import subprocess
@@ -57,8 +56,7 @@ def main() -> None:
     legs = [leg(args.run_dir, loop, args.steps) for _ in range(args.rounds) for loop in ("host", "compiled")]
     median = {loop: statistics.median(l["steps_per_s"] for l in legs if l["loop"] == loop) for loop in ("host", "compiled")}
     result = dict(run_dir=str(args.run_dir), legs=legs, median_steps_per_s=median,
-                  compiled_over_host=median["compiled"] / median["host"],
-                  machine=dict(platform=platform.platform(), processor=platform.processor()), **run_info())
+                  compiled_over_host=median["compiled"] / median["host"], **run_info())  # run_info names the machine
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print("| leg | loop | learning agent steps/s (median of records) |\n| --- | --- | --- |")

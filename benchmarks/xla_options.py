@@ -22,8 +22,6 @@ import argparse
 import collections
 import functools
 import json
-import os
-import platform
 import re
 from datetime import datetime, timezone
 
@@ -33,7 +31,7 @@ import numpy as np
 from jax_ddqn.config import Config, preset, updates_per_iteration
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import run_info
-from throughput import ROOT, _filled_buffer, interleaved_ms
+from throughput import ROOT, _filled_buffer, interleaved_ms, state_and_metrics
 
 VARIANTS = {
     "default": {},
@@ -76,7 +74,7 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     programs, fusions = {}, {}
     for variant, options in VARIANTS.items():
         try:
-            compiled = jax.jit(learner.learn, compiler_options=options).lower(start, buffer).compile()
+            compiled = jax.jit(state_and_metrics(learner), compiler_options=options).lower(start, buffer).compile()
         except Exception as e:  # an option this jaxlib does not know: report it, do not time it
             print(f"{name}: {variant}: not compiled ({str(e).splitlines()[0][:160]})", flush=True)
             continue
@@ -105,20 +103,21 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     return rows
 
 
-def run_cases_and_write(doc: str, run_case, out_name: str) -> None:
-    """The command line of an update benchmark: every case of CASES through `run_case`, rows to a results JSON."""
+def run_cases_and_write(doc: str, run_case, out_name: str) -> str:
+    """The command line of an update benchmark: every case of CASES through `run_case`, rows to a results JSON
+    (its path is returned)."""
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=8, help="learn calls (K=8 updates each) per timed round")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / out_name))
     args = ap.parse_args()
     rows = [row for name, overrides in CASES.items() for row in run_case(name, overrides, args.rounds, args.calls)]
-    result = dict(run_info(), machine=platform.processor() or platform.machine(), cpus=os.cpu_count(),
-                  date=datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), rounds=args.rounds,
-                  calls=args.calls, rows=rows)
+    result = dict(run_info(), date=datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), rounds=args.rounds,
+                  calls=args.calls, rows=rows)  # run_info() names the machine: CPU model, family/model, flags
     with open(args.out, "w") as f:
         json.dump(result, f, indent=1)
     print(f"wrote {args.out}")
+    return args.out
 
 
 if __name__ == "__main__":

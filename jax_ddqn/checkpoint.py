@@ -20,6 +20,7 @@ import numpy as np
 from flax import serialization
 
 from jax_ddqn.learner import LearnerState
+from jax_ddqn.prioritized import SumTree
 from jax_ddqn.replay import ReplayState
 
 FORMAT_VERSION = 1
@@ -51,13 +52,26 @@ def _shapes(tree) -> dict:
     return {jax.tree_util.keystr(k): list(np.shape(v)) for k, v in flat}
 
 
+# The fields every buffer has; a prioritized one adds its sum tree's nodes and running max (_PRIORITY_FIELDS).
+_BASE_FIELDS = tuple(f for f in ReplayState._fields if f not in ("priority", "max_priority"))
+_PRIORITY_FIELDS = ("priority_nodes", "max_priority")
+
+
+def _replay_arrays(buffer: ReplayState) -> dict[str, np.ndarray]:
+    """Plain arrays for np.savez: a uniform buffer's None fields are left out (savez would pickle them)."""
+    arrays = {name: np.asarray(getattr(buffer, name)) for name in _BASE_FIELDS}
+    if buffer.priority is not None:
+        arrays.update(priority_nodes=np.asarray(buffer.priority.nodes), max_priority=np.asarray(buffer.max_priority))
+    return arrays
+
+
 def _write_checkpoint(tmp: Path, env_steps: int, learner_state: LearnerState, meta: dict,
                       buffer: ReplayState | None) -> None:
     host_state = jax.device_get(learner_state)
     _write(tmp / "learner.msgpack", serialization.msgpack_serialize(serialization.to_state_dict(host_state)))
     if buffer is not None:
         with open(tmp / "replay.npz", "wb") as f:
-            np.savez(f, **{name: np.asarray(x) for name, x in buffer._asdict().items()})
+            np.savez(f, **_replay_arrays(buffer))
             f.flush()
             os.fsync(f.fileno())
     full_meta = dict(meta, format_version=FORMAT_VERSION, env_steps=env_steps,
@@ -168,14 +182,28 @@ def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
 
 
 def restore_replay(ckpt: str | Path, template: ReplayState) -> ReplayState:
+    """Load into the structure of `template`; a prioritized template needs the tree in the file.
+
+    A prioritized checkpoint restored into a uniform template drops its tree: uniform replay needs none.
+    """
     ckpt = resolve(ckpt)
+    want = _replay_arrays(template)
     try:
         with np.load(ckpt / "replay.npz", allow_pickle=False) as data:
-            arrays = {name: data[name] for name in ReplayState._fields}
+            missing = [name for name in _PRIORITY_FIELDS if name in want and name not in data.files]
+            if missing:
+                raise CheckpointError(f"checkpoint {ckpt} replay.npz has no {missing[0]}: it was saved without "
+                                      f"prioritized replay, and this config (per_alpha > 0) needs its priorities")
+            arrays = {name: data[name] for name in want}
+    except CheckpointError:
+        raise
     except Exception as e:
         raise CheckpointError(f"checkpoint {ckpt} has a missing or corrupt replay.npz ({e})") from e
-    for name, want in template._asdict().items():
-        if arrays[name].shape != want.shape or arrays[name].dtype != want.dtype:
+    for name, template_array in want.items():
+        if arrays[name].shape != template_array.shape or arrays[name].dtype != template_array.dtype:
             raise CheckpointError(f"checkpoint {ckpt} replay field {name} is {arrays[name].dtype}{list(arrays[name].shape)}, "
-                                  f"this config needs {want.dtype}{list(want.shape)}")
-    return ReplayState(**{k: jax.numpy.asarray(v) for k, v in arrays.items()})
+                                  f"this config needs {template_array.dtype}{list(template_array.shape)}")
+    arrays = {k: jax.numpy.asarray(v) for k, v in arrays.items()}
+    if "priority_nodes" in arrays:
+        arrays["priority"] = SumTree(arrays.pop("priority_nodes"))
+    return ReplayState(**arrays)

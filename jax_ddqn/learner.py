@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jax_ddqn import replay
+from jax_ddqn import prioritized, replay
 from jax_ddqn.config import Config, updates_per_iteration
 from jax_ddqn.networks import make_network
 
@@ -86,8 +86,8 @@ class Learner(NamedTuple):
     q_values: Callable  # (params, obs [B, C, H, W] uint8) -> [B, A]
     update: Callable  # (LearnerState, Batch) -> (LearnerState, metrics)
     act: Callable  # (params, obs, key, eps) -> actions [B] int32
-    sample_and_update: Callable  # (LearnerState, ReplayState) -> (LearnerState, metrics): one update on a fresh batch
-    learn: Callable  # (LearnerState, ReplayState) -> (LearnerState, metrics averaged over K updates)
+    sample_and_update: Callable  # (LearnerState, ReplayState) -> (LearnerState, ReplayState, metrics): one update
+    learn: Callable  # (LearnerState, ReplayState) -> (LearnerState, ReplayState, metrics averaged over K updates)
 
 
 def make_learner(c: Config, n_actions: int) -> Learner:
@@ -96,13 +96,16 @@ def make_learner(c: Config, n_actions: int) -> Learner:
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
     num_updates, _ = updates_per_iteration(c)
+    # Beta reaches 1 at the run's last update. A resume that raises total_env_steps stretches the schedule,
+    # so beta steps back down at the resume and climbs again to 1 at the new end.
+    total_updates = max(1, (c.total_env_steps - c.warmup_env_steps) // c.env_steps_per_update)
 
     def init(rng: chex.PRNGKey) -> LearnerState:
         rng, init_rng = jax.random.split(rng)
         params = network.init(init_rng, jnp.zeros((1,) + c.obs_shape, jnp.uint8))
         return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng)
 
-    def loss_fn(params, target_params, batch: replay.Batch, noise_key):
+    def loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
         # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
         k_tm1, k_t, k_target = jax.random.split(noise_key, 3) if c.noisy else (None, None, None)
         q_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A]
@@ -118,23 +121,30 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
         weight = batch.mask / jnp.maximum(batch.mask.sum(), 1.0)
-        loss = jnp.sum(weight * huber(td, c.huber_delta))
         aux = dict(td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken),
                    target=jnp.sum(weight * target))
-        return loss, aux
+        if is_weight is not None:  # PER's importance weights scale the loss only, not the logged means above
+            weight = weight * is_weight
+        loss = jnp.sum(weight * huber(td, c.huber_delta))
+        return loss, (aux, td)
 
-    def update(state: LearnerState, batch: replay.Batch):
+    def weighted_update(state: LearnerState, batch: replay.Batch, is_weight: jax.Array | None):
+        """`update` with the loss weighted per item by `is_weight` [B] (None: unweighted); also returns td [B]."""
         chex.assert_rank(batch.obs_tm1, 4)
         chex.assert_type([batch.obs_tm1, batch.obs_t, batch.action_tm1], [jnp.uint8, jnp.uint8, jnp.int32])
         rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, state.target_params, batch,
-                                                                       noise_key)
+        (loss, (aux, td)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            state.params, state.target_params, batch, noise_key, is_weight)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
         metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
-        return LearnerState(params, target_params, opt_state, update_count, rng), metrics
+        return LearnerState(params, target_params, opt_state, update_count, rng), metrics, td
+
+    def update(state: LearnerState, batch: replay.Batch):
+        state, metrics, _ = weighted_update(state, batch, None)
+        return state, metrics
 
     def act(params, obs, key, eps):
         noise_key = None
@@ -147,24 +157,58 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         random_action = jax.random.randint(k_action, greedy.shape, 0, n_actions, jnp.int32)
         return jnp.where(explore, random_action, greedy)
 
+    def beta(update_count: jax.Array) -> jax.Array:
+        """PER's importance-weight exponent: per_beta_start at the first update, linear to 1 at the last."""
+        progress = jnp.minimum(1.0, update_count.astype(jnp.float32) / total_updates)
+        return jnp.float32(c.per_beta_start) + (1.0 - c.per_beta_start) * progress
+
+    def prioritized_sample_and_update(state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey):
+        batch, leaves = replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step,
+                                                  gamma=c.gamma)
+        drawn = prioritized.get(buffer.priority, leaves)  # [B]
+        # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
+        is_weight = prioritized.importance_weights(jnp.where(drawn > 0, drawn, 1.0), beta(state.update_count))
+        new_state, metrics, td = weighted_update(state, batch, is_weight)
+        # Masked items keep their priority; a transition drawn twice has one td, so one value lands.
+        new_priority = jnp.where(batch.mask > 0, (jnp.abs(td) + c.per_eps) ** c.per_alpha, drawn).astype(jnp.float32)
+        buffer = buffer._replace(
+            priority=prioritized.update(buffer.priority, leaves, new_priority),
+            max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))))
+        metrics = dict(metrics, per_beta=beta(state.update_count), is_weight_min=jnp.min(is_weight))
+        return new_state, buffer, metrics
+
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
         rng, sample_rng = jax.random.split(state.rng)
+        state = state._replace(rng=rng)
+        if c.per_alpha > 0:
+            return prioritized_sample_and_update(state, buffer, sample_rng)
         batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma)
-        return update(state._replace(rng=rng), batch)
+        state, metrics = update(state, batch)
+        return state, buffer, metrics
 
     def learn(state: LearnerState, buffer: replay.ReplayState):
         """`num_updates` updates on batches sampled inside jit: Python pays once per K updates.
 
-        The buffer is read-only here and `add` is its own donated call: fused into one
-        program, XLA copied the whole buffer on every call to keep the in-place add safe.
-        A `lax.scan` compiles the update once and, at the default's K=8, ran faster than
-        the same updates unrolled (benchmarks/throughput.py, "unrolled K=8"); XLA:CPU's own
-        convolutions run far slower inside a while-loop body, so with those it is unrolled.
+        Only the sum tree and its running max change (prioritized replay; uniform replay
+        returns the buffer as given), so only they ride in the scan's carry: the frames
+        stay a closed-over read-only operand, never a loop-carried copy. The caller should
+        donate the buffer: a jitted function that returns an input undonated copies it.
+        `add` is its own donated call: fused into one program, XLA copied the whole buffer
+        on every call to keep the in-place add safe. A `lax.scan` compiles the update once
+        and, at the default's K=8, ran faster than the same updates unrolled
+        (benchmarks/throughput.py, "unrolled K=8"); XLA:CPU's own convolutions run far
+        slower inside a while-loop body, so with those it is unrolled.
         """
+        def one_update(carry, _):
+            state, (priority, max_priority) = carry
+            state, after, metrics = sample_and_update(state, buffer._replace(priority=priority,
+                                                                             max_priority=max_priority))
+            return (state, (after.priority, after.max_priority)), metrics
+
         unroll = num_updates if c.conv_impl == "xla" else 1
-        state, metrics = jax.lax.scan(lambda s, _: sample_and_update(s, buffer), state,
-                                      length=num_updates, unroll=unroll)
-        return state, jax.tree.map(jnp.mean, metrics)
+        (state, (priority, max_priority)), metrics = jax.lax.scan(
+            one_update, (state, (buffer.priority, buffer.max_priority)), length=num_updates, unroll=unroll)
+        return state, buffer._replace(priority=priority, max_priority=max_priority), jax.tree.map(jnp.mean, metrics)
 
     return Learner(init=init, q_values=network.apply, update=update, act=act,
                    sample_and_update=sample_and_update, learn=learn)

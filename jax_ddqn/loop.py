@@ -183,7 +183,8 @@ def train(c: Config, *, resume: bool = False) -> dict:
     n_actions = int(env.single_action_space.n)
     learner = make_learner(c, n_actions)
     state = learner.init(init_key)
-    buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
+    buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
+                         prioritized=c.per_alpha > 0)
     logger_note = "fresh run"
 
     if meta is not None:
@@ -318,6 +319,8 @@ def train(c: Config, *, resume: bool = False) -> dict:
                 stop_reason = stop.signal
                 break
     bar.close()
+    if stop_reason != "nonfinite" and learner_health() is None:  # went non-finite after the last check
+        stop_reason = "nonfinite"
     if stop_reason == "nonfinite":
         kept = checkpoint.list_checkpoints(run_dir)
         log.close()

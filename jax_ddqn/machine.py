@@ -52,3 +52,12 @@ def machine_info() -> dict:
         usable_cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0,
         cpu_flags=[f for f in FLAGS if f in flags],
     )
+
+
+def describe(machine, cpus: int | None = None) -> str:
+    """One line for a results page: a `machine_info()` dict, or the bare string older result files hold."""
+    if isinstance(machine, dict):
+        flags = " ".join(machine.get("cpu_flags", [])) or "no AVX2/AVX-512/AMX flags"
+        return (f"{machine['cpu_model']} (family/model {machine.get('cpu_family_model') or '?'}, "
+                f"{machine['logical_cores']} logical cores, {flags})")
+    return f"{machine} ({cpus} CPUs)" if cpus else str(machine)

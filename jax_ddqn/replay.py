@@ -17,6 +17,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from jax_ddqn import prioritized as sum_tree  # `prioritized` is init's keyword
+
 
 class ReplayState(NamedTuple):
     frames: jax.Array  # [T, N, H, W] uint8: newest frame of obs_t
@@ -27,6 +29,11 @@ class ReplayState(NamedTuple):
     first: jax.Array  # [T, N] bool: obs_t is the first obs of an episode
     write_index: jax.Array  # [] int32: slot the next row goes to
     size: jax.Array  # [] int32: rows written so far, at most T
+    # Prioritized replay only (None, an empty pytree, for uniform replay): leaf t * N + n is slot t of lane n.
+    # Invariant kept by `add`: a leaf is > 0 exactly where `_is_sampleable`, so the tree never draws an
+    # auto-reset step, the newest row (successor unwritten) or a slot without a full stack behind it.
+    priority: sum_tree.SumTree | None = None
+    max_priority: jax.Array | None = None  # [] float32: the largest priority set so far; new rows get it
 
 
 class StepRow(NamedTuple):
@@ -49,11 +56,12 @@ class Batch(NamedTuple):
     done_t: jax.Array  # [B] float32 (1.0 = do not bootstrap)
     discount_t: jax.Array  # [B] float32: gamma^k, k = rewards summed (the bootstrap's discount)
     obs_t: jax.Array  # [B, C, H, W] uint8
-    mask: jax.Array  # [B] float32: 1.0 for a real transition (0.0 only if resampling ran out)
+    mask: jax.Array  # [B] float32: 1.0 for a real transition (0.0 only if resampling ran out or the sum tree is empty)
 
 
-def init(capacity: int, num_envs: int, frame_shape: tuple[int, int], frame_stack: int) -> ReplayState:
-    """An empty buffer of `capacity` transitions split into `num_envs` equal lanes."""
+def init(capacity: int, num_envs: int, frame_shape: tuple[int, int], frame_stack: int, *,
+         prioritized: bool = False) -> ReplayState:
+    """An empty buffer of `capacity` transitions split into `num_envs` equal lanes, with a sum tree if `prioritized`."""
     if capacity % num_envs:
         raise ValueError(f"capacity={capacity} must be a multiple of num_envs={num_envs}")
     slots = capacity // num_envs
@@ -69,11 +77,19 @@ def init(capacity: int, num_envs: int, frame_shape: tuple[int, int], frame_stack
         first=jnp.zeros(shape, jnp.bool_),
         write_index=jnp.zeros((), jnp.int32),
         size=jnp.zeros((), jnp.int32),
+        priority=sum_tree.init(capacity) if prioritized else None,
+        max_priority=jnp.ones((), jnp.float32) if prioritized else None,
     )
 
 
-def add(state: ReplayState, row: StepRow) -> ReplayState:
-    """Write one row for all lanes, overwriting the oldest once full. O(1) in capacity under donation."""
+def add(state: ReplayState, row: StepRow, *, frame_stack: int | None = None) -> ReplayState:
+    """Write one row for all lanes, overwriting the oldest once full. O(1) in capacity under donation.
+
+    A prioritized buffer needs `frame_stack` (static) to keep its tree's zeros where a slot has no full
+    stack behind it; the state holds only arrays, so it cannot carry that number itself.
+    """
+    if state.priority is not None and frame_stack is None:
+        raise ValueError("a prioritized buffer's add needs frame_stack= (which slots have a full stack behind them)")
     slots, lanes = state.action.shape
     chex.assert_shape(row.frame, (lanes,) + state.frames.shape[2:])
     chex.assert_type(row.frame, jnp.uint8)
@@ -83,7 +99,7 @@ def add(state: ReplayState, row: StepRow) -> ReplayState:
     def put(buffer, value):
         return jax.lax.dynamic_update_index_in_dim(buffer, value.astype(buffer.dtype), w, axis=0)
 
-    return ReplayState(
+    new = ReplayState(
         frames=put(state.frames, row.frame),
         action=put(state.action, row.action),
         reward=put(state.reward, row.reward),
@@ -92,7 +108,35 @@ def add(state: ReplayState, row: StepRow) -> ReplayState:
         first=put(state.first, row.first),
         write_index=(w + 1) % slots,
         size=jnp.minimum(state.size + 1, slots),
+        priority=state.priority,
+        max_priority=state.max_priority,
     )
+    if state.priority is None:
+        return new
+    return new._replace(priority=_refresh_priorities(new, w, frame_stack))
+
+
+def _refresh_priorities(state: ReplayState, w: jax.Array, frame_stack: int) -> sum_tree.SumTree:
+    """The tree after row `w` was written to `state`: only three rows per lane can change sampleability.
+
+    The window of start slots is [oldest + frame_stack - 1, newest - 1] (`_is_sampleable`). Writing row w
+    makes w the newest (successor unwritten: not sampleable, and if the buffer was full it overwrote the
+    oldest row), makes w - 1 the newest start slot (sampleable if valid[w - 1]), and once full moves the
+    oldest row on by one, so the row at the new age frame_stack - 2 loses the full stack behind it. Each
+    of the three rows gets max_priority where `_is_sampleable` else 0, so one batched tree update of 3N
+    leaves keeps the invariant; rows that stay sampleable keep the priorities the learner gave them. Before
+    the buffer is full the third row is one that was never sampleable (zeroed again, harmlessly). The rows
+    coincide in corner cases (once full, frame_stack = 1 makes the third row w itself; at size frame_stack
+    it is w - 1), and then the same rule gives them the same value, as `sum_tree.update` needs.
+    """
+    slots, lanes = state.action.shape
+    oldest = (state.write_index - state.size) % slots
+    rows = jnp.stack([w, (w - 1) % slots, (oldest + frame_stack - 2) % slots])  # [3]
+    t = jnp.repeat(rows, lanes)  # [3N]
+    lane = jnp.tile(jnp.arange(lanes), 3)  # [3N]
+    ok = _is_sampleable(state, t, lane, frame_stack)
+    leaves = (t * lanes + lane).astype(jnp.int32)
+    return sum_tree.update(state.priority, leaves, jnp.where(ok, state.max_priority, 0.0).astype(jnp.float32))
 
 
 def num_candidate_slots(state: ReplayState, frame_stack: int) -> jax.Array:
@@ -145,6 +189,21 @@ def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: 
     t = jnp.take_along_axis(ts, pick[None], axis=0)[0]  # [B]
     lane = jnp.take_along_axis(lanes_drawn, pick[None], axis=0)[0]  # [B]
     return transitions_at(state, t, lane, frame_stack, n_step=n_step, gamma=gamma)
+
+
+def sample_prioritized(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int, *,
+                       n_step: int = 1, gamma: float = 0.99) -> tuple[Batch, jax.Array]:
+    """(transitions drawn in proportion to priority, their leaves [B] int32) from a prioritized buffer.
+
+    The tree's zeros are exactly the slots `transitions_at` would mask, so every item comes back with
+    mask 1 while any priority is positive; with none (an empty tree) every mask is 0 and the learner
+    learns nothing from the batch, as after a uniform miss. The leaves are clamped into the capacity
+    because an empty tree's draws land on the last leaf, which may be padding.
+    """
+    slots, lanes = state.action.shape
+    leaves = jnp.minimum(sum_tree.sample(state.priority, key, batch_size), slots * lanes - 1)  # [B]
+    batch = transitions_at(state, leaves // lanes, leaves % lanes, frame_stack, n_step=n_step, gamma=gamma)
+    return batch._replace(mask=batch.mask * (sum_tree.total(state.priority) > 0)), leaves
 
 
 def _window_steps(state: ReplayState, steps: jax.Array, lane: jax.Array) -> jax.Array:

@@ -15,6 +15,7 @@ overlap of env and learner either. Both return what the loop logs: the episodes 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -70,7 +71,7 @@ class Actor(NamedTuple):
     act_and_add: Callable  # (params, buffer, obs, row, iteration, eps) -> (actions, buffer); buffer donated
 
 
-def make_actor(learner: Learner, act_key: jax.Array) -> Actor:
+def make_actor(learner: Learner, act_key: jax.Array, frame_stack: int) -> Actor:
     """Acting and the replay add as one dispatch per step instead of three (key fold, act, add):
     per-call overhead is a large share of an env step that raw ALE takes ~1-2 ms for."""
 
@@ -78,7 +79,7 @@ def make_actor(learner: Learner, act_key: jax.Array) -> Actor:
         return learner.act(params, obs, jax.random.fold_in(act_key, iteration), eps)
 
     def act_and_add(params, buffer, obs, row, iteration, eps):
-        return act(params, obs, iteration, eps), replay.add(buffer, row)
+        return act(params, obs, iteration, eps), replay.add(buffer, row, frame_stack=frame_stack)
 
     return Actor(jax.jit(act), jax.jit(act_and_add, donate_argnums=1))
 
@@ -90,8 +91,9 @@ class HostSteps:
                  rows_in_buffer: int):
         self.config = c
         self.envs = AtariEnvs(c, c.num_envs, env_seed, training=True, env=env)
-        self.actor = make_actor(learner, act_key)
-        self.learn = jax.jit(learner.learn)
+        self.actor = make_actor(learner, act_key, c.frame_stack)
+        # Donated: learn returns the buffer (its sum tree updated under PER), and an undonated jit copies it.
+        self.learn = jax.jit(learner.learn, donate_argnums=1)
         self.obs = self.envs.reset()
         self.prev_row = None
         self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
@@ -107,7 +109,7 @@ class HostSteps:
             actions, buffer = self.actor.act_and_add(state.params, buffer, self.obs, self.prev_row, iteration, eps)
             self.rows_in_buffer = min(self.rows_in_buffer + 1, c.replay_capacity // c.num_envs)
             if learning_due(c, env_steps, self.rows_in_buffer, iteration):
-                state, metrics = self.learn(state, buffer)
+                state, buffer, metrics = self.learn(state, buffer)
         self.obs, self.prev_row, finished = self.envs.step(np.asarray(actions))
         episodes = [Episode(env_steps + c.num_envs, eps, score, length)
                     for score, length in zip(finished.returns.tolist(), finished.lengths.tolist())]
@@ -138,8 +140,9 @@ def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callab
     """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each)."""
     def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
         actions = learner.act(state.params, carry.lanes.obs, jax.random.fold_in(act_key, x.iteration), x.epsilon)
-        buffer = jax.lax.cond(x.add_prev, replay.add, lambda b, _: b, buffer, carry.prev_row)
-        state, metrics = jax.lax.cond(x.learn, learner.learn, lambda s, _: (s, carry.metrics), state, buffer)
+        buffer = jax.lax.cond(x.add_prev, functools.partial(replay.add, frame_stack=c.frame_stack), lambda b, _: b,
+                              buffer, carry.prev_row)
+        state, buffer, metrics = jax.lax.cond(x.learn, learner.learn, lambda s, b: (s, b, carry.metrics), state, buffer)
         handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, actions)
         lanes, row, ended, returns, lengths = advance_lanes(
             jnp, c, True, carry.lanes, actions, crop_frames(c, obs), reward, terminated, truncated, info["lives"])
@@ -173,7 +176,7 @@ class CompiledSteps:
         prev_row = replay.StepRow(jnp.zeros((n,) + frame, jnp.uint8), jnp.zeros(n, jnp.int32),
                                   jnp.zeros(n, jnp.float32), jnp.zeros(n, bool), jnp.zeros(n, bool),
                                   jnp.zeros(n, bool))
-        metric_shapes = jax.eval_shape(learner.learn, state, buffer)[1]
+        metric_shapes = jax.eval_shape(learner.learn, state, buffer)[2]
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         self.carry = ChunkCarry(handle, lanes, prev_row, metrics)
         self.run_chunk = jax.jit(make_chunk(c, learner, act_key, xla_step), donate_argnums=1)

@@ -44,7 +44,7 @@ def run_scenario() -> dict[str, np.ndarray]:
                              first=jnp.asarray(rng.random(4) < 0.1) | (i == 0))
         buffer = replay.add(buffer, row)
         if i >= 8:
-            state, metrics = learn(state, buffer)
+            state, _, metrics = learn(state, buffer)
     leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(state))[0]
     out = {jax.tree_util.keystr(path): np.asarray(x) for path, x in leaves}
     out.update({f"metric {k}": np.asarray(v) for k, v in jax.device_get(metrics).items()})

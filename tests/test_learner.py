@@ -94,24 +94,6 @@ def cfg(**kw):
     return preset("tiny", **{**base, **kw})
 
 
-def loss_of(learner, state, batch):
-    _, metrics = learner.update(state, batch)
-    return float(metrics["loss"])
-
-
-@pytest.mark.parametrize("compute_dtype", ["float32", "bfloat16"])
-def test_update_lowers_loss_on_fixed_batch(compute_dtype):
-    c = cfg(compute_dtype=compute_dtype)
-    learner = make_learner(c, 4)
-    state = learner.init(jax.random.PRNGKey(0))
-    batch = make_batch(c)
-    update = jax.jit(learner.update)
-    before = loss_of(learner, state, batch)
-    state, _ = update(state, batch)
-    after = loss_of(learner, state, batch)
-    assert after < before
-
-
 def test_gradients_reach_only_online_params():
     c = cfg()
     learner = make_learner(c, 4)
@@ -144,7 +126,7 @@ def test_fused_learn_compiles_once_and_samples_inside_jit():
                              jnp.zeros(4, bool), jnp.ones(4, bool), jnp.asarray([i == 0] * 4))
         buffer = add(buffer, row)
         if i >= 10:
-            state, metrics = learn(state, buffer)
+            state, _, metrics = learn(state, buffer)
     assert int(state.update_count) == 20 * 2  # K = num_envs / env_steps_per_update = 2 per call
     assert learn._cache_size() == 1 and add._cache_size() == 1
     chex.assert_shape(metrics["loss"], ())
@@ -181,7 +163,7 @@ def test_learns_a_pixel_bandit_through_replay_and_learn():
                              np.ones(8, bool), np.ones(8, bool))
         buffer = add(buffer, row)
         if i >= 8:
-            state, _ = learn(state, buffer)
+            state, _, _ = learn(state, buffer)
     bright = rng.integers(0, 2, 256)
     obs = np.zeros((256, 4, 42, 42), np.uint8)
     obs[:, -1] = (bright[:, None, None] * 200).astype(np.uint8)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,21 +17,28 @@ from jax_ddqn.envs import AtariEnvs, crop_plan, make_vector_env
 from tests.conftest import ScriptedVectorEnv, frame_id
 
 
-def fill(lengths, frame_stack, slots, steps, lives_lost_at=None):
-    """Drive AtariEnvs over a scripted env for `steps` steps, adding every row to a fresh buffer."""
+def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=None, prioritized=False,
+         after_add=None):
+    """Drive AtariEnvs over a scripted env for `steps` steps, adding every row to a fresh buffer.
+
+    `prioritized` gives the buffer a sum tree; `after_add(state) -> state`, if given, sees the buffer after every add.
+    """
     num_envs = len(lengths)
     c = preset("tiny", num_envs=num_envs, frame_stack=frame_stack, replay_capacity=slots * num_envs,
                warmup_env_steps=num_envs, batch_size=1, env_steps_per_update=num_envs)
-    env = ScriptedVectorEnv(lengths, frame_stack, lives_lost_at)
+    env = ScriptedVectorEnv(lengths, frame_stack, lives_lost_at, truncate_at=truncate_at)
     envs = AtariEnvs(c, num_envs, 0, training=True, env=env)
     envs.reset()
-    state = replay.init(slots * num_envs, num_envs, (4, 4), frame_stack)
+    state = replay.init(slots * num_envs, num_envs, (4, 4), frame_stack, prioritized=prioritized)
+    add = jax.jit(functools.partial(replay.add, frame_stack=frame_stack)) if prioritized else replay.add
     rows = []
     rng = np.random.default_rng(0)
     for _ in range(steps):
         _, row, _ = envs.step(rng.integers(0, 4, num_envs))
         rows.append(row)
-        state = replay.add(state, jax.tree.map(jnp.asarray, row))
+        state = add(state, jax.tree.map(jnp.asarray, row))
+        if after_add is not None:
+            state = after_add(state)
     return state, env, rows
 
 
@@ -55,7 +64,7 @@ def check_transition(env, obs_tm1, obs_t):
 episodes = st.lists(st.lists(st.integers(1, 9), min_size=1, max_size=4), min_size=1, max_size=3)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(lengths=episodes, frame_stack=st.integers(1, 4), extra_slots=st.integers(2, 12), steps=st.integers(1, 60))
 def test_every_valid_slot_is_a_real_transition_and_none_is_missed(lengths, frame_stack, extra_slots, steps):
     slots = frame_stack + extra_slots

@@ -198,7 +198,7 @@ def test_learn_advances_the_rng_once_per_update(setup):
             jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)), jnp.asarray(rng.integers(0, 4, 4)),
             jnp.asarray(rng.choice([-1.0, 1.0], 4), jnp.float32), jnp.zeros(4, bool), jnp.ones(4, bool),
             jnp.full(4, i == 0)))
-    after, _ = setup.learn(state, buffer)
+    after, _, _ = setup.learn(state, buffer)
     key, expected = state.rng, state
     for _ in range(4):  # K = num_envs / env_steps_per_update
         key, sample_key = jax.random.split(key)
