@@ -1,39 +1,74 @@
 """`--loop compiled` (act, ALE's XLA FFI step, add and learn in one lax.scan) is the host loop, moved.
 
-Same seed, same config: the same episodes, the same replay buffer and the same learner, on real Pong.
+Same seed, same config: the same episodes, evaluations, replay buffer and learner, on real Pong, with each run
+stopped half-way and resumed from its checkpoint. Two shapes of the replay ratio: K = 8 updates per call on every
+env step (8 envs, with the extension switches on and evaluation running), and one update every second env step.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import numpy as np
 import pytest
 
-from jax_ddqn import checkpoint, replay
+from jax_ddqn import checkpoint, replay, stepping
 from jax_ddqn.config import ConfigError, preset
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import train
 from jax_ddqn.run_log import read_metrics
 
+CASES = {
+    # K = 8 (the default's shape); eval every 800 steps; n-step, dueling and the max target in both loops.
+    # 50-step episodes (200 frames, no-op starts included): every lane ends one or two.
+    "K8-extensions": (dict(num_envs=8, env_steps_per_update=1, replay_capacity=4_000, warmup_env_steps=256,
+                           batch_size=16, log_every_env_steps=80, eval_every_env_steps=400, max_episode_frames=200,
+                           n_step=3, dueling=True, target="max", per_alpha=0.6), 400, 800),
+    # K = 1 every 2nd iteration; a 112-step log interval gives chunks of 28 steps, so the last one of each segment
+    # runs past its total_env_steps; 100-step episodes (a resume restarts the envs, so each segment must end some).
+    "every-2nd-step": (dict(num_envs=4, env_steps_per_update=8, log_every_env_steps=112, max_episode_frames=400),
+                       600, 1_200),
+}
 
-def _run(tmp_path, loop: str, **overrides):
-    # 4 envs x 600 steps with 500-step truncation: episodes end (and reset steps happen) mid-chunk;
-    # a 112-step log interval gives chunks of 28 steps, so the last one runs past total_env_steps.
-    c = preset("tiny", loop=loop, total_env_steps=2_400, max_episode_frames=2_000, log_every_env_steps=112,
-               checkpoint_every_env_steps=0, checkpoint_buffer=True, progress=False, run_dir=str(tmp_path / loop),
-               **overrides)
-    train(c)
-    metrics = read_metrics(c.run_dir)
-    ckpt = checkpoint.list_checkpoints(c.run_dir)[-1]
+
+def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, monkeypatch):
+    # Truncated episodes end (and reset steps happen) mid-chunk.
+    c = preset("tiny", loop=loop, total_env_steps=total, checkpoint_every_env_steps=0,
+               checkpoint_buffer=True, progress=False, run_dir=str(tmp_path / loop), **overrides)
+    first_states = []
+    real_advance = {cls: cls.advance for cls in (stepping.HostSteps, stepping.CompiledSteps)}
+
+    def recording(cls):
+        def advance(self, state, *args):
+            if not getattr(self, "_recorded", False):
+                first_states.append(jax.device_get(state))
+                self._recorded = True
+            return real_advance[cls](self, state, *args)
+        return advance
+
+    for cls in real_advance:
+        monkeypatch.setattr(cls, "advance", recording(cls))
+    train(dataclasses.replace(c, total_env_steps=first))
+    train(c, resume=True)
+    ckpts = checkpoint.list_checkpoints(c.run_dir)
     learner = make_learner(c, 6)
-    state = checkpoint.restore_learner(ckpt, learner.init(jax.random.PRNGKey(99)))
-    buffer = checkpoint.restore_replay(ckpt, replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack))
-    return metrics, state, buffer
+    template = learner.init(jax.random.PRNGKey(99))
+    half = checkpoint.restore_learner(ckpts[0], template)
+    assert checkpoint.read_meta(ckpts[0])["env_steps"] == first
+    # Resume continuity: the learner the resumed segment starts from is the checkpoint's, whole.
+    jax.tree.map(np.testing.assert_array_equal, first_states[1], jax.device_get(half))
+    state = checkpoint.restore_learner(ckpts[-1], template)
+    buffer = checkpoint.restore_replay(ckpts[-1], replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack))
+    return c, read_metrics(c.run_dir), state, buffer
 
 
-def test_compiled_loop_matches_host_loop_on_a_fixed_seed(tmp_path):
-    host_metrics, host_state, host_buffer = _run(tmp_path, "host")
-    compiled_metrics, compiled_state, compiled_buffer = _run(tmp_path, "compiled")
+@pytest.mark.parametrize("case", CASES)
+def test_compiled_loop_matches_host_loop_across_a_resume(tmp_path, monkeypatch, case):
+    overrides, first, total = CASES[case]
+    c, host_metrics, host_state, host_buffer = _run(tmp_path, "host", overrides, first, total, monkeypatch)
+    _, compiled_metrics, compiled_state, compiled_buffer = _run(tmp_path, "compiled", overrides, first, total,
+                                                                monkeypatch)
 
     def episodes(metrics):
         return [(m["env_step"], m["score"], m["length"], round(m["epsilon"], 6)) for m in metrics
@@ -41,19 +76,29 @@ def test_compiled_loop_matches_host_loop_on_a_fixed_seed(tmp_path):
 
     assert len(episodes(host_metrics)) >= 4
     assert episodes(compiled_metrics) == episodes(host_metrics)
-    for kind in ("train", "end"):
+    for step, _, _, eps in episodes(host_metrics):  # epsilon carries on across the resume, in env steps
+        assert eps == round(stepping.epsilon(c, step - c.num_envs, 0), 6)
+    for kind in ("train", "end", "start"):
         host_steps = [m["env_step"] for m in host_metrics if m["kind"] == kind]
         assert [m["env_step"] for m in compiled_metrics if m["kind"] == kind] == host_steps
+    evals = [(m["env_step"], m["mean"]) for m in host_metrics if m["kind"] == "eval"]
+    assert [(m["env_step"], m["mean"]) for m in compiled_metrics if m["kind"] == "eval"] == evals
+    assert len(evals) == (2 if c.eval_every_env_steps else 0)
     host_losses = [m["loss"] for m in host_metrics if m["kind"] == "train" and "loss" in m]
     compiled_losses = [m["loss"] for m in compiled_metrics if m["kind"] == "train" and "loss" in m]
-    assert len(host_losses) > 10
+    assert len(host_losses) >= 5
     np.testing.assert_allclose(compiled_losses, host_losses, rtol=1e-4)
+    updates = [m["updates"] for m in host_metrics if m["kind"] == "train"]
+    assert updates == sorted(updates) and updates[-1] <= int(host_state.update_count)  # no reset on resume
 
     for name in ("frames", "action", "reward", "done", "valid", "first", "write_index", "size"):
         np.testing.assert_array_equal(getattr(compiled_buffer, name), getattr(host_buffer, name), err_msg=name)
     assert int(compiled_state.update_count) == int(host_state.update_count) > 0
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6),
-                 compiled_state.params, host_state.params)
+    adam_count = [x for x in jax.tree.leaves(host_state.opt_state) if np.ndim(x) == 0][0]
+    assert int(adam_count) == int(host_state.update_count)  # the optimizer carried on too
+    np.testing.assert_array_equal(compiled_state.rng, host_state.rng)
+    for a, b in ((compiled_state.params, host_state.params), (compiled_state.target_params, host_state.target_params)):
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6), a, b)
 
 
 @pytest.mark.parametrize("overrides,field", [

@@ -11,8 +11,10 @@ from jax_ddqn.config import ARCHITECTURES
 from jax_ddqn.networks import ARCHITECTURE_LAYERS, make_network
 
 
-@pytest.mark.parametrize("architecture", [a for a in ARCHITECTURES if a != "tiny"])
-@pytest.mark.parametrize("side", [42, 84])
+# One case per padding and stride pattern: a3c42 (SAME, 3x3/2: a3c42-slim is the same at 16 channels) at the
+# default 42x42, and the Nature stack (VALID, 8x8/4, 4x4/2, 3x3/1: seed-text is the same, wider) at 84x84. The other
+# architecture x size pairs ran the same im2col code for 10 minutes of the 2-core suite and were dropped.
+@pytest.mark.parametrize("architecture,side", [("a3c42", 42), ("nature", 84)])
 def test_im2col_matches_xla_conv_and_output_shape(architecture, side):
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (3, 4, side, side), dtype=np.uint8))
     fast, plain = make_network(architecture, 6, "im2col"), make_network(architecture, 6, "xla")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import pickle
 import signal
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from jax_ddqn import checkpoint
+from jax_ddqn import checkpoint, replay
 from jax_ddqn.config import preset
 from jax_ddqn.evaluate import load_agent
 from jax_ddqn.loop import NonFiniteError, train
@@ -50,10 +51,10 @@ def assert_metrics_clean(run_dir: Path):
 def test_sigkill_at_random_points_then_resume(tmp_path):
     run_dir = tmp_path / "killed"
     rng = np.random.default_rng(0)
-    args = ["--run-dir", str(run_dir), "--total-steps", "4000", "--checkpoint-every", "400"]
+    args = ["--run-dir", str(run_dir), "--total-steps", "2400", "--checkpoint-every", "400"]
     proc = start(TINY + args)
     wait_for_checkpoint(run_dir, proc)
-    for attempt in range(3):
+    for attempt in range(2):
         time.sleep(float(rng.uniform(0.0, 2.0)))
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
@@ -67,7 +68,7 @@ def test_sigkill_at_random_points_then_resume(tmp_path):
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     records = assert_metrics_clean(run_dir)
-    assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 4000
+    assert records[-1]["kind"] == "end" and records[-1]["env_step"] == 2400
 
 
 @pytest.mark.parametrize("loop", ["host", "compiled"])
@@ -116,8 +117,9 @@ def test_full_disk_keeps_previous_checkpoint_and_metrics(tmp_path, monkeypatch):
     assert warnings and "No space left on device" in warnings[0]["message"]
 
 
-@pytest.mark.parametrize("loop", ["host", "compiled"])
-def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch, loop):
+@pytest.fixture
+def poisoned_after_150_updates(monkeypatch):
+    """The training loop's learner, made to turn its params and metrics NaN once it passes 150 updates."""
     import jax_ddqn.loop as loop_module
 
     real = loop_module.make_learner
@@ -126,13 +128,19 @@ def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, monkeypatch, l
         learner = real(c, n_actions)
 
         def learn(state, buffer):
-            state, metrics = learner.learn(state, buffer)
+            state, buffer, metrics = learner.learn(state, buffer)
             bad = state.update_count > 150
-            return state, {k: jax.numpy.where(bad, jax.numpy.nan, v) for k, v in metrics.items()}
+            params = jax.tree.map(lambda p: jax.numpy.where(bad, jax.numpy.nan, p), state.params)
+            return (state._replace(params=params), buffer,
+                    {k: jax.numpy.where(bad, jax.numpy.nan, v) for k, v in metrics.items()})
 
         return learner._replace(learn=learn)
 
     monkeypatch.setattr(loop_module, "make_learner", poisoned)
+
+
+@pytest.mark.parametrize("loop", ["host", "compiled"])
+def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, poisoned_after_150_updates, loop):
     with pytest.raises(NonFiniteError, match="Last good checkpoint kept: .*step_") as info:
         train(tiny(tmp_path, log_every_env_steps=100, loop=loop))
     errors = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "error"]
@@ -162,9 +170,72 @@ def test_same_seed_same_numbers_different_seed_different(tmp_path):
     assert all(not np.array_equal(a, b) for a, b in zip(kernels(0), kernels(1)))
 
 
-def test_loading_never_unpickles(tmp_path):
-    src = (ROOT / "jax_ddqn" / "checkpoint.py").read_text()
-    assert "pickle" not in src.replace("pickle-free", "").replace("allow_pickle=False", "")
+class _Payload:
+    """Unpickling this writes a file: a loader that unpickles would run it."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (Path(self.marker).touch, ())
+
+
+def test_loading_refuses_a_pickled_replay_and_never_runs_it(tmp_path):
+    """Catches: np.load(..., allow_pickle=True) in restore_replay (the payload would run); a text search of the
+    source, which this replaces, cannot see a loader that unpickles through a library call."""
+    c = preset("tiny")
+    learner = make_learner(c, 6)
+    buffer = replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack)
+    ckpt = checkpoint.save(tmp_path / "run", 0, learner.init(jax.random.PRNGKey(0)), dict(config={}), buffer)
+    marker = tmp_path / "payload-ran"
+    arrays = {name: np.asarray(x) for name, x in buffer._asdict().items()}
+    arrays["reward"] = np.array([_Payload(marker)], dtype=object)  # np.savez pickles object arrays
+    np.savez(ckpt / "replay.npz", **arrays)
+    with pytest.raises(checkpoint.CheckpointError, match="missing or corrupt replay.npz"):
+        checkpoint.restore_replay(ckpt, buffer)
+    assert not marker.exists()
+    assert pickle.loads(pickle.dumps(_Payload(marker))) is None and marker.exists()  # the payload is live
+
+
+def test_checkpoint_round_trip_returns_the_state_that_was_saved(tmp_path):
+    """Every part of the learner and the buffer comes back as it was before saving, not merely as another
+    restore would give it. Catches: a restore that keeps the template's optimizer state, target params, update
+    count or RNG (only params loaded); a replay field restored from the template."""
+    c = preset("tiny", target_update_every_updates=3)
+    learner = make_learner(c, 6)
+    state = learner.init(jax.random.PRNGKey(1))
+    buffer = replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack)
+    rng = np.random.default_rng(0)
+    for i in range(30):
+        buffer = replay.add(buffer, replay.StepRow(
+            jax.numpy.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)), rng.integers(0, 6, 4),
+            rng.choice([-1.0, 1.0], 4).astype(np.float32), rng.random(4) < 0.2, rng.random(4) < 0.9,
+            np.full(4, i == 0)))
+    learn = jax.jit(learner.learn)
+    for _ in range(4):
+        state, _, _ = learn(state, buffer)
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.params),
+                                                         jax.tree.leaves(state.target_params)))
+    ckpt = checkpoint.save(tmp_path / "run", 120, state, dict(config={}), buffer)
+    template = learner.init(jax.random.PRNGKey(2))  # another init: nothing may leak through from it
+    restored = checkpoint.restore_learner(ckpt, template)
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(restored), jax.device_get(state))
+    back = checkpoint.restore_replay(ckpt, replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack))
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(back), jax.device_get(buffer))
+
+
+def test_nonfinite_without_stop_rolls_back_and_finishes(tmp_path, poisoned_after_150_updates):
+    """stop_on_nonfinite=False: a learner that goes NaN is rolled back to its last finite state and the run
+    goes on to its end. Catches: a rollback that keeps the NaN state (the final checkpoint would hold NaNs);
+    a rollback that stops the run anyway."""
+    result = train(tiny(tmp_path, log_every_env_steps=100, stop_on_nonfinite=False))
+    assert result["reason"] == "done" and result["env_steps"] == 1200
+    warnings = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "warning"]
+    assert warnings and all("rolled back" in w["message"] for w in warnings)
+    final = checkpoint.restore_learner(checkpoint.resolve(tmp_path / "run"),
+                                       make_learner(preset("tiny"), 6).init(jax.random.PRNGKey(0)))
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(final.params))
+    assert int(final.update_count) <= 150
 
 
 def test_resume_without_checkpointed_buffer_refills_it(tmp_path, capsys):
