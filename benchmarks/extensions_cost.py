@@ -1,0 +1,118 @@
+"""What each extension switch costs per update, against plain Double DQN, on the package's own `learner.learn`.
+
+K = 8 sampled updates in one jitted `lax.scan` (the default preset's shape: 8 envs, one update per agent step),
+im2col convs, for the default preset's network (a3c42, 42x42, batch 32) and the Nature CNN at 84x84. Every variant
+runs in this one process, interleaved round by round, from the same start state and buffer. The timed program
+returns the learner state, the metrics and the replay's priorities (prioritized replay's tree update stays in the
+program; the frames are an input, not an output, so nothing copies them). Also reports the bytes each variant's
+replay keeps per transition and the sum tree's own bytes.
+
+    python benchmarks/extensions_cost.py [--rounds 7] [--calls 8]
+
+Writes benchmarks/results/extensions-cost.json and docs/extensions-cost.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jax_ddqn import replay
+from jax_ddqn.config import updates_per_iteration
+from jax_ddqn.learner import make_learner
+from throughput import ROOT, interleaved_ms
+from xla_options import case_config, run_cases_and_write
+
+VARIANTS = {
+    "plain Double DQN": {},
+    "target max (plain DQN)": dict(target="max"),
+    "n-step 3": dict(n_step=3),
+    "dueling": dict(dueling=True),
+    "noisy": dict(noisy=True),
+    "prioritized (alpha 0.6)": dict(per_alpha=0.6),
+    "all together": dict(n_step=3, dueling=True, noisy=True, per_alpha=0.6),
+}
+
+
+def filled_buffer(c, rows: int = 64):
+    """`rows` env iterations of random frames through `replay.add` (priorities at the running max when PER is on)."""
+    buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
+                      prioritized=c.per_alpha > 0)
+    rng = np.random.default_rng(0)
+    add = jax.jit(replay.add, donate_argnums=0)
+    n = c.num_envs
+    for i in range(rows):
+        buf = add(buf, replay.StepRow(rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
+                                      rng.integers(0, 6, n), rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
+                                      rng.random(n) < 0.05, np.ones(n, bool), np.full(n, i == 0)))
+    return buf
+
+
+def learn_keeping_priorities(learner):
+    def learn(state, buffer):
+        state, buffer, metrics = learner.learn(state, buffer)
+        return state, buffer.priority, metrics
+
+    return learn
+
+
+def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
+    base = case_config(overrides)
+    programs, extra = {}, {}
+    for variant, switches in VARIANTS.items():
+        c = dataclasses.replace(base, **switches)
+        learner = make_learner(c, 6)
+        start, buffer = learner.init(jax.random.PRNGKey(0)), filled_buffer(c)
+        compiled = jax.jit(learn_keeping_priorities(learner)).lower(start, buffer).compile()
+        jax.block_until_ready(compiled(start, buffer))  # a first call outside the timing
+        programs[variant] = functools.partial(compiled, start, buffer)
+        tree_bytes = 0 if buffer.priority is None else buffer.priority.nodes.nbytes + buffer.max_priority.nbytes
+        extra[variant] = dict(bytes_per_transition=replay.bytes_per_transition(buffer), sum_tree_bytes=tree_bytes,
+                              sum_tree_bytes_per_transition=tree_bytes / c.replay_capacity)
+    updates_per_call, _ = updates_per_iteration(base)
+    per_call = interleaved_ms(programs, rounds, calls)
+    plain = float(np.median(per_call["plain Double DQN"])) / updates_per_call
+    rows = []
+    for variant, ts in per_call.items():
+        ms = [t / updates_per_call for t in ts]
+        rows.append(dict(case=name, variant=variant, switches=VARIANTS[variant], median_ms_per_update=float(np.median(ms)),
+                         best_ms_per_update=min(ms), over_plain=float(np.median(ms)) / plain,
+                         round_ratios=[t / p for t, p in zip(ts, per_call["plain Double DQN"])], **extra[variant]))
+        print(f"{name}: {variant:26s} median {np.median(ms):6.2f} ms/update  best {min(ms):6.2f}  "
+              f"x{rows[-1]['over_plain']:.2f} of plain  replay {extra[variant]['bytes_per_transition']:.0f} B/transition"
+              f" + sum tree {extra[variant]['sum_tree_bytes_per_transition']:.1f}", flush=True)
+    return rows
+
+
+def write_markdown(result: dict, path: Path) -> None:
+    m = result["machine"]
+    lines = [
+        "# What each extension switch costs per update",
+        "",
+        f"`python benchmarks/extensions_cost.py --rounds {result['rounds']} --calls {result['calls']}` at commit "
+        f"`{(result['git_commit'] or '')[:7]}`, {result['date']}, on {m['cpu_model']} (family/model "
+        f"{m['cpu_family_model']}, {m['logical_cores']} cores, {' '.join(m['cpu_flags'])}). The package's own "
+        "`learner.learn`: K = 8 sampled updates per call, im2col convs, every variant interleaved round by round "
+        "from the same start. Ratios are to plain Double DQN in the same run (the range: per round).",
+        "",
+        "| case | variant | ms per update (median) | best | x plain (median; rounds) | replay bytes / transition | sum tree bytes / transition |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in result["rows"]:
+        lo, hi = min(r["round_ratios"]), max(r["round_ratios"])
+        lines.append(f"| {r['case']} | {r['variant']} | {r['median_ms_per_update']:.2f} | {r['best_ms_per_update']:.2f} "
+                     f"| {r['over_plain']:.2f} ({lo:.2f}-{hi:.2f}) | {r['bytes_per_transition']:.0f} "
+                     f"| {r['sum_tree_bytes_per_transition']:.1f} |")
+    lines += ["", "n-step windows are read at sample time, so no variant stores more per transition; prioritized "
+              "replay adds its sum tree (two float32 nodes per leaf, leaves rounded up to a power of two).", ""]
+    path.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    out = run_cases_and_write(__doc__, run_case, "extensions-cost.json")
+    write_markdown(json.loads(Path(out).read_text()), ROOT / "docs" / "extensions-cost.md")
