@@ -20,11 +20,11 @@ from jax_ddqn.loop import train
 from jax_ddqn.run_log import read_metrics
 
 CASES = {
-    # K = 8 (the default's shape); eval every 800 steps; n-step, dueling and the max target in both loops.
+    # K = 8 (the default's shape); eval every 400 steps; n-step, dueling, noisy, PER and the max target in both loops.
     # 50-step episodes (200 frames, no-op starts included): every lane ends one or two.
     "K8-extensions": (dict(num_envs=8, env_steps_per_update=1, replay_capacity=4_000, warmup_env_steps=256,
                            batch_size=16, log_every_env_steps=80, eval_every_env_steps=400, max_episode_frames=200,
-                           n_step=3, dueling=True, target="max", per_alpha=0.6), 400, 800),
+                           n_step=3, dueling=True, target="max", per_alpha=0.6, noisy=True), 400, 800),
     # K = 1 every 2nd iteration; a 112-step log interval gives chunks of 28 steps, so the last one of each segment
     # runs past its total_env_steps; 100-step episodes (a resume restarts the envs, so each segment must end some).
     "every-2nd-step": (dict(num_envs=4, env_steps_per_update=8, log_every_env_steps=112, max_episode_frames=400),
