@@ -20,9 +20,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jax_ddqn import replay
-from jax_ddqn.config import preset
-from jax_ddqn.envs import AtariEnvs
 from tests.conftest import ScriptedVectorEnv, frame_id
+from tests.test_replay import fill
 
 
 # One buffer shape for every test, and a few (frame_stack, n_step) pairs that cover each value of
@@ -35,17 +34,7 @@ add = jax.jit(replay.add)
 
 def drive(env, frame_stack, steps):
     """test_replay's `fill` for a ready-made env (one that truncates): the buffer and the rows in time order."""
-    c = preset("tiny", num_envs=LANES, frame_stack=frame_stack, replay_capacity=SLOTS * LANES,
-               warmup_env_steps=LANES, batch_size=1, env_steps_per_update=LANES)
-    envs = AtariEnvs(c, LANES, 0, training=True, env=env)
-    envs.reset()
-    state = replay.init(SLOTS * LANES, LANES, (4, 4), frame_stack)
-    rows = []
-    rng = np.random.default_rng(0)
-    for _ in range(steps):
-        _, row, _ = envs.step(rng.integers(0, 4, LANES))
-        rows.append(row)
-        state = add(state, jax.tree.map(jnp.asarray, row))
+    state, _, rows = fill(env.lengths, frame_stack, SLOTS, steps, env=env, add=add)
     return state, rows
 
 

@@ -18,19 +18,23 @@ from tests.conftest import ScriptedVectorEnv, frame_id
 
 
 def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=None, prioritized=False,
-         after_add=None):
+         after_add=None, env=None, add=None):
     """Drive AtariEnvs over a scripted env for `steps` steps, adding every row to a fresh buffer.
 
-    `prioritized` gives the buffer a sum tree; `after_add(state) -> state`, if given, sees the buffer after every add.
+    `prioritized` gives the buffer a sum tree; `after_add(state) -> state`, if given, sees the buffer after every add;
+    `env` is a ready-made scripted env to drive instead of one built from the arguments before it; `add` replaces
+    the eager `replay.add` (a jitted one, say).
     """
     num_envs = len(lengths)
     c = preset("tiny", num_envs=num_envs, frame_stack=frame_stack, replay_capacity=slots * num_envs,
                warmup_env_steps=num_envs, batch_size=1, env_steps_per_update=num_envs)
-    env = ScriptedVectorEnv(lengths, frame_stack, lives_lost_at, truncate_at=truncate_at)
+    env = env or ScriptedVectorEnv(lengths, frame_stack, lives_lost_at, truncate_at=truncate_at)
     envs = AtariEnvs(c, num_envs, 0, training=True, env=env)
     envs.reset()
     state = replay.init(slots * num_envs, num_envs, (4, 4), frame_stack, prioritized=prioritized)
-    add = jax.jit(functools.partial(replay.add, frame_stack=frame_stack)) if prioritized else replay.add
+    if prioritized:
+        add = jax.jit(functools.partial(replay.add, frame_stack=frame_stack))
+    add = add or replay.add
     rows = []
     rng = np.random.default_rng(0)
     for _ in range(steps):
