@@ -44,7 +44,7 @@ def filled_buffer(c, rows: int = 64):
     buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
                       prioritized=c.per_alpha > 0)
     rng = np.random.default_rng(0)
-    add = jax.jit(replay.add, donate_argnums=0)
+    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
     n = c.num_envs
     for i in range(rows):
         buf = add(buf, replay.StepRow(rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
