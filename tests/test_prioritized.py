@@ -135,7 +135,10 @@ def _f32(x: float) -> float:
     return float(np.float32(x))
 
 
-priority = st.one_of(st.just(0.0), st.floats(_f32(1e-30), _f32(1e30), width=32), st.floats(0.0, 10.0, width=32))
+# No subnormal priorities: XLA on CPU flushes subnormal sums to 0 (update's docstring), so a tree of them is not the
+# numpy sum of its children; PER's priorities are at least per_eps ** per_alpha, far above float32's smallest normal.
+priority = st.one_of(st.just(0.0), st.floats(_f32(1e-30), _f32(1e30), width=32),
+                     st.floats(0.0, 10.0, width=32, allow_subnormal=False))
 
 
 @st.composite
