@@ -2,8 +2,8 @@
 
 `tests/data/update-golden.npz` holds the state this scenario produced at commit b817bf8 (plain Double DQN, before
 the target rule, n-step, dueling, noisy and PER switches existed), with jaxlib 0.10.2 on the CPU named in the file.
-With every switch off, the update must still produce it: bit for bit on that jaxlib and CPU, and within float32
-round-off elsewhere (another XLA build may fuse or order the same arithmetic differently).
+With every switch off, the update must still produce it: bit for bit on that jaxlib and CPU, and within about one
+Adam step (lr) elsewhere (another XLA build may fuse or order the same arithmetic differently).
 
     python -m tests.golden_update --write   # only at a commit whose update is the reference one
 """

@@ -221,5 +221,6 @@ def test_with_every_switch_off_the_update_is_the_recorded_one():
     for name, value in recorded.items():
         if exact:  # same jaxlib, same CPU: the same arithmetic, bit for bit
             np.testing.assert_array_equal(now[name], value, err_msg=name)
-        else:
-            np.testing.assert_allclose(now[name], value, rtol=1e-4, atol=1e-6, err_msg=f"{name} ({recorded_on})")
+        else:  # another XLA build rounds differently; Adam turns a near-zero gradient's rounding into a step of
+            # up to lr (1e-3 here), so a parameter may move by about lr however exact the rest is
+            np.testing.assert_allclose(now[name], value, rtol=1e-3, atol=1e-3, err_msg=f"{name} ({recorded_on})")
