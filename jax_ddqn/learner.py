@@ -33,8 +33,7 @@ def double_q_targets(rewards, dones, q_next_online, q_next_target, gamma):
     chex.assert_equal_shape_prefix([rewards, dones, q_next_online], 1)
     best_next = jnp.argmax(q_next_online, axis=-1)  # [B]: online net selects
     q_eval = jnp.take_along_axis(q_next_target, best_next[:, None], axis=-1)[:, 0]  # [B]: target net scores
-    not_done = 1.0 - jnp.asarray(dones, jnp.float32)
-    return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * q_eval).astype(jnp.float32)
+    return _bootstrapped(rewards, dones, q_eval, gamma)
 
 
 def max_q_targets(rewards, dones, q_next_target, gamma):
@@ -44,8 +43,13 @@ def max_q_targets(rewards, dones, q_next_target, gamma):
     """
     chex.assert_rank([rewards, dones, q_next_target], [1, 1, 2])
     chex.assert_equal_shape_prefix([rewards, dones, q_next_target], 1)
+    return _bootstrapped(rewards, dones, jnp.max(q_next_target, axis=-1), gamma)
+
+
+def _bootstrapped(rewards, dones, next_value, gamma):
+    """r + gamma * (1 - done) * next_value [B], the tail both target rules share."""
     not_done = 1.0 - jnp.asarray(dones, jnp.float32)
-    return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * jnp.max(q_next_target, axis=-1)).astype(jnp.float32)
+    return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * next_value).astype(jnp.float32)
 
 
 def huber(x: jax.Array, delta: float) -> jax.Array:
@@ -166,15 +170,16 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         batch, leaves = replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step,
                                                   gamma=c.gamma)
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
+        per_beta = beta(state.update_count)
         # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
-        is_weight = prioritized.importance_weights(jnp.where(drawn > 0, drawn, 1.0), beta(state.update_count))
+        is_weight = prioritized.importance_weights(jnp.where(drawn > 0, drawn, 1.0), per_beta)
         new_state, metrics, td = weighted_update(state, batch, is_weight)
         # Masked items keep their priority; a transition drawn twice has one td, so one value lands.
         new_priority = jnp.where(batch.mask > 0, (jnp.abs(td) + c.per_eps) ** c.per_alpha, drawn).astype(jnp.float32)
         buffer = buffer._replace(
             priority=prioritized.update(buffer.priority, leaves, new_priority),
             max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))))
-        metrics = dict(metrics, per_beta=beta(state.update_count), is_weight_min=jnp.min(is_weight))
+        metrics = dict(metrics, per_beta=per_beta, is_weight_min=jnp.min(is_weight))
         return new_state, buffer, metrics
 
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
