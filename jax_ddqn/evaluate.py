@@ -31,29 +31,41 @@ PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
 def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_max: int | None = None,
-             sticky_action_prob: float | None = None) -> dict:
-    """Play `episodes` episodes in parallel (one per lane, no life-loss terminals) and summarise them."""
+             sticky_action_prob: float | None = None, value_estimates: bool = False) -> dict:
+    """Play `episodes` episodes in parallel (one per lane, no life-loss terminals) and summarise them.
+
+    With `value_estimates`, also what the network predicted against what it got (van Hasselt et al. 2016, fig. 1):
+    `q_taken_mean`, the mean over every step of every episode of Q(s_t, a_t) for the action played, and
+    `return_mean`, the mean of the realised discounted return G_t = sum_k gamma^k r_{t+k} of the same steps (the
+    learner's rewards, clipped if training clips them, and gamma; no bootstrap after an episode's end), and
+    `overestimation` = their difference. Q is the mean network's (no weight noise)."""
     envs = AtariEnvs(c, episodes, seed, training=False, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
     learner = make_learner(c, envs.n_actions)
     act = jax.jit(learner.act)
+    q_of_actions = jax.jit(lambda p, o, a: jnp.take_along_axis(learner.q_values(p, o), a[:, None], axis=-1)[:, 0])
     key = jax.random.PRNGKey(seed)
     obs = envs.reset()
     returns = np.full(episodes, np.nan)
     lengths = np.zeros(episodes, np.int64)
     action_counts = np.zeros(envs.n_actions, np.int64)
+    q_taken, rewards, playing_steps = [], [], []  # per step, [episodes] each: only with value_estimates
     step = 0
     while np.isnan(returns).any():
         actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
         playing = np.isnan(returns) & ~envs.lanes.obs_is_final
         action_counts += np.bincount(actions[playing], minlength=envs.n_actions)
-        obs, _, finished = envs.step(actions)
+        if value_estimates:
+            q_taken.append(np.asarray(q_of_actions(params, jnp.asarray(obs), jnp.asarray(actions))))
+            playing_steps.append(playing)
+        obs, row, finished = envs.step(actions)
+        rewards.append(np.asarray(row.reward))
         first_time = np.isnan(returns[finished.lanes])
         returns[finished.lanes[first_time]] = finished.returns[first_time]
         lengths[finished.lanes[first_time]] = finished.lengths[first_time]
         step += 1
     envs.close()
     total = max(action_counts.sum(), 1)
-    return dict(
+    result = dict(
         game=c.game, episodes=episodes, eps=eps, seed=seed,
         noop_max=c.noop_max if noop_max is None else noop_max,
         sticky_action_prob=c.sticky_action_prob if sticky_action_prob is None else sticky_action_prob,
@@ -61,6 +73,25 @@ def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_ma
         returns=returns.tolist(), mean_length=float(lengths.mean()), lengths=lengths.tolist(),
         action_distribution={name: float(n / total) for name, n in zip(envs.action_meanings, action_counts)},
     )
+    if value_estimates:
+        result.update(value_vs_return(np.array(q_taken), np.array(rewards), np.array(playing_steps), c.gamma))
+    return result
+
+
+def value_vs_return(q_taken: np.ndarray, rewards: np.ndarray, playing: np.ndarray, gamma: float) -> dict:
+    """Mean predicted Q(s_t, a_t) and mean realised G_t over the steps each lane played ([T, lanes] each; a lane's
+    True steps are its one episode, in order, ending at its terminal)."""
+    predicted, realised = [], []
+    for lane in range(playing.shape[1]):
+        steps = playing[:, lane]
+        lane_rewards = rewards[steps, lane]
+        terminal_at_end = np.zeros(len(lane_rewards))
+        terminal_at_end[-1:] = 1.0
+        predicted.append(q_taken[steps, lane])
+        realised.append(discounted_returns(lane_rewards, terminal_at_end, gamma))
+    predicted, realised = np.concatenate(predicted), np.concatenate(realised)
+    return dict(q_taken_mean=float(predicted.mean()), return_mean=float(realised.mean()),
+                overestimation=float(predicted.mean() - realised.mean()), value_steps=int(len(predicted)))
 
 
 def q_trace(c: Config, params, *, eps: float, seed: int, max_steps: int = 27_000) -> dict:

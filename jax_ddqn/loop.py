@@ -295,7 +295,7 @@ def train(c: Config, *, resume: bool = False) -> dict:
 
             if counters.env_steps >= next_eval:
                 next_eval += c.eval_every_env_steps
-                result = evaluate(c, state.params, episodes=c.eval_episodes, eps=c.eval_eps,
+                result = evaluate(c, state.params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
                                   seed=c.seed + 100_000 + counters.iteration)
                 counters.last_eval_mean = result["mean"]
                 if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:

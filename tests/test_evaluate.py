@@ -94,3 +94,22 @@ def test_discounted_returns_stop_at_each_terminal():
     got = discounted_returns(rewards, dones, 0.5, tail_value=4.0)
     expected = [1 + 0.5 * 0 + 0.25 * 2, 0 + 0.5 * 2, 2.0, 5 + 0.5 * -1, -1.0, 3 + 0.5 * 4.0]
     np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_value_estimates_pair_each_played_step_with_its_own_return(scripted):
+    """Catches: Q read for the greedy instead of the played action; steps after a lane's first episode (or its
+    reset step) counted; G_t running into the lane's next episode; raw instead of learned (clipped) rewards."""
+    c = preset("tiny", gamma=0.9)
+    lengths = [[4, 6], [7], [3, 8]]
+    scripted["lengths"] = lengths
+    result = evaluate(c, None, episodes=3, eps=0.0, seed=0, value_estimates=True)
+    predicted, realised = [], []
+    for lane, (n, *_) in enumerate(lengths):
+        predicted += [lane % 4 + t for t in range(n)]  # step_values: Q(s_t, a) = a + t; lane i plays action i
+        r = [float(np.clip(5.0 * ((t % 3) - 1), -1, 1)) for t in range(1, n + 1)]
+        realised += [sum(0.9**k * r[t + k] for k in range(n - t)) for t in range(n)]
+    assert result["value_steps"] == sum(lane[0] for lane in lengths)
+    np.testing.assert_allclose(result["q_taken_mean"], np.mean(predicted), rtol=1e-6)
+    np.testing.assert_allclose(result["return_mean"], np.mean(realised), rtol=1e-12)
+    np.testing.assert_allclose(result["overestimation"], np.mean(predicted) - np.mean(realised), rtol=1e-6)
+    assert "q_taken_mean" not in evaluate(c, None, episodes=3, eps=0.0, seed=0)
