@@ -1,8 +1,10 @@
 """The training loop: run directory, resume, logging, evaluation, checkpoints and the NaN guard
 around a stepper (jax_ddqn/stepping.py) that acts, steps the envs, adds to replay and learns.
 
-Per pass: advance the stepper (one env step on the host loop, a chunk on the compiled one),
-log the episodes that ended, then log, evaluate and checkpoint when each is due.
+`train` reads as its named steps over one explicit `Run`: set up (or resume), then per pass
+advance the stepper (one env step on the host loop, a chunk on the compiled one) and log the
+episodes that ended, then log, evaluate and checkpoint when each is due, until the step budget
+is spent, a signal asks to stop or the learner goes non-finite; then finish.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import Config, default_run_dir, from_dict, preset, to_dict, updates_per_iteration
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
-from jax_ddqn.learner import make_learner
+from jax_ddqn.learner import LearnerState, make_learner
 from jax_ddqn.machine import machine_info
 from jax_ddqn.run_log import RunLogger, truncate_metrics
 from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations
@@ -164,19 +166,51 @@ def _progress_bar(c: Config, start: int):
                 disable=not c.progress, desc=c.game, smoothing=0.05)
 
 
+@dataclasses.dataclass
+class Run:
+    """What a training run carries from one named step to the next."""
+
+    config: Config
+    run_dir: Path
+    info: dict  # run_info(): versions, commit and machine, saved with every checkpoint
+    n_actions: int
+    counters: Counters
+    state: LearnerState
+    buffer: replay.ReplayState
+    steps: HostSteps | CompiledSteps
+    log: RunLogger
+    t_start: float  # perf_counter() at which the run would have started, had it never been interrupted
+    last_good_state: LearnerState  # the newest learner whose metrics were finite (NaN rollback, final save)
+    device_metrics: dict | None = None  # the latest learner metrics, still on device
+    epsilon: float = 1.0  # the exploration rate of the latest env step
+    next_log: float = math.inf  # env-step counts at which each is next due
+    next_eval: float = math.inf
+    next_ckpt: float = math.inf
+    t_window: float = 0.0  # steps/s over the last logging window
+    steps_window: int = 0
+
+
 def train(c: Config, *, resume: bool = False) -> dict:
     """Train per `c`; with `resume`, continue from the run directory's latest checkpoint."""
-    versions = run_info()
-    run_dir = prepare_run_dir(c, resume, versions)
-    num_updates, learn_every = updates_per_iteration(c)
+    run = set_up(c, resume)
+    bar = _progress_bar(c, run.counters.env_steps)
+    stop_reason = None
+    with _StopFlag() as stop:
+        while stop_reason is None and run.counters.env_steps < c.total_env_steps:
+            advance(run, bar)
+            stop_reason = log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run) or stop.signal
+    bar.close()
+    return finish(run, stop_reason or "done")
 
-    root = jax.random.PRNGKey(c.seed)
-    init_key, act_key = jax.random.split(root)
-    counters = Counters()
+
+def set_up(c: Config, resume: bool) -> Run:
+    """The run directory, envs, learner, replay and stepper: fresh, or as the latest checkpoint left them."""
+    info = run_info()
+    run_dir = prepare_run_dir(c, resume, info)
+    init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
     ckpts = checkpoint.list_checkpoints(run_dir) if resume else []
     meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
-    if meta is not None:
-        counters = Counters(**meta["counters"])
+    counters = Counters(**meta["counters"]) if meta is not None else Counters()
     # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
     env_seed = c.seed + 7919 * counters.iteration
     env = make_vector_env(c, c.num_envs)
@@ -185,18 +219,17 @@ def train(c: Config, *, resume: bool = False) -> dict:
     state = learner.init(init_key)
     buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
                          prioritized=c.per_alpha > 0)
-    logger_note = "fresh run"
-
+    note = "fresh run"
     if meta is not None:
         state = checkpoint.restore_learner(ckpts[-1], state)
         if meta["has_replay"]:
             buffer = checkpoint.restore_replay(ckpts[-1], buffer)
-            logger_note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
+            note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
         else:
-            logger_note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
+            note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
         truncate_metrics(run_dir, counters.env_steps)
     elif resume:
-        logger_note = "resume asked, but no checkpoint yet: starting fresh"
+        note = "resume asked, but no checkpoint yet: starting fresh"
         truncate_metrics(run_dir, 0)
 
     rows_in_buffer = int(buffer.size)
@@ -205,136 +238,148 @@ def train(c: Config, *, resume: bool = False) -> dict:
                               chunk=compiled_chunk_iterations(c))
     else:
         steps = HostSteps(c, env, learner, act_key, env_seed, rows_in_buffer)
+    num_updates, learn_every = updates_per_iteration(c)
     log = RunLogger(run_dir)
-    log.write("start", counters.env_steps, note=logger_note, n_actions=n_actions, loop=c.loop,
+    log.write("start", counters.env_steps, note=note, n_actions=n_actions, loop=c.loop,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
-    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run_dir, n_actions, logger_note)), flush=True)
+    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run_dir, n_actions, note)), flush=True)
+    now, at = time.perf_counter(), counters.env_steps
+    return Run(c, run_dir, info, n_actions, counters, state, buffer, steps, log, t_start=now - counters.wall_s,
+               last_good_state=state, next_log=at + c.log_every_env_steps,
+               next_eval=at + c.eval_every_env_steps if c.eval_every_env_steps else math.inf,
+               next_ckpt=at + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf,
+               t_window=now, steps_window=at)
 
-    def checkpoint_meta() -> dict:
-        counters.wall_s = time.perf_counter() - t_start
-        return dict(config=to_dict(c), n_actions=n_actions, counters=dataclasses.asdict(counters), **versions)
 
-    def save(best: bool = False) -> bool:
-        """Checkpoint now (or replace RUN_DIR/best); a failed write (full disk, say) is reported and the previous one kept."""
-        try:
-            if best:
-                checkpoint.save_best(run_dir, counters.env_steps, state, checkpoint_meta())
-            else:
-                checkpoint.save(run_dir, counters.env_steps, state, checkpoint_meta(),
-                                buffer if c.checkpoint_buffer else None)
-            return True
-        except OSError as e:
-            kept = [run_dir / checkpoint.BEST] if best else checkpoint.list_checkpoints(run_dir)
-            kept = [k for k in kept if k.exists()]
-            message = (f"{'best-eval ' if best else ''}checkpoint at {counters.env_steps} env steps failed ({e}); "
-                       f"previous checkpoint kept: {kept[-1] if kept else 'none'}")
-            print(f"[jax-ddqn] warning: {message}", file=sys.stderr, flush=True)
-            log.write("warning", counters.env_steps, message=message)
-            return False
+def advance(run: Run, bar) -> None:
+    """One stepper call (an env step, or a compiled chunk of them), and the episodes it ended logged."""
+    c, counters = run.config, run.counters
+    run.state, run.buffer, metrics, iterations, run.epsilon, episodes = run.steps.advance(
+        run.state, run.buffer, counters.iteration, counters.env_steps, counters.episodes_learning)
+    run.device_metrics = run.device_metrics if metrics is None else metrics
+    counters.iteration += iterations
+    counters.env_steps += iterations * c.num_envs
+    bar.update(iterations * c.num_envs)
+    for episode in episodes:
+        counters.episodes += 1
+        counters.episodes_learning += episode.env_step > c.warmup_env_steps
+        counters.recent_returns = (counters.recent_returns + [episode.score])[-100:]
+        run.log.write("episode", episode.env_step, score=episode.score, length=episode.length,
+                      episode=counters.episodes, rolling100=float(np.mean(counters.recent_returns)),
+                      epsilon=episode.epsilon)
 
-    last_good_state = state
-    device_metrics = None
-    next_log = counters.env_steps + c.log_every_env_steps
-    next_eval = counters.env_steps + c.eval_every_env_steps if c.eval_every_env_steps else math.inf
-    next_ckpt = counters.env_steps + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf
 
-    def learner_health() -> dict | None:
-        """Host copy of the latest learner metrics; None (run must stop) if they are non-finite."""
-        nonlocal state, last_good_state
-        if device_metrics is None:
-            return {}
-        host = {k: float(v) for k, v in jax.device_get(device_metrics).items()}
-        if all(math.isfinite(v) for v in host.values()):
-            last_good_state = state
-            return host
-        if c.stop_on_nonfinite:
-            log.write("error", counters.env_steps, message=f"non-finite learner metrics {host}")
-            return None
-        state = last_good_state  # skip-and-continue: roll back to the last finite learner state
-        log.write("warning", counters.env_steps, message="non-finite learner metrics; rolled back the learner")
-        return {}
+def log_if_due(run: Run, bar) -> str | None:
+    """Learner metrics, speed and epsilon to metrics.jsonl and the bar; "nonfinite" if the learner has gone NaN."""
+    c, counters = run.config, run.counters
+    if counters.env_steps < run.next_log:
+        return None
+    run.next_log += c.log_every_env_steps
+    now = time.perf_counter()
+    sps = (counters.env_steps - run.steps_window) / (now - run.t_window)
+    run.t_window, run.steps_window = now, counters.env_steps
+    record = dict(epsilon=run.epsilon, steps_per_s=sps, wall_s=now - run.t_start, episodes=counters.episodes,
+                  buffer_fill=run.steps.rows_in_buffer * c.num_envs, updates=int(run.state.update_count))
+    host = learner_health(run)
+    if host is None:
+        return "nonfinite"
+    record.update(host)
+    run.log.write("train", counters.env_steps, **record)
+    rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
+    bar.set_postfix(sps=f"{sps:.0f}", ep=counters.episodes, score=(counters.recent_returns or [float("nan")])[-1],
+                    avg100=f"{rolling:.1f}", eps=f"{run.epsilon:.2f}", refresh=False)
+    return None
 
-    bar = _progress_bar(c, counters.env_steps)
-    t_window, steps_window = time.perf_counter(), counters.env_steps
-    t_start = time.perf_counter() - counters.wall_s
-    stop_reason = "done"
-    with _StopFlag() as stop:
-        while counters.env_steps < c.total_env_steps:
-            state, buffer, metrics, iterations, eps, episodes = steps.advance(
-                state, buffer, counters.iteration, counters.env_steps, counters.episodes_learning)
-            device_metrics = device_metrics if metrics is None else metrics
-            counters.iteration += iterations
-            counters.env_steps += iterations * c.num_envs
-            bar.update(iterations * c.num_envs)
 
-            for episode in episodes:
-                counters.episodes += 1
-                counters.episodes_learning += episode.env_step > c.warmup_env_steps
-                counters.recent_returns = (counters.recent_returns + [episode.score])[-100:]
-                log.write("episode", episode.env_step, score=episode.score, length=episode.length,
-                          episode=counters.episodes, rolling100=float(np.mean(counters.recent_returns)),
-                          epsilon=episode.epsilon)
+def evaluate_if_due(run: Run, bar) -> str | None:
+    """Greedy evaluation on separate envs; a new best replaces RUN_DIR/best. "nonfinite" stops the run."""
+    c, counters = run.config, run.counters
+    if counters.env_steps < run.next_eval:
+        return None
+    run.next_eval += c.eval_every_env_steps
+    result = evaluate(c, run.state.params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
+                      seed=c.seed + 100_000 + counters.iteration)
+    counters.last_eval_mean = result["mean"]
+    if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:
+        if learner_health(run) is None:
+            return "nonfinite"
+        counters.best_eval_mean = result["mean"]
+        save(run, best=True)
+    run.log.write("eval", counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
+                  wall_s=time.perf_counter() - run.t_start)
+    bar.write(f"[eval @ {counters.env_steps}] {result['mean']:.2f} +- {result['std']:.2f} "
+              f"(min {result['min']:.0f}, max {result['max']:.0f})")
+    return None
 
-            if counters.env_steps >= next_log:
-                next_log += c.log_every_env_steps
-                now = time.perf_counter()
-                sps = (counters.env_steps - steps_window) / (now - t_window)
-                t_window, steps_window = now, counters.env_steps
-                record = dict(epsilon=eps, steps_per_s=sps, wall_s=now - t_start, episodes=counters.episodes,
-                              buffer_fill=steps.rows_in_buffer * c.num_envs,
-                              updates=int(state.update_count))
-                host = learner_health()
-                if host is None:
-                    stop_reason = "nonfinite"
-                    break
-                record.update(host)
-                log.write("train", counters.env_steps, **record)
-                rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
-                bar.set_postfix(sps=f"{sps:.0f}", ep=counters.episodes, score=(counters.recent_returns or [float('nan')])[-1],
-                                avg100=f"{rolling:.1f}", eps=f"{eps:.2f}", refresh=False)
 
-            if counters.env_steps >= next_eval:
-                next_eval += c.eval_every_env_steps
-                result = evaluate(c, state.params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
-                                  seed=c.seed + 100_000 + counters.iteration)
-                counters.last_eval_mean = result["mean"]
-                if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:
-                    if learner_health() is None:
-                        stop_reason = "nonfinite"
-                        break
-                    counters.best_eval_mean = result["mean"]
-                    save(best=True)
-                log.write("eval", counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
-                          wall_s=time.perf_counter() - t_start)
-                bar.write(f"[eval @ {counters.env_steps}] {result['mean']:.2f} +- {result['std']:.2f} "
-                          f"(min {result['min']:.0f}, max {result['max']:.0f})")
+def checkpoint_if_due(run: Run) -> str | None:
+    if run.counters.env_steps < run.next_ckpt:
+        return None
+    run.next_ckpt += run.config.checkpoint_every_env_steps
+    if learner_health(run) is None:  # never checkpoint a learner that has gone non-finite
+        return "nonfinite"
+    save(run)
+    return None
 
-            if counters.env_steps >= next_ckpt:
-                next_ckpt += c.checkpoint_every_env_steps
-                if learner_health() is None:  # never checkpoint a learner that has gone non-finite
-                    stop_reason = "nonfinite"
-                    break
-                save()
-            if stop.signal:
-                stop_reason = stop.signal
-                break
-    bar.close()
-    if stop_reason != "nonfinite" and learner_health() is None:  # went non-finite after the last check
+
+def finish(run: Run, stop_reason: str) -> dict:
+    """The final checkpoint and the run's summary; a learner that went NaN raises with the last good checkpoint."""
+    counters = run.counters
+    if stop_reason != "nonfinite" and learner_health(run) is None:  # went non-finite after the last check
         stop_reason = "nonfinite"
     if stop_reason == "nonfinite":
-        kept = checkpoint.list_checkpoints(run_dir)
-        log.close()
-        steps.close()
+        kept = checkpoint.list_checkpoints(run.run_dir)
+        run.log.close()
+        run.steps.close()
         raise NonFiniteError(f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
                              f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}")
-    saved = save()
-    log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
-    log.close()
-    steps.close()
+    saved = save(run)
+    run.log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
+    run.log.close()
+    run.steps.close()
     if not saved:
         raise CheckpointError("the final checkpoint could not be written; see the warning above")
-    print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in {run_dir}/checkpoints",
-          flush=True)
-    return dict(run_dir=str(run_dir), env_steps=counters.env_steps, episodes=counters.episodes,
+    print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in "
+          f"{run.run_dir}/checkpoints", flush=True)
+    return dict(run_dir=str(run.run_dir), env_steps=counters.env_steps, episodes=counters.episodes,
                 reason=stop_reason, last_eval_mean=counters.last_eval_mean,
                 rolling100=float(np.mean(counters.recent_returns)) if counters.recent_returns else None)
+
+
+def learner_health(run: Run) -> dict | None:
+    """Host copy of the latest learner metrics; None (run must stop) if they are non-finite."""
+    c = run.config
+    if run.device_metrics is None:
+        return {}
+    host = {k: float(v) for k, v in jax.device_get(run.device_metrics).items()}
+    if all(math.isfinite(v) for v in host.values()):
+        run.last_good_state = run.state
+        return host
+    if c.stop_on_nonfinite:
+        run.log.write("error", run.counters.env_steps, message=f"non-finite learner metrics {host}")
+        return None
+    run.state = run.last_good_state  # skip-and-continue: roll back to the last finite learner state
+    run.log.write("warning", run.counters.env_steps, message="non-finite learner metrics; rolled back the learner")
+    return {}
+
+
+def save(run: Run, best: bool = False) -> bool:
+    """Checkpoint now (or replace RUN_DIR/best); a failed write (full disk, say) is reported and the previous one kept."""
+    c, counters = run.config, run.counters
+    counters.wall_s = time.perf_counter() - run.t_start
+    meta = dict(config=to_dict(c), n_actions=run.n_actions, counters=dataclasses.asdict(counters), **run.info)
+    try:
+        if best:
+            checkpoint.save_best(run.run_dir, counters.env_steps, run.state, meta)
+        else:
+            checkpoint.save(run.run_dir, counters.env_steps, run.state, meta,
+                            run.buffer if c.checkpoint_buffer else None)
+        return True
+    except OSError as e:
+        kept = [run.run_dir / checkpoint.BEST] if best else checkpoint.list_checkpoints(run.run_dir)
+        kept = [k for k in kept if k.exists()]
+        message = (f"{'best-eval ' if best else ''}checkpoint at {counters.env_steps} env steps failed ({e}); "
+                   f"previous checkpoint kept: {kept[-1] if kept else 'none'}")
+        print(f"[jax-ddqn] warning: {message}", file=sys.stderr, flush=True)
+        run.log.write("warning", counters.env_steps, message=message)
+        return False
