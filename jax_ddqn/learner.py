@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import chex
@@ -88,13 +89,23 @@ class Learner(NamedTuple):
 
     init: Callable  # (rng) -> LearnerState
     q_values: Callable  # (params, obs [B, C, H, W] uint8) -> [B, A]
-    update: Callable  # (LearnerState, Batch) -> (LearnerState, metrics)
+    update: Callable  # (LearnerState, Batch, is_weight [B] or None) -> (LearnerState, metrics)
     act: Callable  # (params, obs, key, eps) -> actions [B] int32
     sample_and_update: Callable  # (LearnerState, ReplayState) -> (LearnerState, ReplayState, metrics): one update
     learn: Callable  # (LearnerState, ReplayState) -> (LearnerState, ReplayState, metrics averaged over K updates)
 
 
-def make_learner(c: Config, n_actions: int) -> Learner:
+def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Learner:
+    """The learner's pure functions; with `data_axis`, for use inside `shard_map` over that mesh axis.
+
+    There each device passes its own slice of the global batch, and an update is the one-device update
+    on the devices' slices concatenated: the loss's normalisation, the gradient (before the clip and
+    Adam, so every device applies the same step) and the logged metrics are summed over `data_axis`,
+    and PER's weights share the global batch's normalisation. The shard_map must not check replication
+    (`parallel.shard_map`): with the check on, JAX's autodiff already sums a replicated parameter's
+    gradient over the devices, and the sum here would count it D times.
+    """
+    psum, pmin = _over(data_axis, jax.lax.psum), _over(data_axis, jax.lax.pmin)
     network = make_network(c.architecture, n_actions, c.conv_impl, c.compute_dtype, dueling=c.dueling,
                            noisy=c.noisy, noisy_sigma0=c.noisy_sigma0)
     optimizer = make_optimizer(c)
@@ -124,7 +135,7 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         target = jax.lax.stop_gradient(target)
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
-        weight = batch.mask / jnp.maximum(batch.mask.sum(), 1.0)
+        weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)  # the global batch's mean
         aux = dict(td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken),
                    target=jnp.sum(weight * target))
         if is_weight is not None:  # PER's importance weights scale the loss only, not the logged means above
@@ -139,6 +150,8 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)
         (loss, (aux, td)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, state.target_params, batch, noise_key, is_weight)
+        # Each device's terms of the global sums, summed: every device then takes the same optimizer step.
+        loss, aux, grads = psum((loss, aux, grads))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
@@ -146,8 +159,8 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
         return LearnerState(params, target_params, opt_state, update_count, rng), metrics, td
 
-    def update(state: LearnerState, batch: replay.Batch):
-        state, metrics, _ = weighted_update(state, batch, None)
+    def update(state: LearnerState, batch: replay.Batch, is_weight: jax.Array | None = None):
+        state, metrics, _ = weighted_update(state, batch, is_weight)
         return state, metrics
 
     def act(params, obs, key, eps):
@@ -172,19 +185,25 @@ def make_learner(c: Config, n_actions: int) -> Learner:
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
         per_beta = beta(state.update_count)
         # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
-        is_weight = prioritized.importance_weights(jnp.where(drawn > 0, drawn, 1.0), per_beta)
+        positive = jnp.where(drawn > 0, drawn, 1.0)
+        # The weights are normalised by their largest, the smallest priority's: appending the global batch's
+        # smallest makes it every device's (an empty shard's stand-in 1s count too: only before warmup fills it).
+        smallest = pmin(jnp.min(positive))
+        is_weight = prioritized.importance_weights(jnp.append(positive, smallest), per_beta)[:-1]
         new_state, metrics, td = weighted_update(state, batch, is_weight)
         # Masked items keep their priority; a transition drawn twice has one td, so one value lands.
         new_priority = jnp.where(batch.mask > 0, (jnp.abs(td) + c.per_eps) ** c.per_alpha, drawn).astype(jnp.float32)
         buffer = buffer._replace(
             priority=prioritized.update(buffer.priority, leaves, new_priority),
             max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))))
-        metrics = dict(metrics, per_beta=per_beta, is_weight_min=jnp.min(is_weight))
+        metrics = dict(metrics, per_beta=per_beta, is_weight_min=pmin(jnp.min(is_weight)))
         return new_state, buffer, metrics
 
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
         rng, sample_rng = jax.random.split(state.rng)
         state = state._replace(rng=rng)
+        if data_axis is not None:  # each device draws its own batch; state.rng (and noisy nets' noise) stays shared
+            sample_rng = jax.random.fold_in(sample_rng, jax.lax.axis_index(data_axis))
         if c.per_alpha > 0:
             return prioritized_sample_and_update(state, buffer, sample_rng)
         batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma)
@@ -217,3 +236,10 @@ def make_learner(c: Config, n_actions: int) -> Learner:
 
     return Learner(init=init, q_values=network.apply, update=update, act=act,
                    sample_and_update=sample_and_update, learn=learn)
+
+
+def _over(data_axis: str | None, collective: Callable) -> Callable:
+    """`collective` (lax.psum, lax.pmin) over `data_axis` applied to a pytree; on one device, the identity."""
+    if data_axis is None:
+        return lambda tree: tree
+    return partial(collective, axis_name=data_axis)
