@@ -1,6 +1,8 @@
 """Sum tree: float32 sums stay exact over a million updates, and add / sample / update stay O(log N).
 
-    nice -n 10 python benchmarks/sum_tree.py [--updates 1000000] [--quick] [--out benchmarks/results/sum-tree.json]
+    python benchmarks/sum_tree.py [--updates 1000000] [--quick] [--out benchmarks/results/sum-tree.json]
+
+Writes the JSON and, unless --quick, docs/sum-tree.md from it.
 
 (a) Drift: `--updates` priority updates in jitted batches of 32 on a 100k-leaf tree, then every internal node
     is checked against the float32 sum of its children and the root against the float64 sum of the leaves. For
@@ -8,6 +10,9 @@
 (b) Cost: add (one leaf at the max priority), sample (batch 32) and update (32 leaves) at 10k, 100k and 1M
     leaves, interleaved round by round so drift in the machine's speed hits every size alike. Per call from the
     host (dispatch included) and per operation inside a jitted scan of many (the tree's own cost).
+(c) Sweep: the in-scan cost of sample and update at every power of two from 2^10 to 2^21 leaves, and per tree
+    level (cost / depth). The work is depth levels of B gathers (and scatters), O(log N); what a level costs
+    depends on where the tree lives in the memory hierarchy, so the sweep shows where it leaves each cache.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import datetime
 import functools
 import json
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -25,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn import prioritized as pr
-from jax_ddqn.machine import machine_info
+from jax_ddqn.machine import describe, machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCH = 32
@@ -166,6 +173,47 @@ def interleaved_us(programs: dict[int, dict], rounds: int, calls: int, per_call_
     return {f"{name}@{capacity}": statistics.median(t) for (capacity, name), t in times.items()}
 
 
+def sweep(rounds: int, scan_ops: int) -> list[dict]:
+    """us per sample and per update inside a scan, at 2^10..2^21 leaves (capacity = leaves: no padding)."""
+    sizes = [1 << k for k in range(10, 22)]
+    programs = {n: {name: fn for name, fn in scan_programs(n, scan_ops).items() if name != "add"} for n in sizes}
+    us = interleaved_us(programs, rounds, calls=1, per_call_ops=scan_ops)
+    rows = []
+    for n in sizes:
+        depth = n.bit_length() - 1
+        rows.append({"leaves": n, "depth": depth, "tree_bytes": (2 * n - 1) * 4,
+                     "sample_us": us[f"sample@{n}"], "update_us": us[f"update@{n}"],
+                     "sample_us_per_level": us[f"sample@{n}"] / depth, "update_us_per_level": us[f"update@{n}"] / depth})
+    return rows
+
+
+def one_size(leaves: int, calls: int = 200) -> dict:
+    """Host-call cost of one sample at `leaves`, and whether XLA partitioned its gathers across threads."""
+    tree = filled_tree(leaves)
+    sample = jax.jit(pr.sample, static_argnums=2)
+    key = jax.random.key(0)
+    jax.block_until_ready(sample(tree, key, BATCH))
+    start = time.perf_counter()
+    for _ in range(calls):
+        out = sample(tree, key, BATCH)
+    jax.block_until_ready(out)
+    hlo = sample.lower(tree, key, BATCH).compile().as_text()
+    return {"leaves": leaves, "us_per_call": (time.perf_counter() - start) / calls * 1e6,
+            "gather_partitioned": "outer_dimension_partitions" in hlo}
+
+
+def partition_check(sizes=(1 << 15, 1 << 16)) -> list[dict]:
+    """`one_size` in fresh processes on all cores and pinned to one (taskset -c 0): with one core XLA has no
+    threads to split the gathers over, so a cost that goes away there is the split's, not memory's."""
+    rows = []
+    for leaves in sizes:
+        for pinned in (False, True):
+            cmd = (["taskset", "-c", "0"] if pinned else []) + [sys.executable, __file__, "--one-size", str(leaves)]
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout
+            rows.append({**json.loads(out.splitlines()[-1]), "pinned_to_one_core": pinned})
+    return rows
+
+
 def table(host: dict, scan: dict) -> str:
     lines = [f"{'op':>8} {'leaves':>10} {'us/call (host)':>15} {'us/op (in scan)':>16}"]
     for key in host:
@@ -179,7 +227,11 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=1_000_000, help="priority updates in the drift check")
     parser.add_argument("--quick", action="store_true", help="smoke run: 64k updates, fewer timing rounds")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/sum-tree.json")
+    parser.add_argument("--one-size", type=int, default=0, help=argparse.SUPPRESS)  # partition_check's child
     args = parser.parse_args()
+    if args.one_size:
+        print(json.dumps(one_size(args.one_size)))
+        return
     updates = min(args.updates, 64_000) if args.quick else args.updates
     rounds, calls, scan_ops = (2, 50, 200) if args.quick else (5, 200, 2000)
 
@@ -194,6 +246,15 @@ def main() -> None:
     scan = interleaved_us({c: scan_programs(c, scan_ops) for c in CAPACITIES}, rounds, calls=1,
                           per_call_ops=scan_ops)
     print(table(host, scan))
+    sweep_rows = sweep(rounds, scan_ops // 4)
+    partitions = partition_check()
+    for r in partitions:
+        print(f"sample at {r['leaves']:,} leaves, {'one core' if r['pinned_to_one_core'] else 'all cores'}: "
+              f"{r['us_per_call']:.1f} us/call, gathers split across threads: {r['gather_partitioned']}")
+    print(f"{'leaves':>9} {'depth':>5} {'tree':>8} {'sample us':>10} {'/level':>7} {'update us':>10} {'/level':>7}")
+    for r in sweep_rows:
+        print(f"{r['leaves']:>9,} {r['depth']:>5} {r['tree_bytes'] / 2**20:>6.2f}MB {r['sample_us']:>10.1f} "
+              f"{r['sample_us_per_level']:>7.2f} {r['update_us']:>10.1f} {r['update_us_per_level']:>7.2f}")
 
     result = {
         "machine": machine_info(),
@@ -203,10 +264,79 @@ def main() -> None:
         "drift": drift_result,
         "timing": {"batch": BATCH, "rounds": rounds, "host_calls_per_round": calls, "scan_ops_per_call": scan_ops,
                    "us_per_call_host": host, "us_per_op_in_scan": scan},
+        "sweep": {"scan_ops_per_call": scan_ops // 4, "rows": sweep_rows},
+        "partition_check": partitions,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
+    if not args.quick:
+        PAGE.write_text(page(result, commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                                                           capture_output=True, text=True, check=False).stdout.strip()))
+        print(f"wrote {PAGE}")
+
+
+def page(result: dict, commit: str) -> str:
+    """docs/sum-tree.md: the sweep's table first, then the drift check and the fixed-size timings."""
+    d, t = result["drift"], result["timing"]
+    rows = "\n".join(f"| {r['leaves']:,} | {r['depth']} | {r['tree_bytes'] / 2**20:.2f} | {r['sample_us']:.1f} | "
+                     f"{r['sample_us_per_level']:.2f} | {r['update_us']:.1f} | {r['update_us_per_level']:.2f} |"
+                     for r in result["sweep"]["rows"])
+    split = "\n".join(f"| {r['leaves']:,} | {'1 (taskset -c 0)' if r['pinned_to_one_core'] else 'all'} | "
+                      f"{'yes' if r['gather_partitioned'] else 'no'} | {r['us_per_call']:.1f} |"
+                      for r in result["partition_check"])
+    fixed = "\n".join(f"| {key.split('@')[0]} | {int(key.split('@')[1]):,} | {t['us_per_call_host'][key]:.1f} | "
+                      f"{t['us_per_op_in_scan'][key]:.2f} |" for key in t["us_per_call_host"])
+    return SUM_TREE_PAGE.format(commit=commit or "?", date=result["date"], machine=describe(result["machine"]),
+                                jax=result["jax"], rows=rows, fixed=fixed, split=split, scan_ops=result["sweep"]["scan_ops_per_call"],
+                                **d)
+
+
+PAGE = ROOT / "docs/sum-tree.md"
+SUM_TREE_PAGE = """# Prioritized replay's sum tree: cost per operation and float drift
+
+`python benchmarks/sum_tree.py` at commit `{commit}`, {date}, on {machine}, jax {jax}; raw numbers in
+`benchmarks/results/sum-tree.json`. Batch 32 (a PER sample or a priority update of one learner batch).
+
+## Cost against the number of leaves (in a jitted scan of {scan_ops} operations, no dispatch)
+
+| leaves | depth (levels) | tree MiB | sample us | per level | update us | per level |
+| --- | --- | --- | --- | --- | --- | --- |
+{rows}
+
+Each operation is `depth` levels of 32 gathers (sample) or 32 gathers and a scatter (update), so O(log N) work, and
+the cost per level stays flat within each of two regimes. The step between 2^15 and 2^16 leaves is not the
+cache: the compiled program changes there. From a 2^17-node (512 KiB) operand on, XLA:CPU's parallel task
+assignment splits each 32-element gather fusion across threads (`outer_dimension_partitions` on the gather
+fusions of the compiled HLO; its cost model counts the whole operand, not the 32 elements read), and the
+fan-out costs the extra per level. Pinned to one core, XLA has no threads to split over and the step all but
+goes (what is left is one level more and a tree twice the size):
+
+| leaves | cores | gathers split | sample, us / host call |
+| --- | --- | --- | --- |
+{split}
+
+jaxlib has no flag that turns that pass off. In training it is small: at the default preset one PER update (sample,
+update, weights) costs under 0.6 ms at 100k-1M leaves, against about 29 ms for the update itself as docs/extensions-cost.md measured it
+(docs/extensions-cost.md puts the whole of PER at 1.03x).
+
+## Fixed sizes: per call from the host (dispatch included) and per operation inside a scan
+
+| op | leaves | us / call (host) | us / op (in scan) |
+| --- | --- | --- | --- |
+{fixed}
+
+`add` is one leaf at the running max priority, as a replay add writes it.
+
+## Float drift
+
+{updates:,} priority updates (batches of {batch}) on a {capacity:,}-leaf tree, log-uniform priorities over six
+decades, took {seconds:.1f} s. Internal nodes that are not exactly the float32 sum of their two children:
+**{internal_nodes_not_exact}** (largest relative error {max_internal_node_relative_error:.1e}). The root against
+the float64 sum of the leaves: {root_relative_error_vs_float64:.1e} relative. A root kept by adding deltas (as
+trees that update ancestors by `+= new - old` do) would be {delta_updated_root_relative_error_vs_float64:.1e} off
+after the same updates, and that error only grows.
+"""
 
 
 if __name__ == "__main__":
