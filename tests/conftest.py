@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+# One persistent compilation cache per test session, shared with the train.py subprocesses that the CLI and
+# reliability tests start (they inherit the environment): without it every process compiles the tiny preset's
+# programs afresh (a tiny 800-step run: 51 s cold, 22 s with the cache warm, on 2 cores). A fresh directory per
+# session, so no run reads entries another commit wrote; a user's own JAX_COMPILATION_CACHE_DIR is kept.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir = tempfile.mkdtemp(prefix="jax-ddqn-test-cache-")
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 
-import numpy as np
-import pytest
-from gymnasium.spaces import Discrete
+import jax  # noqa: E402  (after the environment above, which jax reads on import)
 
-from jax_ddqn.config import preset
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from gymnasium.spaces import Discrete  # noqa: E402
+
+from jax_ddqn.config import preset  # noqa: E402
 
 
 def frame_id(lane: int, episode: int, t: int, shape=(4, 4)) -> np.ndarray:

@@ -23,7 +23,7 @@ def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=
 
     `prioritized` gives the buffer a sum tree; `after_add(state) -> state`, if given, sees the buffer after every add;
     `env` is a ready-made scripted env to drive instead of one built from the arguments before it; `add` replaces
-    the eager `replay.add` (a jitted one, say).
+    the jitted `replay.add` the training loop runs.
     """
     num_envs = len(lengths)
     c = preset("tiny", num_envs=num_envs, frame_stack=frame_stack, replay_capacity=slots * num_envs,
@@ -32,9 +32,7 @@ def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=
     envs = AtariEnvs(c, num_envs, 0, training=True, env=env)
     envs.reset()
     state = replay.init(slots * num_envs, num_envs, (4, 4), frame_stack, prioritized=prioritized)
-    if prioritized:
-        add = jax.jit(functools.partial(replay.add, frame_stack=frame_stack))
-    add = add or replay.add
+    add = add or jitted_add(frame_stack)
     rows = []
     rng = np.random.default_rng(0)
     for _ in range(steps):
@@ -46,11 +44,19 @@ def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=
     return state, env, rows
 
 
+@functools.cache
+def jitted_add(frame_stack: int):
+    # Jitted as training runs it: eager, each of add's ops compiles for every new shape the properties draw.
+    return jax.jit(functools.partial(replay.add, frame_stack=frame_stack))
+
+
 def decode(frame):
     return int(frame[0, 0]) - 1, int(frame[0, 1]) - 1, (int(frame[0, 2]) - 1) * 250 + int(frame[0, 3]) - 1
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def all_slots(state, frame_stack):
+    """Every slot's transition, as the learner's jitted sampler reads it (eager, this took ~4 s per shape)."""
     slots, lanes = state.action.shape
     t, lane = np.meshgrid(np.arange(slots), np.arange(lanes), indexing="ij")
     return replay.transitions_at(state, jnp.asarray(t.ravel()), jnp.asarray(lane.ravel()), frame_stack)
@@ -65,6 +71,7 @@ def check_transition(env, obs_tm1, obs_t):
     assert np.array_equal(obs_t, env.emitted[successor.tobytes()])
 
 
+jitted_sample = jax.jit(replay.sample, static_argnums=(2, 3))
 episodes = st.lists(st.lists(st.integers(1, 9), min_size=1, max_size=4), min_size=1, max_size=3)
 
 
@@ -96,7 +103,7 @@ def test_sample_returns_only_valid_transitions(lengths, frame_stack, seed):
     state, env, _ = fill(lengths, frame_stack, frame_stack + 6, 40)
     if not bool(replay.can_sample(state, frame_stack)):
         return
-    batch = jax.device_get(replay.sample(state, jax.random.PRNGKey(seed), 64, frame_stack))
+    batch = jax.device_get(jitted_sample(state, jax.random.PRNGKey(seed), 64, frame_stack))
     valid_exists = jax.device_get(all_slots(state, frame_stack)).mask.any()
     if valid_exists and min(min(l) for l in lengths) >= 2:
         assert batch.mask.all()
