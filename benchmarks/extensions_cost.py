@@ -26,7 +26,7 @@ from jax_ddqn import replay
 from jax_ddqn.config import updates_per_iteration
 from jax_ddqn.learner import make_learner
 from throughput import ROOT, interleaved_ms
-from xla_options import case_config, run_cases_and_write
+from update_cases import case_config, run_cases_and_write
 
 VARIANTS = {
     "plain Double DQN": {},
