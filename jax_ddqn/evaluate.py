@@ -1,6 +1,10 @@
 """Evaluation (report sections 6.2-6.3): score mean +- std, min/max, episode length, action distribution.
 
     python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --episodes 10 --eps 0.01 [--video agent.gif] [--json-out PATH]
+    python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --protocols --episodes 30    # the four standard protocols
+
+`--protocols` plays `--episodes` episodes under each of eps 0.01 and 0.05, with and without sticky actions
+(p = 0.25, Machado et al. 2018), no-op starts as the run was configured, and prints a markdown table of them.
 
 The JSON summary goes to --json-out when given. Otherwise a checkpoint of a run directory (RUN/checkpoints/step_N/
 or RUN/best/, RUN holding config.json and metrics.jsonl) gets RUN/eval-<step_N or best>.json, and anything else
@@ -200,6 +204,24 @@ class EvalArgs:
     nothing, only printed, for a shipped agent under pretrained/ or a loose checkpoint)."""
     video: str = ""
     """Also record one episode to this .gif or .mp4 path."""
+    protocols: bool = False
+    """Evaluate under eps 0.01 and 0.05, each with and without sticky actions (p = 0.25), --episodes each (ignores
+    --eps and --sticky-action-prob), and print the table."""
+
+
+# (eps, sticky-action probability): the easy protocol this project tuned for, the Nature DQN / CleanRL eps, and
+# both under Machado et al.'s sticky actions, as Dopamine and ALE's v5 envs play.
+PROTOCOLS = ((0.01, 0.0), (0.05, 0.0), (0.01, 0.25), (0.05, 0.25))
+
+
+def protocol_table(rows: list[dict]) -> str:
+    """Markdown: one row per protocol, with everything a score needs to be read."""
+    lines = ["| eval eps | sticky actions | no-op starts | episodes | mean +- std | min | max |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['eps']} | {'p = ' + str(r['sticky_action_prob']) if r['sticky_action_prob'] else 'no'} | "
+              f"up to {r['noop_max']} | {r['episodes']} | {r['mean']:.2f} +- {r['std']:.2f} | {r['min']:.0f} | "
+              f"{r['max']:.0f} |" for r in rows]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -210,6 +232,8 @@ def main(argv: list[str] | None = None) -> dict:
         c, params, ckpt = load_agent(args.path)
     except checkpoint.CheckpointError as e:
         raise SystemExit(f"error: {e}")
+    if args.protocols:
+        return _protocols(args, c, params, ckpt)
     result = evaluate(c, params, episodes=args.episodes, eps=args.eps, seed=args.seed, noop_max=args.noop_max,
                       sticky_action_prob=args.sticky_action_prob)
     result["checkpoint"] = str(ckpt)
@@ -228,6 +252,23 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"nothing written ({ckpt} is not in a run directory training made); --json-out PATH saves the JSON")
     else:
         print(f"wrote {out}")
+    return result
+
+
+def _protocols(args: EvalArgs, c: Config, params, ckpt: Path) -> dict:
+    """`main --protocols`: every protocol on the same seeds, the table printed, the JSON where main writes it."""
+    rows = [evaluate(c, params, episodes=args.episodes, eps=eps, seed=args.seed, noop_max=args.noop_max,
+                     sticky_action_prob=sticky) for eps, sticky in PROTOCOLS]
+    result = dict(checkpoint=str(ckpt), seed=args.seed, protocols=rows, table=protocol_table(rows))
+    out = Path(args.json_out) if args.json_out else default_json_out(ckpt)
+    if out is not None:
+        out = out.with_name(out.name.replace("eval-", "eval-protocols-", 1)) if not args.json_out else out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1))
+    print(f"{c.game}, {ckpt}, evaluation seed {args.seed}, training returns not used:")
+    print(result["table"])
+    print(f"wrote {out}" if out is not None else f"nothing written ({ckpt} is not in a run directory training "
+                                                  f"made); --json-out PATH saves the JSON")
     return result
 
 

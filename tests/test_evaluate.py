@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -113,3 +115,28 @@ def test_value_estimates_pair_each_played_step_with_its_own_return(scripted):
     np.testing.assert_allclose(result["return_mean"], np.mean(realised), rtol=1e-12)
     np.testing.assert_allclose(result["overestimation"], np.mean(predicted) - np.mean(realised), rtol=1e-6)
     assert "q_taken_mean" not in evaluate(c, None, episodes=3, eps=0.0, seed=0)
+
+
+def test_protocols_evaluates_each_standard_protocol_on_the_same_seeds(monkeypatch, tmp_path):
+    """Catches: a protocol skipped or run twice; sticky actions or eps not passed through; protocols on different
+    seeds (their scores would not be comparable); a table row labelled with another protocol's settings."""
+    calls = []
+
+    def fake_evaluate(c, params, *, episodes, eps, seed, noop_max=None, sticky_action_prob=None):
+        calls.append((eps, sticky_action_prob, seed, episodes))
+        score = 20.0 - 100 * eps - 10 * sticky_action_prob  # distinct per protocol, so a mislabelled row shows
+        return dict(eps=eps, sticky_action_prob=sticky_action_prob, noop_max=30, episodes=episodes, mean=score,
+                    std=0.5, min=score - 1, max=score + 1)
+
+    monkeypatch.setattr(evaluate_module, "load_agent", lambda path: (preset("tiny"), None, Path(path)))
+    monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
+    out = tmp_path / "protocols.json"
+    result = evaluate_module.main(["agent", "--protocols", "--episodes", "30", "--seed", "7", "--json-out", str(out)])
+    assert sorted(calls) == sorted([(0.01, 0.0, 7, 30), (0.05, 0.0, 7, 30), (0.01, 0.25, 7, 30), (0.05, 0.25, 7, 30)])
+    rows = result["table"].splitlines()[2:]
+    assert len(rows) == 4
+    for (eps, sticky, _, _), row in zip(calls, rows):
+        cells = [cell.strip() for cell in row.strip("|").split("|")]
+        assert cells[0] == str(eps) and cells[1] == (f"p = {sticky}" if sticky else "no") and cells[3] == "30"
+        assert cells[4] == f"{20.0 - 100 * eps - 10 * sticky:.2f} +- 0.50"
+    assert json.loads(out.read_text())["protocols"] == result["protocols"]
