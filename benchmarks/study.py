@@ -127,14 +127,17 @@ def report() -> None:
               for a, s, n, q, g, gap, lo, hi, score in rows]
     runs = [f"| {name} | {progress(name)[0]} ({progress(name)[1]:,} steps) | {run_machine(name)} | "
             f"`python train.py {' '.join(PLANNED[name] + COMMON)} --run-dir runs/study/{name}` |" for name in data]
-    page = OVERESTIMATION_PAGE.format(table="\n".join(table), runs="\n".join(runs), status=status())
+    done = sum(progress(name)[0] == "done" for name in PLANNED)
+    state = ("" if done == len(PLANNED) else f"**In progress: {done} of {len(PLANNED)} planned runs done. The table "
+             "holds what the evaluations so far say; it is not yet a result.**\n\n")
+    page = OVERESTIMATION_PAGE.format(state=state, table="\n".join(table), runs="\n".join(runs), status=status())
     (RESULTS / "overestimation.md").write_text(page)
     print(f"wrote {RESULTS / 'overestimation.md'}, overestimation.png, overestimation-data.json")
 
 
 OVERESTIMATION_PAGE = """# Does Double DQN overestimate less than DQN on Pong?
 
-Plain DQN (`--target max`) against Double DQN (`--target double`), otherwise the `default` preset, on Pong to
+{state}Plain DQN (`--target max`) against Double DQN (`--target double`), otherwise the `default` preset, on Pong to
 300k agent steps. At every evaluation (every 25k agent steps; 10 episodes, eps 0.01, no sticky actions, up to 30
 no-op starts, full games, no life-loss terminals) the run records the mean over every step of the greedy episodes
 of the predicted Q(s_t, a_t) for the action played, and the realised discounted return G_t of the same steps
