@@ -60,10 +60,10 @@ def progress(name: str) -> tuple[str, int]:
     return "partial", max(r["env_step"] for r in rs)
 
 
-def status() -> str:
+def status(where: dict[str, tuple[str, int]]) -> str:
+    """The table `status` prints, from each planned run's `progress`."""
     lines = [f"{'run':<10} {'state':<12} {'agent steps':>11}  command to continue"]
-    for name in PLANNED:
-        state, steps = progress(name)
+    for name, (state, steps) in where.items():
         cmd = "" if state == "done" else " ".join(["python", *command(name)[1:]])
         lines.append(f"{name:<10} {state:<12} {steps:>11,}  {cmd}")
     return "\n".join(lines)
@@ -87,7 +87,8 @@ def report() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = {name: eval_table(name) for name in PLANNED if progress(name)[0] != "not started"}
+    where = {name: progress(name) for name in PLANNED}
+    data = {name: eval_table(name) for name, (state, _) in where.items() if state != "not started"}
     data = {name: d for name, d in data.items() if len(d["env_step"])}
     fig, (ax_q, ax_score) = plt.subplots(1, 2, figsize=(11, 4))
     rows = []
@@ -119,18 +120,18 @@ def report() -> None:
     plt.close(fig)
 
     (RESULTS / "overestimation-data.json").write_text(json.dumps(
-        {name: {k: v.tolist() for k, v in d.items()} | {"machine": run_machine(name), "state": progress(name)[0]}
+        {name: {k: v.tolist() for k, v in d.items()} | {"machine": run_machine(name), "state": where[name][0]}
          for name, d in data.items()}, indent=1) + "\n")
     table = ["| algorithm | agent steps | seeds | mean predicted Q(s,a) | mean realised G | gap (mean) | gap (min-max over seeds) | eval score (mean) |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     table += [f"| {a} | {s:,} | {n} | {q:.3f} | {g:.3f} | {gap:+.3f} | {lo:+.3f} .. {hi:+.3f} | {score:.1f} |"
               for a, s, n, q, g, gap, lo, hi, score in rows]
-    runs = [f"| {name} | {progress(name)[0]} ({progress(name)[1]:,} steps) | {run_machine(name)} | "
+    runs = [f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {run_machine(name)} | "
             f"`python train.py {' '.join(PLANNED[name] + COMMON)} --run-dir runs/study/{name}` |" for name in data]
-    done = sum(progress(name)[0] == "done" for name in PLANNED)
+    done = sum(state == "done" for state, _ in where.values())
     state = ("" if done == len(PLANNED) else f"**In progress: {done} of {len(PLANNED)} planned runs done. The table "
              "holds what the evaluations so far say; it is not yet a result.**\n\n")
-    page = OVERESTIMATION_PAGE.format(state=state, table="\n".join(table), runs="\n".join(runs), status=status())
+    page = OVERESTIMATION_PAGE.format(state=state, table="\n".join(table), runs="\n".join(runs), status=status(where))
     (RESULTS / "overestimation.md").write_text(page)
     print(f"wrote {RESULTS / 'overestimation.md'}, overestimation.png, overestimation-data.json")
 
@@ -173,7 +174,7 @@ def main() -> None:
     sub.add_parser("report")
     args = parser.parse_args()
     if args.what == "status":
-        print(status())
+        print(status({name: progress(name) for name in PLANNED}))
     elif args.what == "run":
         RUNS.mkdir(parents=True, exist_ok=True)
         raise SystemExit(subprocess.call(command(args.name), cwd=ROOT))

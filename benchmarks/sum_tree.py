@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn import prioritized as pr
+from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe, machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -271,8 +272,7 @@ def main() -> None:
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
     if not args.quick:
-        PAGE.write_text(page(result, commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                                                           capture_output=True, text=True, check=False).stdout.strip()))
+        PAGE.write_text(page(result, commit=(run_info()["git_commit"] or "")[:7]))
         print(f"wrote {PAGE}")
 
 

@@ -62,7 +62,8 @@ def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_ma
             q_taken.append(np.asarray(q_of_actions(params, jnp.asarray(obs), jnp.asarray(actions))))
             playing_steps.append(playing)
         obs, row, finished = envs.step(actions)
-        rewards.append(np.asarray(row.reward))
+        if value_estimates:
+            rewards.append(np.asarray(row.reward))
         first_time = np.isnan(returns[finished.lanes])
         returns[finished.lanes[first_time]] = finished.returns[first_time]
         lengths[finished.lanes[first_time]] = finished.lengths[first_time]
@@ -168,8 +169,8 @@ def load_agent(path: str | Path):
     return c, state.params, ckpt
 
 
-def default_json_out(ckpt: Path) -> Path | None:
-    """RUN/eval-<checkpoint name>.json when `ckpt` is RUN/checkpoints/step_*/ or RUN/best/ of a run directory
+def default_json_out(ckpt: Path, prefix: str = "eval") -> Path | None:
+    """RUN/<prefix>-<checkpoint name>.json when `ckpt` is RUN/checkpoints/step_*/ or RUN/best/ of a run directory
     outside pretrained/; None (print only) for anything else."""
     ckpt = Path(ckpt).resolve()
     if ckpt.parent.name == "checkpoints" and ckpt.name.startswith("step_"):
@@ -182,7 +183,16 @@ def default_json_out(ckpt: Path) -> Path | None:
         return None
     if run_dir.is_relative_to(PRETRAINED):
         return None
-    return run_dir / f"eval-{ckpt.name}.json"
+    return run_dir / f"{prefix}-{ckpt.name}.json"
+
+
+def write_json(result: dict, json_out: str, ckpt: Path, prefix: str = "eval") -> Path | None:
+    """`result` to `json_out` if given, else where `default_json_out` puts it; the path written, or None."""
+    out = Path(json_out) if json_out else default_json_out(ckpt, prefix)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1))
+    return out
 
 
 @dataclasses.dataclass
@@ -239,10 +249,7 @@ def main(argv: list[str] | None = None) -> dict:
     result["checkpoint"] = str(ckpt)
     if args.video:
         result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
-    out = Path(args.json_out) if args.json_out else default_json_out(ckpt)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1))
+    out = write_json(result, args.json_out, ckpt)
     dist = ", ".join(f"{k} {v:.1%}" for k, v in sorted(result["action_distribution"].items(), key=lambda kv: -kv[1]))
     print(f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
           f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}")
@@ -260,12 +267,8 @@ def _protocols(args: EvalArgs, c: Config, params, ckpt: Path) -> dict:
     rows = [evaluate(c, params, episodes=args.episodes, eps=eps, seed=args.seed, noop_max=args.noop_max,
                      sticky_action_prob=sticky) for eps, sticky in PROTOCOLS]
     result = dict(checkpoint=str(ckpt), seed=args.seed, protocols=rows, table=protocol_table(rows))
-    out = Path(args.json_out) if args.json_out else default_json_out(ckpt)
-    if out is not None:
-        out = out.with_name(out.name.replace("eval-", "eval-protocols-", 1)) if not args.json_out else out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1))
-    print(f"{c.game}, {ckpt}, evaluation seed {args.seed}, training returns not used:")
+    out = write_json(result, args.json_out, ckpt, prefix="eval-protocols")
+    print(f"{c.game}, {ckpt}: evaluation returns (not training returns), seed {args.seed}:")
     print(result["table"])
     print(f"wrote {out}" if out is not None else f"nothing written ({ckpt} is not in a run directory training "
                                                   f"made); --json-out PATH saves the JSON")

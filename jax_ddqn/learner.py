@@ -186,10 +186,9 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         per_beta = beta(state.update_count)
         # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
         positive = jnp.where(drawn > 0, drawn, 1.0)
-        # The weights are normalised by their largest, the smallest priority's: appending the global batch's
-        # smallest makes it every device's (an empty shard's stand-in 1s count too: only before warmup fills it).
-        smallest = pmin(jnp.min(positive))
-        is_weight = prioritized.importance_weights(jnp.append(positive, smallest), per_beta)[:-1]
+        # Normalised by the global batch's smallest priority (an empty shard's stand-in 1s count too: only before
+        # warmup fills it); on one device, the batch's own.
+        is_weight = prioritized.importance_weights(positive, per_beta, smallest=pmin(jnp.min(positive)))
         new_state, metrics, td = weighted_update(state, batch, is_weight)
         # Masked items keep their priority; a transition drawn twice has one td, so one value lands.
         new_priority = jnp.where(batch.mask > 0, (jnp.abs(td) + c.per_eps) ** c.per_alpha, drawn).astype(jnp.float32)

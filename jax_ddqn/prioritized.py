@@ -117,7 +117,8 @@ def sample(tree: SumTree, key: chex.PRNGKey, batch_size: int) -> jax.Array:
     return _descend(tree, u)
 
 
-def importance_weights(sampled_priorities: jax.Array, beta: jax.Array) -> jax.Array:
+def importance_weights(sampled_priorities: jax.Array, beta: jax.Array,
+                       smallest: jax.Array | None = None) -> jax.Array:
     """[B] float32 weights w_i = (N P(i))^-beta / max_j w_j, P(i) = p_i / total (Schaul et al., DQN Zoo).
 
     After dividing by the batch max, N and the total cancel: w_i = (min_j p_j / p_i)^beta. That form
@@ -126,9 +127,13 @@ def importance_weights(sampled_priorities: jax.Array, beta: jax.Array) -> jax.Ar
     it separately inside the max reduction and the division, rounds the two differently, and the
     largest weight came out 0.99999994. Here the smallest priority gives (p / p)^beta = 1 exactly.
     Sampled priorities must be > 0, which `sample` guarantees.
+
+    `smallest` (default: the batch's own minimum) is the priority the weights are normalised by: a data-parallel
+    learner passes the smallest over every device's batch, so the weights are those of the global batch.
     """
     chex.assert_rank(sampled_priorities, 1)
     chex.assert_type(sampled_priorities, jnp.float32)
     chex.assert_rank(beta, 0)
-    ratio = jnp.min(sampled_priorities) / sampled_priorities  # [B], in (0, 1]
+    smallest = jnp.min(sampled_priorities) if smallest is None else smallest
+    ratio = smallest / sampled_priorities  # [B], in (0, 1]
     return ratio ** jnp.asarray(beta, jnp.float32)
