@@ -63,6 +63,10 @@ class Config:
     """ALE game, snake_case ROM name (pong, breakout, ms_pacman, ...)."""
     seed: int = 0
     """Root seed: network init, exploration and env no-op starts all derive from it."""
+    num_seeds: int = 1
+    """Train seeds seed, seed+1, ... side by side in one compiled program (act and learn vmapped over a seed
+    axis, one ALE env of num_seeds x num_envs lanes); seed k's run is RUN_DIR/s<k>/, an ordinary run directory
+    (compiled loop only)."""
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
     """Agent steps to train for, summed over all envs (600k: the default preset's Pong seeds first reached an
     evaluation >= 20 at 501k-551k agent steps, docs/results/pong.md)."""
@@ -226,6 +230,9 @@ def validate(c: Config) -> None:
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
+    _require(c.num_seeds >= 1, "num_seeds", c.num_seeds, "must be >= 1")
+    _require(c.num_seeds == 1 or c.loop == "compiled", "num_seeds", c.num_seeds,
+             "must be 1 with loop='host' (seeds share one compiled program; use --loop compiled)")
     if c.loop == "compiled":
         # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
         _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled' (use --loop host for it)")
@@ -286,7 +293,15 @@ def updates_per_iteration(c: Config) -> tuple[int, int]:
 
 
 def default_run_dir(c: Config) -> str:
-    return c.run_dir or f"runs/{c.game}-{c.preset}-s{c.seed}"
+    seeds = f"s{c.seed}" if c.num_seeds == 1 else f"s{c.seed}-{c.seed + c.num_seeds - 1}"
+    return c.run_dir or f"runs/{c.game}-{c.preset}-{seeds}"
+
+
+def seed_configs(c: Config) -> list[Config]:
+    """The single-seed runs a `num_seeds` run trains side by side: seed k's is `c` with seed=k, in RUN_DIR/s<k>."""
+    top = default_run_dir(c)
+    return [dataclasses.replace(c, seed=seed, num_seeds=1, run_dir=f"{top}/s{seed}")
+            for seed in range(c.seed, c.seed + c.num_seeds)]
 
 
 PRESETS: dict[str, dict] = {

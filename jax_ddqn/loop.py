@@ -19,19 +19,21 @@ import sys
 import time
 from importlib import metadata
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.config import Config, default_run_dir, from_dict, preset, to_dict, updates_per_iteration
+from jax_ddqn.config import (Config, default_run_dir, from_dict, preset, seed_configs, to_dict,
+                             updates_per_iteration)
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
-from jax_ddqn.learner import LearnerState, make_learner
+from jax_ddqn.learner import Learner, LearnerState, make_learner
 from jax_ddqn.machine import machine_info
 from jax_ddqn.run_log import RunLogger, truncate_metrics
-from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations
+from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations, lane_seeds, stack
 
 # Fields that may differ between a run directory's config and a resumed or extended run.
 # What --resume may change: how far to go, the display, and which loop steps the same algorithm.
@@ -159,10 +161,10 @@ class _StopFlag:
             signal.signal(sig, handler)
 
 
-def _progress_bar(c: Config, start: int):
+def _progress_bar(c: Config, start: int, runs: int = 1):
     from tqdm import tqdm
 
-    return tqdm(total=c.total_env_steps, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
+    return tqdm(total=c.total_env_steps * runs, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
                 disable=not c.progress, desc=c.game, smoothing=0.05)
 
 
@@ -192,6 +194,8 @@ class Run:
 
 def train(c: Config, *, resume: bool = False) -> dict:
     """Train per `c`; with `resume`, continue from the run directory's latest checkpoint."""
+    if c.num_seeds > 1:
+        return train_seeds(c, resume)
     run = set_up(c, resume)
     bar = _progress_bar(c, run.counters.env_steps)
     stop_reason = None
@@ -205,17 +209,42 @@ def train(c: Config, *, resume: bool = False) -> dict:
 
 def set_up(c: Config, resume: bool) -> Run:
     """The run directory, envs, learner, replay and stepper: fresh, or as the latest checkpoint left them."""
+    env = make_vector_env(c, c.num_envs)
+    n_actions = int(env.single_action_space.n)
+    learner = make_learner(c, n_actions)
+    opened = open_run(c, resume, learner)
+    if c.loop == "compiled":
+        steps = CompiledSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer,
+                              opened.state, opened.buffer, chunk=compiled_chunk_iterations(c))
+    else:
+        steps = HostSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer)
+    run = start_run(c, opened, n_actions, steps)
+    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run.run_dir, n_actions, opened.note)), flush=True)
+    return run
+
+
+class Opened(NamedTuple):
+    """A run directory opened for training: what `set_up` builds the stepper and the `Run` from."""
+
+    run_dir: Path
+    info: dict
+    counters: Counters
+    state: LearnerState
+    buffer: replay.ReplayState
+    rows_in_buffer: int
+    act_key: jax.Array
+    env_seed: int
+    note: str
+
+
+def open_run(c: Config, resume: bool, learner: Learner) -> Opened:
+    """The run directory, and the learner, replay and counters: fresh, or as its latest checkpoint left them."""
     info = run_info()
     run_dir = prepare_run_dir(c, resume, info)
     init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
     ckpts = checkpoint.list_checkpoints(run_dir) if resume else []
     meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
     counters = Counters(**meta["counters"]) if meta is not None else Counters()
-    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
-    env_seed = c.seed + 7919 * counters.iteration
-    env = make_vector_env(c, c.num_envs)
-    n_actions = int(env.single_action_space.n)
-    learner = make_learner(c, n_actions)
     state = learner.init(init_key)
     buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
                          prioritized=c.per_alpha > 0)
@@ -231,31 +260,94 @@ def set_up(c: Config, resume: bool) -> Run:
     elif resume:
         note = "resume asked, but no checkpoint yet: starting fresh"
         truncate_metrics(run_dir, 0)
+    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
+    env_seed = c.seed + 7919 * counters.iteration
+    return Opened(run_dir, info, counters, state, buffer, int(buffer.size), act_key, env_seed, note)
 
-    rows_in_buffer = int(buffer.size)
-    if c.loop == "compiled":
-        steps = CompiledSteps(c, env, learner, act_key, env_seed, rows_in_buffer, state, buffer,
-                              chunk=compiled_chunk_iterations(c))
-    else:
-        steps = HostSteps(c, env, learner, act_key, env_seed, rows_in_buffer)
+
+def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | CompiledSteps) -> Run:
+    """The `Run` over an opened run directory and its stepper; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
-    log = RunLogger(run_dir)
-    log.write("start", counters.env_steps, note=note, n_actions=n_actions, loop=c.loop,
+    log = RunLogger(opened.run_dir)
+    at = opened.counters.env_steps
+    log.write("start", at, note=opened.note, n_actions=n_actions, loop=c.loop,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
-    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run_dir, n_actions, note)), flush=True)
-    now, at = time.perf_counter(), counters.env_steps
-    return Run(c, run_dir, info, n_actions, counters, state, buffer, steps, log, t_start=now - counters.wall_s,
-               last_good_state=state, next_log=at + c.log_every_env_steps,
+    now = time.perf_counter()
+    return Run(c, opened.run_dir, opened.info, n_actions, opened.counters, opened.state, opened.buffer, steps, log,
+               t_start=now - opened.counters.wall_s, last_good_state=opened.state,
+               next_log=at + c.log_every_env_steps,
                next_eval=at + c.eval_every_env_steps if c.eval_every_env_steps else math.inf,
                next_ckpt=at + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf,
                t_window=now, steps_window=at)
 
 
+def train_seeds(c: Config, resume: bool) -> dict:
+    """`c.num_seeds` runs side by side in one compiled program (CompiledSteps with num_seeds). Each seed's run
+    is an ordinary one in RUN_DIR/s<seed>/ (seed_configs), logged, evaluated and checkpointed by the same named
+    steps as `train`'s, and resumable on its own; they advance and stop together."""
+    runs = set_up_seeds(c, resume)
+    bar = _progress_bar(c, sum(run.counters.env_steps for run in runs), runs=len(runs))
+    reasons: list[str | None] = [None] * len(runs)
+    with _StopFlag() as stop:
+        while not any(reasons) and runs[0].counters.env_steps < c.total_env_steps:
+            advance_seeds(runs, bar)
+            reasons = [log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run) or stop.signal
+                       for run in runs]
+    bar.close()
+    # Every seed that is fine is finished (checkpointed) before a non-finite one raises.
+    stopped_by = next((f"seed {run.config.seed} went non-finite" for run, why in zip(runs, reasons)
+                       if why == "nonfinite"), None)
+    order = sorted(range(len(runs)), key=lambda k: reasons[k] == "nonfinite")
+    summaries = {runs[k].config.seed: finish(runs[k], reasons[k] or stopped_by or "done") for k in order}
+    return dict(run_dir=default_run_dir(c), seeds=[summaries[run.config.seed] for run in runs])
+
+
+def set_up_seeds(c: Config, resume: bool) -> list[Run]:
+    """Each seed's run directory opened as `set_up` opens one, and one stepper of num_seeds x num_envs lanes."""
+    top = prepare_run_dir(c, resume, run_info())  # its config.json (with num_seeds) is what --resume reads
+    env = make_vector_env(c, c.num_envs * c.num_seeds)
+    n_actions = int(env.single_action_space.n)
+    learner = make_learner(c, n_actions)  # the seed only picks keys, which each run's Opened holds
+    opened = [open_run(seed_c, resume, learner) for seed_c in seed_configs(c)]
+    at = {o.counters.iteration for o in opened}
+    if len(at) > 1:
+        raise RunDirError(f"cannot resume {top}: its seeds' latest checkpoints are at different steps "
+                          f"({', '.join(f'{o.run_dir.name}: {o.counters.env_steps}' for o in opened)}); each "
+                          f"seed's directory resumes on its own with --resume {top}/s<seed>")
+    steps = CompiledSteps(c, env, learner, stack([o.act_key for o in opened]),
+                          lane_seeds([o.env_seed for o in opened], c.num_envs), opened[0].rows_in_buffer,
+                          [o.state for o in opened], [o.buffer for o in opened], chunk=compiled_chunk_iterations(c),
+                          num_seeds=c.num_seeds)
+    runs = [start_run(seed_c, o, n_actions, steps) for seed_c, o in zip(seed_configs(c), opened)]
+    lines = start_lines(c, top, n_actions, opened[0].note)
+    lines[0] += f"; seeds {c.seed}-{c.seed + c.num_seeds - 1} in one program, seed k's run in {top}/s<k>/"
+    print("\n".join(f"[jax-ddqn] {line}" for line in lines), flush=True)
+    return runs
+
+
 def advance(run: Run, bar) -> None:
     """One stepper call (an env step, or a compiled chunk of them), and the episodes it ended logged."""
-    c, counters = run.config, run.counters
-    run.state, run.buffer, metrics, iterations, run.epsilon, episodes = run.steps.advance(
+    counters = run.counters
+    run.state, run.buffer, *moved = run.steps.advance(
         run.state, run.buffer, counters.iteration, counters.env_steps, counters.episodes_learning)
+    count(run, bar, *moved)
+
+
+def advance_seeds(runs: list[Run], bar) -> None:
+    """`advance` for runs that share one stepper: one compiled chunk moves them all."""
+    counters = runs[0].counters  # every seed is at the same step
+    states, buffers, metrics, iterations, eps, episodes = runs[0].steps.advance(
+        [run.state for run in runs], [run.buffer for run in runs], counters.iteration, counters.env_steps,
+        counters.episodes_learning)
+    for k, run in enumerate(runs):
+        run.state, run.buffer = states[k], buffers[k]
+        count(run, bar, metrics[k], iterations, eps, episodes[k])
+
+
+def count(run: Run, bar, metrics: dict | None, iterations: int, eps: float, episodes: list) -> None:
+    """What one stepper call did, into the run's counters, the bar and metrics.jsonl."""
+    c, counters = run.config, run.counters
+    run.epsilon = eps
     run.device_metrics = run.device_metrics if metrics is None else metrics
     counters.iteration += iterations
     counters.env_steps += iterations * c.num_envs

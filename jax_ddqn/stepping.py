@@ -136,21 +136,53 @@ class ChunkCarry(NamedTuple):
     metrics: dict  # the latest learner metrics
 
 
-def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable) -> Callable:
-    """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each)."""
+class SeedAxis(NamedTuple):
+    """How one compiled step treats seeds: identity maps for a single run; for S seeds, per-seed functions
+    vmapped over a leading seed axis, and the env's S x N lanes folded to and from [S, N]."""
+
+    per_seed: Callable  # (function, in_axes=0) -> the function over the seed axis
+    act_keys: Callable  # (act_key(s), iteration) -> per-step acting key(s)
+    to_env: Callable  # [S, N, ...] -> [S * N, ...]
+    from_env: Callable  # [S * N, ...] -> [S, N, ...]
+
+
+def seed_axis(num_seeds: int | None) -> SeedAxis:
+    if num_seeds is None:
+        def same(x):
+            return x
+
+        return SeedAxis(lambda f, in_axes=0: f, jax.random.fold_in, same, same)
+    return SeedAxis(jax.vmap, jax.vmap(jax.random.fold_in, (0, None)),
+                    lambda x: x.reshape((-1,) + x.shape[2:]), lambda x: x.reshape((num_seeds, -1) + x.shape[1:]))
+
+
+def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable,
+               num_seeds: int | None = None) -> Callable:
+    """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each).
+
+    With `num_seeds` S, state, buffer, act_key and lanes carry a leading seed axis and the outputs are
+    [T, S, N]: act, the replay add, learn and the lane bookkeeping are vmapped over it, and one env of S x N
+    lanes steps every seed (an FFI call steps the one env its handle names, so it cannot be vmapped). The plan
+    is shared: every seed is at the same step, so `learn` stays a real branch, not a select of both."""
+    seeds = seed_axis(num_seeds)
+    act = seeds.per_seed(learner.act, (0, 0, 0, None))  # one epsilon for every seed
+    add = seeds.per_seed(functools.partial(replay.add, frame_stack=c.frame_stack))
+    learn = seeds.per_seed(learner.learn)
+    lanes_after = seeds.per_seed(functools.partial(advance_lanes, jnp, c, True))
+
     def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
-        actions = learner.act(state.params, carry.lanes.obs, jax.random.fold_in(act_key, x.iteration), x.epsilon)
-        buffer = jax.lax.cond(x.add_prev, functools.partial(replay.add, frame_stack=c.frame_stack), lambda b, _: b,
-                              buffer, carry.prev_row)
-        state, buffer, metrics = jax.lax.cond(x.learn, learner.learn, lambda s, b: (s, b, carry.metrics), state, buffer)
-        handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, actions)
-        lanes, row, ended, returns, lengths = advance_lanes(
-            jnp, c, True, carry.lanes, actions, crop_frames(c, obs), reward, terminated, truncated, info["lives"])
+        actions = act(state.params, carry.lanes.obs, seeds.act_keys(act_key, x.iteration), x.epsilon)
+        buffer = jax.lax.cond(x.add_prev, add, lambda b, _: b, buffer, carry.prev_row)
+        state, buffer, metrics = jax.lax.cond(x.learn, learn, lambda s, b: (s, b, carry.metrics), state, buffer)
+        handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, seeds.to_env(actions))
+        outputs = (crop_frames(c, obs), reward, terminated, truncated, info["lives"])
+        lanes, row, ended, returns, lengths = lanes_after(carry.lanes, actions, *map(seeds.from_env, outputs))
         return state, buffer, ChunkCarry(handle, lanes, row, metrics), (ended, returns, lengths)
 
     def idle(state, buffer, carry, x):
-        n = c.num_envs
-        return state, buffer, carry, (jnp.zeros(n, bool), jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
+        lanes = carry.lanes.episode_length.shape
+        return state, buffer, carry, (jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32),
+                                      jnp.zeros(lanes, jnp.int32))
 
     def chunk(state, buffer, carry, plan: ChunkPlan):
         def body(loop, x):
@@ -163,23 +195,53 @@ def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callab
     return chunk
 
 
-class CompiledSteps:
-    """`chunk` env steps of every lane per `advance` call, inside one jitted scan (see the module doc)."""
+def stack(trees: list):
+    """Per-seed pytrees -> one pytree with a leading seed axis."""
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
 
-    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int,
-                 rows_in_buffer: int, state: LearnerState, buffer: replay.ReplayState, chunk: int):
-        self.config, self.chunk, self.env = c, chunk, env
+
+def unstack(tree, num_seeds: int) -> list:
+    return [jax.tree.map(lambda leaf, k=k: leaf[k], tree) for k in range(num_seeds)]
+
+
+def lane_seeds(env_seeds: list[int], num_envs: int) -> np.ndarray:
+    """ALE's seeds for the lanes of an env that steps several runs' lanes side by side: run k's lanes get what
+    a single run's env gives its lanes for `reset(seed=env_seeds[k])`, consecutive seeds from it."""
+    return np.concatenate([np.arange(s, s + num_envs) for s in env_seeds]).astype(np.int32)
+
+
+class CompiledSteps:
+    """`chunk` env steps of every lane per `advance` call, inside one jitted scan (see the module doc).
+
+    With `num_seeds` S, one call advances S independent runs side by side in one program (`make_chunk`): it
+    takes and returns lists of S learner states and buffers (stacked and unstacked inside the jitted call, so
+    each run keeps ordinary arrays of its own, at the cost of copying the buffers in and out once per chunk),
+    `act_key` is the S keys stacked, `env_seed` the lanes' seeds (`lane_seeds`), and the metrics and episodes
+    come back per run."""
+
+    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed,
+                 rows_in_buffer: int, state, buffer, chunk: int, num_seeds: int | None = None):
+        self.config, self.chunk, self.env, self.num_seeds = c, chunk, env, num_seeds
+        seeds = seed_axis(num_seeds)
         handle, xla_reset, xla_step = self.env.xla()
         handle, (obs, info) = xla_reset(handle, seed=env_seed)
-        lanes = initial_lanes(jnp, crop_frames(c, obs), info["lives"])
-        n, frame = c.num_envs, lanes.obs.shape[2:]
-        prev_row = replay.StepRow(jnp.zeros((n,) + frame, jnp.uint8), jnp.zeros(n, jnp.int32),
-                                  jnp.zeros(n, jnp.float32), jnp.zeros(n, bool), jnp.zeros(n, bool),
-                                  jnp.zeros(n, bool))
-        metric_shapes = jax.eval_shape(learner.learn, state, buffer)[2]
+        lanes = jax.tree.map(seeds.from_env, initial_lanes(jnp, crop_frames(c, obs), info["lives"]))
+        lead, frame = lanes.episode_length.shape, lanes.obs.shape[-2:]
+        prev_row = replay.StepRow(jnp.zeros(lead + frame, jnp.uint8), jnp.zeros(lead, jnp.int32),
+                                  jnp.zeros(lead, jnp.float32), jnp.zeros(lead, bool), jnp.zeros(lead, bool),
+                                  jnp.zeros(lead, bool))
+        chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds)
+        if num_seeds is not None:
+            state, buffer, one_chunk = stack(state), stack(buffer), chunk_fn
+
+            def chunk_fn(states, buffers, carry, plan):
+                state, buffer, carry, out = one_chunk(stack(states), stack(buffers), carry, plan)
+                return unstack(state, num_seeds), unstack(buffer, num_seeds), carry, out
+
+        metric_shapes = jax.eval_shape(seeds.per_seed(learner.learn), state, buffer)[2]
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         self.carry = ChunkCarry(handle, lanes, prev_row, metrics)
-        self.run_chunk = jax.jit(make_chunk(c, learner, act_key, xla_step), donate_argnums=1)
+        self.run_chunk = jax.jit(chunk_fn, donate_argnums=1)
         self.rows_in_buffer = rows_in_buffer
         self.first_step_done = False
 
@@ -195,21 +257,31 @@ class CompiledSteps:
         learn = add_prev & learning_due(c, steps, rows, iterations)
         return ChunkPlan(iterations.astype(np.int32), eps, add_prev, learn, active), rows
 
-    def advance(self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int,
-                episodes_learning: int):
-        """-> (state, buffer, learner metrics or None, iterations done, last epsilon, [Episode])."""
+    def advance(self, state, buffer, iteration: int, env_steps: int, episodes_learning: int):
+        """-> (state, buffer, learner metrics or None, iterations done, last epsilon, [Episode]); with seeds,
+        the states, buffers, metrics and episode lists are per run."""
         c = self.config
         plan, rows = self.plan(iteration, env_steps)
         state, buffer, self.carry, (ended, returns, lengths) = self.run_chunk(state, buffer, self.carry, plan)
         done = int(plan.active.sum())
-        chex.assert_shape(ended, (self.chunk, c.num_envs))
+        chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
         self.rows_in_buffer = int(rows[done - 1])
         self.first_step_done = True
         ended, returns, lengths = jax.device_get((ended, returns, lengths))
-        episodes = [Episode(env_steps + (int(t) + 1) * c.num_envs, float(plan.epsilon[t]), float(returns[t, lane]),
-                            int(lengths[t, lane])) for t, lane in zip(*np.nonzero(ended[:done]))]
+
+        def episodes(ended, returns, lengths):
+            return [Episode(env_steps + (int(t) + 1) * c.num_envs, float(plan.epsilon[t]),
+                            float(returns[t, lane]), int(lengths[t, lane])) for t, lane in zip(*np.nonzero(ended[:done]))]
+
         metrics = self.carry.metrics if plan.learn.any() else None
-        return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes
+        if self.num_seeds is None:
+            return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes(ended, returns, lengths)
+        per_run = [episodes(ended[:, k], returns[:, k], lengths[:, k]) for k in range(self.num_seeds)]
+        metrics = [None] * self.num_seeds if metrics is None else unstack(metrics, self.num_seeds)
+        return state, buffer, metrics, done, float(plan.epsilon[done - 1]), per_run
 
     def close(self) -> None:
-        self.env.close()
+        """Closes the env once (the runs of a num_seeds program share this stepper, and each one closes it)."""
+        if self.env is not None:
+            self.env.close()
+            self.env = None
