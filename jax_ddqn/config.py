@@ -187,6 +187,11 @@ class Config:
     """Episodes per evaluation."""
     eval_eps: float = 0.01
     """Exploration rate during evaluation."""
+    second_eval_eps: float | None = None
+    """Also evaluate at every evaluation under a second protocol at this exploration rate (e.g. 0.05, as the Nature
+    DQN and CleanRL evaluate), logged as kind "eval2" (None = no second evaluation; best/ follows the first)."""
+    second_eval_sticky_action_prob: float = 0.25
+    """Sticky-action probability of the second evaluation (0.25: Machado et al. 2018, ALE v5, Dopamine)."""
     log_every_env_steps: int = 5_000
     """Write learner metrics every this many agent steps."""
     checkpoint_every_env_steps: Annotated[int, tyro.conf.arg(aliases=("--checkpoint-every",))] = 50_000
@@ -265,6 +270,10 @@ def validate(c: Config) -> None:
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")
     _require(0.0 <= c.sticky_action_prob < 1.0, "sticky_action_prob", c.sticky_action_prob, "must be in [0, 1)")
+    if c.second_eval_eps is not None:
+        _require(0.0 <= c.second_eval_eps <= 1.0, "second_eval_eps", c.second_eval_eps, "must be in [0, 1] (or unset)")
+    _require(0.0 <= c.second_eval_sticky_action_prob < 1.0, "second_eval_sticky_action_prob",
+             c.second_eval_sticky_action_prob, "must be in [0, 1)")
     for name in ("eps_start", "eps_end", "eval_eps"):
         _require(0.0 <= getattr(c, name) <= 1.0, name, getattr(c, name), "must be in [0, 1]")
     _require(c.eps_end <= c.eps_start, "eps_end", c.eps_end, f"must be <= eps_start={c.eps_start}")

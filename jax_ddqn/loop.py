@@ -397,11 +397,19 @@ def evaluate_if_due(run: Run, bar) -> str | None:
             return "nonfinite"
         counters.best_eval_mean = result["mean"]
         save(run, best=True)
-    run.log.write("eval", counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
-                  wall_s=time.perf_counter() - run.t_start)
-    bar.write(f"[eval @ {counters.env_steps}] {result['mean']:.2f} +- {result['std']:.2f} "
-              f"(min {result['min']:.0f}, max {result['max']:.0f})")
+    log_eval(run, bar, "eval", result)
+    if c.second_eval_eps is not None:  # on the same seed, so both protocols start from the same no-op draws
+        log_eval(run, bar, "eval2", evaluate(c, run.state.params, episodes=c.eval_episodes, eps=c.second_eval_eps,
+                                             sticky_action_prob=c.second_eval_sticky_action_prob,
+                                             seed=c.seed + 100_000 + counters.iteration))
     return None
+
+
+def log_eval(run: Run, bar, kind: str, result: dict) -> None:
+    run.log.write(kind, run.counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
+                  wall_s=time.perf_counter() - run.t_start)
+    bar.write(f"[{kind} @ {run.counters.env_steps}, eps {result['eps']}, sticky {result['sticky_action_prob']}] "
+              f"{result['mean']:.2f} +- {result['std']:.2f} (min {result['min']:.0f}, max {result['max']:.0f})")
 
 
 def checkpoint_if_due(run: Run) -> str | None:

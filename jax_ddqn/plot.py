@@ -40,6 +40,7 @@ def curves(run_dir: str | Path, window: int = 100) -> dict:
     if not records:
         raise PlotError(f"{run_dir} has no {METRICS_FILE} records (is it a run directory?)")
     evals = [r for r in records if r["kind"] == "eval"]
+    second = [r for r in records if r["kind"] == "eval2"]  # a second protocol (config second_eval_eps), if any
     episodes = [r for r in records if r["kind"] == "episode"]
     clock = sorted((r["env_step"], r["wall_s"]) for r in records if r["kind"] == "train" and "wall_s" in r)
     ep_steps = np.array([r["env_step"] for r in episodes], float)
@@ -53,6 +54,10 @@ def curves(run_dir: str | Path, window: int = 100) -> dict:
         eval_minutes=np.array([e.get("wall_s", np.nan) for e in evals], float) / 60,
         eval_mean=np.array([e["mean"] for e in evals], float),
         eval_std=np.array([e["std"] for e in evals], float),
+        eval2_steps=np.array([e["env_step"] for e in second], float),
+        eval2_minutes=np.array([e.get("wall_s", np.nan) for e in second], float) / 60,
+        eval2_mean=np.array([e["mean"] for e in second], float),
+        eval2_protocol=(f"eps {second[0]['eps']}, sticky p = {second[0]['sticky_action_prob']}" if second else ""),
         episode_steps=ep_steps,
         episode_minutes=ep_minutes,
         episode_rolling=rolling_mean(np.array([r["score"] for r in episodes], float), window),
@@ -66,8 +71,8 @@ def _labels(run_dirs: list[Path]) -> list[str]:
 
 def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None, window: int = 100) -> Path:
     """Draw every run into one PNG at `out`: panel 1 against agent steps, panel 2 against minutes of training.
-    Each run is one colour: its evaluation means (line, markers, +- std band) and its training-episode scores
-    (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say)."""
+    Each run is one colour: its evaluation means (line, markers, +- std band), a second protocol's means if it
+    ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say)."""
     try:
         import matplotlib
     except ImportError as e:
@@ -89,6 +94,9 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
                 ax.plot(x, d["eval_mean"], marker="o", ms=3, color=color, label=f"{label}: eval mean +- std")
                 ax.fill_between(x, d["eval_mean"] - d["eval_std"], d["eval_mean"] + d["eval_std"], color=color,
                                 alpha=0.2, lw=0)
+            if len(d["eval2_mean"]):
+                ax.plot(d[f"eval2_{unit}"], d["eval2_mean"], marker="s", ms=3, ls="-.", color=color,
+                        label=f"{label}: eval mean, {d['eval2_protocol']}")
             if len(d["episode_rolling"]):
                 ax.plot(d[f"episode_{unit}"], d["episode_rolling"], color=color, lw=0.8, alpha=0.6, ls="--",
                         label=f"{label}: training, rolling {window}-episode mean")
