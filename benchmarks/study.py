@@ -2,11 +2,15 @@
 
     python benchmarks/study.py status              # every planned run: steps reached, and the command to go on
     nohup python benchmarks/study.py run NAME &    # start NAME, or resume it from its latest checkpoint
+    python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl into the repo
     python benchmarks/study.py report              # docs/results/overestimation.md (+ .png, -data.json)
 
 Each run lives in runs/study/NAME and is an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay buffer), so `python train.py --resume runs/study/NAME` continues it
-across sessions. Training evaluations record, besides the score, the mean predicted Q(s_t, a_t) of the played
+while the directory exists. runs/ is not in git and did not survive from one session's machine to the next, so
+`archive` copies each run's config.json and metrics.jsonl to docs/results/study/NAME/, which is committed; status
+and report read a run from there when runs/study/NAME is gone. A partial run whose checkpoint is gone can only
+be started again from scratch. Training evaluations record, besides the score, the mean predicted Q(s_t, a_t) of the played
 actions and the realised discounted return G_t of the same steps (jax_ddqn.evaluate, value_estimates), which is
 what the overestimation page reads.
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +30,8 @@ from jax_ddqn.machine import describe
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs/study"
+ARCHIVE = ROOT / "docs/results/study"
+KEPT_FILES = ("config.json", "metrics.jsonl")
 RESULTS = ROOT / "docs/results"
 STEPS = 300_000
 COMMON = ["--total-steps", str(STEPS), "--eval-every", "25000", "--no-progress"]
@@ -33,8 +40,20 @@ COMMON = ["--total-steps", str(STEPS), "--eval-every", "25000", "--no-progress"]
 PLANNED: dict[str, list[str]] = {
     **{f"dqn-s{s}": ["--target", "max", "--seed", str(s)] for s in range(3)},
     **{f"ddqn-s{s}": ["--target", "double", "--seed", str(s)] for s in range(3)},
+    # Each extension alone, from the default preset (section 2 of the issue). Noisy nets explore by their noise,
+    # so epsilon is 0 after the random warm-up.
+    "nstep3-s0": ["--n-step", "3", "--seed", "0"],
+    "dueling-s0": ["--dueling", "--seed", "0"],
+    "per-s0": ["--per-alpha", "0.6", "--seed", "0"],
+    "noisy-s0": ["--noisy", "--eps-start", "0", "--eps-end", "0", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
+EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
+              "noisy-s0": "noisy nets (eps 0)"}
+# The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
+# compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
+BASELINE = RESULTS / "tuneJ-summary.json"
+BARS = (18, 20)
 
 
 def command(name: str) -> list[str]:
@@ -45,8 +64,13 @@ def command(name: str) -> list[str]:
     return [sys.executable, "train.py", *PLANNED[name], *COMMON, "--run-dir", str(run_dir.relative_to(ROOT))]
 
 
+def run_files(name: str) -> Path:
+    """The run's own directory while it exists, else its committed copy."""
+    return RUNS / name if (RUNS / name / "metrics.jsonl").exists() else ARCHIVE / name
+
+
 def records(name: str) -> list[dict]:
-    path = RUNS / name / "metrics.jsonl"
+    path = run_files(name) / "metrics.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
@@ -76,8 +100,94 @@ def eval_table(name: str) -> dict[str, np.ndarray]:
 
 
 def run_machine(name: str) -> str:
-    info = json.loads((RUNS / name / "config.json").read_text())
+    info = json.loads((run_files(name) / "config.json").read_text())
     return f"{describe(info.get('machine', {}))}, commit {(info.get('git_commit') or '?')[:7]}"
+
+
+def archive() -> None:
+    """Copy each started run's small files into the repo (the curve and table inputs; no checkpoints)."""
+    for name in PLANNED:
+        if not (RUNS / name / "metrics.jsonl").exists():
+            continue
+        (ARCHIVE / name).mkdir(parents=True, exist_ok=True)
+        for file in KEPT_FILES:
+            shutil.copyfile(RUNS / name / file, ARCHIVE / name / file)
+        print(f"{name}: {progress(name)[0]} ({progress(name)[1]:,} agent steps) -> {ARCHIVE / name}")
+
+
+def first_at(evals: list[dict], bar: float) -> dict | None:
+    return next((e for e in evals if e["mean"] >= bar), None)
+
+
+def learning_ms_per_step(name: str) -> float | None:
+    """Median ms per agent step over the run's logging windows once learning runs (evaluations excluded)."""
+    warmup = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"]
+    sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r["env_step"] > warmup + 5_000]
+    return 1000 / float(np.median(sps)) if sps else None
+
+
+def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: float | None, machine: str) -> str:
+    def hit(bar):
+        e = first_at(evals, bar)
+        return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
+
+    best = max(evals, key=lambda e: e["mean"], default=None)
+    best_text = "-" if best is None else f"{best['mean']:.1f} at {best['env_step'] / 1000:.0f}k"
+    return (f"| {label} | `{flags}` | {state} | {hit(18)} | {hit(20)} | {best_text} | "
+            f"{'-' if ms is None else f'{ms:.1f}'} | {machine} |")
+
+
+def extensions_report() -> None:
+    """docs/results/extensions.md: each extension alone against the default preset, from whatever has run."""
+    where = {name: progress(name) for name in EXTENSIONS}
+    started = [name for name, (state, _) in where.items() if state != "not started"]
+    base = json.loads(BASELINE.read_text())
+    rows = [extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)",
+                          [e for e in base["evals"] if e["env_step"] <= STEPS], None,
+                          f"{describe(base['machine'], base.get('cpus'))}, commit {base['git_commit'][:7]}")]
+    for name in started:
+        evals = [r for r in records(name) if r["kind"] == "eval"]
+        rows.append(extension_row(EXTENSIONS[name], " ".join(PLANNED[name]), f"{where[name][0]} "
+                                  f"({where[name][1]:,} steps)", evals, learning_ms_per_step(name), run_machine(name)))
+    if started:
+        from jax_ddqn.plot import plot_runs
+
+        plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
+                  title="Pong, each extension alone from the default preset (seed 0)")
+    page = EXTENSIONS_PAGE.format(rows="\n".join(rows), status=status({n: where[n] for n in EXTENSIONS}),
+                                  picture="![curves](extensions.png)" if started else "(no run has started yet)")
+    (RESULTS / "extensions.md").write_text(page)
+    print(f"wrote {RESULTS / 'extensions.md'}" + (" and extensions.png" if started else ""))
+
+
+EXTENSIONS_PAGE = """# What each extension buys on Pong, alone
+
+**In progress: one seed per extension is the plan, and not every run has finished (status below). Not yet a
+result, and no preset comes from it yet.**
+
+Each run is the `default` preset (Double DQN, 42x42, a3c42, replay 10k, one update per agent step) with one
+switch, seed 0, to 300k agent steps. Evaluation every 25k agent steps: 10 episodes, eps 0.01, no sticky actions,
+up to 30 no-op starts (evaluation returns, not training returns). Minutes are the training loop's wall-clock,
+evaluations included; ms per agent step is the median over logging windows once learning runs. Both were measured
+on a 2-core VM shared with other work (tests, other runs), so they are upper bounds, not speed figures; the agent
+steps are what compares. Generated by `python benchmarks/study.py report` from the runs' committed
+metrics (docs/results/study/NAME/).
+
+| extension | flags beyond `default` | state | first eval >= 18: agent steps (minutes) | first >= 20 | best eval (at) | ms per agent step | machine, commit |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+{rows}
+
+{picture}
+
+The `default` row is seed 0 of the tuning study (run tuneJ, evaluated every 25k steps as here), shown to 300k
+steps; its minutes came from another machine.
+
+## Status of the planned runs
+
+```
+{status}
+```
+"""
 
 
 def report() -> None:
@@ -87,9 +197,12 @@ def report() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    where = {name: progress(name) for name in PLANNED}
+    where = {name: progress(name) for name in PLANNED if name.split("-s")[0] in ALGORITHMS}
     data = {name: eval_table(name) for name, (state, _) in where.items() if state != "not started"}
     data = {name: d for name, d in data.items() if len(d["env_step"])}
+    if not data:
+        print("no DQN or Double DQN run has an evaluation here: overestimation page left as it is")
+        return
     fig, (ax_q, ax_score) = plt.subplots(1, 2, figsize=(11, 4))
     rows = []
     for (algo, label), color in zip(ALGORITHMS.items(), ("tab:red", "tab:blue")):
@@ -129,7 +242,7 @@ def report() -> None:
     runs = [f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {run_machine(name)} | "
             f"`python train.py {' '.join(PLANNED[name] + COMMON)} --run-dir runs/study/{name}` |" for name in data]
     done = sum(state == "done" for state, _ in where.values())
-    state = ("" if done == len(PLANNED) else f"**In progress: {done} of {len(PLANNED)} planned runs done. The table "
+    state = ("" if done == len(where) else f"**In progress: {done} of {len(where)} planned runs done. The table "
              "holds what the evaluations so far say; it is not yet a result.**\n\n")
     page = OVERESTIMATION_PAGE.format(state=state, table="\n".join(table), runs="\n".join(runs), status=status(where))
     (RESULTS / "overestimation.md").write_text(page)
@@ -171,6 +284,7 @@ def main() -> None:
     sub.add_parser("status")
     run = sub.add_parser("run")
     run.add_argument("name", choices=sorted(PLANNED))
+    sub.add_parser("archive")
     sub.add_parser("report")
     args = parser.parse_args()
     if args.what == "status":
@@ -178,8 +292,11 @@ def main() -> None:
     elif args.what == "run":
         RUNS.mkdir(parents=True, exist_ok=True)
         raise SystemExit(subprocess.call(command(args.name), cwd=ROOT))
+    elif args.what == "archive":
+        archive()
     else:
         report()
+        extensions_report()
 
 
 if __name__ == "__main__":
