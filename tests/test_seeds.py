@@ -24,8 +24,10 @@ from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import RunDirError, load_run_config, train
 from jax_ddqn.run_log import read_metrics
 
-# 100-step episodes (400 frames): every lane ends one in each segment, and resets happen mid-chunk.
-TINY = dict(max_episode_frames=400, log_every_env_steps=100, checkpoint_every_env_steps=0, progress=False)
+# 100-step episodes (400 frames): every lane ends one in each segment, and resets happen mid-chunk. Each segment
+# ends with an evaluation under two protocols (the second: eps 0.05 with sticky actions, config second_eval_eps).
+TINY = dict(max_episode_frames=400, log_every_env_steps=100, checkpoint_every_env_steps=0, progress=False,
+            eval_every_env_steps=600, eval_episodes=2, second_eval_eps=0.05)
 FIRST, TOTAL = 600, 1_200
 RTOL, ATOL = 1e-4, 1e-6
 
@@ -85,6 +87,21 @@ def test_each_seed_is_an_ordinary_run_directory(runs):
         kinds = [r["kind"] for r in read_metrics(multi / f"s{seed}")]
         assert kinds.count("start") == 2 and kinds[-1] == "end"  # started, resumed, finished
         assert [int(p.name.split("_")[1]) for p in checkpoint.list_checkpoints(multi / f"s{seed}")] == [FIRST, TOTAL]
+
+
+def test_each_seed_evaluates_under_both_protocols(runs):
+    multi, single = runs
+    for run_dir in (multi / "s0", multi / "s1", single):
+        records = read_metrics(run_dir)
+        first = [r for r in records if r["kind"] == "eval"]
+        second = [r for r in records if r["kind"] == "eval2"]
+        assert [(r["env_step"], r["eps"], r["sticky_action_prob"], r["episodes"]) for r in first] == [
+            (FIRST, 0.01, 0.0, 2), (TOTAL, 0.01, 0.0, 2)]
+        assert [(r["env_step"], r["eps"], r["sticky_action_prob"], r["episodes"]) for r in second] == [
+            (FIRST, 0.05, 0.25, 2), (TOTAL, 0.05, 0.25, 2)]
+        # Each pair plays from one seed (the same no-op draws); only the first records value estimates.
+        assert [r["seed"] for r in first] == [r["seed"] for r in second]
+        assert all("q_taken_mean" in r for r in first) and not any("q_taken_mean" in r for r in second)
 
 
 def test_seed_configs_name_each_seeds_directory():
