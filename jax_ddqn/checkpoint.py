@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -57,11 +58,11 @@ _BASE_FIELDS = tuple(f for f in ReplayState._fields if f not in ("priority", "ma
 _PRIORITY_FIELDS = ("priority_nodes", "max_priority")
 
 
-def _replay_arrays(buffer: ReplayState) -> dict[str, np.ndarray]:
+def _replay_arrays(buffer: ReplayState, as_array: Callable = np.asarray) -> dict[str, np.ndarray]:
     """Plain arrays for np.savez: a uniform buffer's None fields are left out (savez would pickle them)."""
-    arrays = {name: np.asarray(getattr(buffer, name)) for name in _BASE_FIELDS}
+    arrays = {name: as_array(getattr(buffer, name)) for name in _BASE_FIELDS}
     if buffer.priority is not None:
-        arrays.update(priority_nodes=np.asarray(buffer.priority.nodes), max_priority=np.asarray(buffer.max_priority))
+        arrays.update(priority_nodes=as_array(buffer.priority.nodes), max_priority=as_array(buffer.max_priority))
     return arrays
 
 
@@ -181,13 +182,15 @@ def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
     return jax.tree.map(jax.numpy.asarray, restored)
 
 
-def restore_replay(ckpt: str | Path, template: ReplayState) -> ReplayState:
+def restore_replay(ckpt: str | Path, template: ReplayState, put: Callable = jax.numpy.asarray) -> ReplayState:
     """Load into the structure of `template`; a prioritized template needs the tree in the file.
 
     A prioritized checkpoint restored into a uniform template drops its tree: uniform replay needs none.
+    Only the template's shapes and dtypes are read, so D stacked replay shards (`parallel.init_replay`) serve
+    as one, and `put` places each array (there: straight onto its devices, so none ever holds all D).
     """
     ckpt = resolve(ckpt)
-    want = _replay_arrays(template)
+    want = _replay_arrays(template, as_array=lambda x: x)
     try:
         with np.load(ckpt / "replay.npz", allow_pickle=False) as data:
             missing = [name for name in _PRIORITY_FIELDS if name in want and name not in data.files]
@@ -203,7 +206,7 @@ def restore_replay(ckpt: str | Path, template: ReplayState) -> ReplayState:
         if arrays[name].shape != template_array.shape or arrays[name].dtype != template_array.dtype:
             raise CheckpointError(f"checkpoint {ckpt} replay field {name} is {arrays[name].dtype}{list(arrays[name].shape)}, "
                                   f"this config needs {template_array.dtype}{list(template_array.shape)}")
-    arrays = {k: jax.numpy.asarray(v) for k, v in arrays.items()}
+    arrays = {k: put(v) for k, v in arrays.items()}
     if "priority_nodes" in arrays:
         arrays["priority"] = SumTree(arrays.pop("priority_nodes"))
     return ReplayState(**arrays)

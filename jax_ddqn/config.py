@@ -67,6 +67,13 @@ class Config:
     """Train seeds seed, seed+1, ... side by side in one compiled program (act and learn vmapped over a seed
     axis, one ALE env of num_seeds x num_envs lanes); seed k's run is RUN_DIR/s<k>/, an ordinary run directory
     (compiled loop only)."""
+    num_devices: int = 1
+    """Data parallel over D devices (compiled loop only): each device steps its own num_envs lanes (its own
+    AtariVectorEnv), keeps its own replay shard of replay_capacity and samples its own batch_size per update;
+    gradients are summed over the devices, so every device holds the same parameters and an update sees a global
+    batch of D x batch_size. num_envs, replay_capacity, batch_size and env_steps_per_update are per device; the
+    _env_steps schedules count every device's agent steps (D x num_envs per iteration). On a CPU,
+    JAX_NUM_CPU_DEVICES=D simulates D devices."""
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
     """Agent steps to train for, summed over all envs (600k: the default preset's Pong seeds first reached an
     evaluation >= 20 at 501k-551k agent steps, docs/results/pong.md)."""
@@ -238,6 +245,11 @@ def validate(c: Config) -> None:
     _require(c.num_seeds >= 1, "num_seeds", c.num_seeds, "must be >= 1")
     _require(c.num_seeds == 1 or c.loop == "compiled", "num_seeds", c.num_seeds,
              "must be 1 with loop='host' (seeds share one compiled program; use --loop compiled)")
+    _require(c.num_devices >= 1, "num_devices", c.num_devices, "must be >= 1")
+    _require(c.num_devices == 1 or c.loop == "compiled", "num_devices", c.num_devices,
+             "must be 1 with loop='host' (the devices each run the compiled chunk; use --loop compiled)")
+    _require(c.num_devices == 1 or c.num_seeds == 1, "num_devices", c.num_devices,
+             f"must be 1 with num_seeds={c.num_seeds} (seeds on several devices are not built)")
     if c.loop == "compiled":
         # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
         _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled' (use --loop host for it)")
@@ -299,6 +311,11 @@ def updates_per_iteration(c: Config) -> tuple[int, int]:
     if c.num_envs >= c.env_steps_per_update:
         return c.num_envs // c.env_steps_per_update, 1
     return 1, c.env_steps_per_update // c.num_envs
+
+
+def env_steps_per_iteration(c: Config) -> int:
+    """Agent steps one loop iteration takes: every lane of every device steps once."""
+    return c.num_envs * c.num_devices
 
 
 def default_run_dir(c: Config) -> str:

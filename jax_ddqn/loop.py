@@ -17,17 +17,19 @@ import signal
 import subprocess
 import sys
 import time
+from functools import partial
 from importlib import metadata
 from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
 
-from jax_ddqn import checkpoint, replay
+from jax_ddqn import checkpoint, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.config import (Config, default_run_dir, from_dict, preset, seed_configs, to_dict,
-                             updates_per_iteration)
+from jax_ddqn.config import (Config, ConfigError, default_run_dir, env_steps_per_iteration, from_dict, preset,
+                             seed_configs, to_dict, updates_per_iteration)
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
 from jax_ddqn.learner import Learner, LearnerState, make_learner
@@ -208,19 +210,37 @@ def train(c: Config, *, resume: bool = False) -> dict:
 
 
 def set_up(c: Config, resume: bool) -> Run:
-    """The run directory, envs, learner, replay and stepper: fresh, or as the latest checkpoint left them."""
-    env = make_vector_env(c, c.num_envs)
+    """The run directory, envs, learner, replay and stepper: fresh, or as the latest checkpoint left them.
+
+    With num_devices D > 1: D envs (one per device), the learner data-parallel over `parallel.DATA_AXIS`, its
+    state replicated and the replay D shards (`open_run` with the mesh)."""
+    mesh = device_mesh(c)
+    envs = [make_vector_env(c, c.num_envs) for _ in range(c.num_devices)]
+    env = envs[0]
     n_actions = int(env.single_action_space.n)
-    learner = make_learner(c, n_actions)
-    opened = open_run(c, resume, learner)
+    learner = make_learner(c, n_actions, data_axis=None if mesh is None else parallel.DATA_AXIS)
+    opened = open_run(c, resume, learner, mesh)
     if c.loop == "compiled":
-        steps = CompiledSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer,
-                              opened.state, opened.buffer, chunk=compiled_chunk_iterations(c))
+        steps = CompiledSteps(c, env if mesh is None else envs, learner, opened.act_key, opened.env_seed,
+                              opened.rows_in_buffer, opened.state, opened.buffer, chunk=compiled_chunk_iterations(c),
+                              mesh=mesh)
     else:
         steps = HostSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer)
     run = start_run(c, opened, n_actions, steps)
     print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run.run_dir, n_actions, opened.note)), flush=True)
     return run
+
+
+def device_mesh(c: Config) -> Mesh | None:
+    """The mesh a num_devices > 1 run shards over (None for one device); asking for more devices than JAX sees is
+    a ConfigError, raised before the run directory is touched."""
+    if c.num_devices == 1:
+        return None
+    try:
+        return parallel.data_mesh(c.num_devices)
+    except ValueError as e:
+        raise ConfigError(f"invalid {e} (JAX sees {jax.device_count()} {jax.default_backend()} device(s); "
+                          f"on a CPU, JAX_NUM_CPU_DEVICES={c.num_devices} simulates {c.num_devices})") from e
 
 
 class Opened(NamedTuple):
@@ -237,8 +257,11 @@ class Opened(NamedTuple):
     note: str
 
 
-def open_run(c: Config, resume: bool, learner: Learner) -> Opened:
-    """The run directory, and the learner, replay and counters: fresh, or as its latest checkpoint left them."""
+def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None) -> Opened:
+    """The run directory, and the learner, replay and counters: fresh, or as its latest checkpoint left them.
+
+    With a `mesh`, the learner state comes back replicated over it and the replay as one shard per device: a
+    checkpoint holds the learner once and the shards stacked [D, ...]."""
     info = run_info()
     run_dir = prepare_run_dir(c, resume, info)
     init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
@@ -246,13 +269,18 @@ def open_run(c: Config, resume: bool, learner: Learner) -> Opened:
     meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
     counters = Counters(**meta["counters"]) if meta is not None else Counters()
     state = learner.init(init_key)
-    buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
-                         prioritized=c.per_alpha > 0)
+    if mesh is None:
+        buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
+                             prioritized=c.per_alpha > 0)
+        put = jax.numpy.asarray
+    else:
+        buffer = parallel.init_replay(c, mesh)
+        put = partial(jax.device_put, device=NamedSharding(mesh, parallel.SHARDED))
     note = "fresh run"
     if meta is not None:
         state = checkpoint.restore_learner(ckpts[-1], state)
         if meta["has_replay"]:
-            buffer = checkpoint.restore_replay(ckpts[-1], buffer)
+            buffer = checkpoint.restore_replay(ckpts[-1], buffer, put=put)
             note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
         else:
             note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
@@ -262,7 +290,10 @@ def open_run(c: Config, resume: bool, learner: Learner) -> Opened:
         truncate_metrics(run_dir, 0)
     # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
     env_seed = c.seed + 7919 * counters.iteration
-    return Opened(run_dir, info, counters, state, buffer, int(buffer.size), act_key, env_seed, note)
+    if mesh is not None:
+        state = parallel.replicate(state, mesh)
+    rows = int(np.max(buffer.size))  # D replay shards hold the same rows: every device adds every step
+    return Opened(run_dir, info, counters, state, buffer, rows, act_key, env_seed, note)
 
 
 def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | CompiledSteps) -> Run:
@@ -350,8 +381,8 @@ def count(run: Run, bar, metrics: dict | None, iterations: int, eps: float, epis
     run.epsilon = eps
     run.device_metrics = run.device_metrics if metrics is None else metrics
     counters.iteration += iterations
-    counters.env_steps += iterations * c.num_envs
-    bar.update(iterations * c.num_envs)
+    counters.env_steps += iterations * env_steps_per_iteration(c)
+    bar.update(iterations * env_steps_per_iteration(c))
     for episode in episodes:
         counters.episodes += 1
         counters.episodes_learning += episode.env_step > c.warmup_env_steps
@@ -371,7 +402,8 @@ def log_if_due(run: Run, bar) -> str | None:
     sps = (counters.env_steps - run.steps_window) / (now - run.t_window)
     run.t_window, run.steps_window = now, counters.env_steps
     record = dict(epsilon=run.epsilon, steps_per_s=sps, wall_s=now - run.t_start, episodes=counters.episodes,
-                  buffer_fill=run.steps.rows_in_buffer * c.num_envs, updates=int(run.state.update_count))
+                  buffer_fill=run.steps.rows_in_buffer * env_steps_per_iteration(c),
+                  updates=int(run.state.update_count))
     host = learner_health(run)
     if host is None:
         return "nonfinite"
@@ -389,7 +421,9 @@ def evaluate_if_due(run: Run, bar) -> str | None:
     if counters.env_steps < run.next_eval:
         return None
     run.next_eval += c.eval_every_env_steps
-    result = evaluate(c, run.state.params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
+    # One device's copy of the parameters (every device holds the same): evaluation is written for one device.
+    params = run.state.params if c.num_devices == 1 else parallel.first_device(run.state.params)
+    result = evaluate(c, params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
                       seed=c.seed + 100_000 + counters.iteration)
     counters.last_eval_mean = result["mean"]
     if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:
@@ -399,7 +433,7 @@ def evaluate_if_due(run: Run, bar) -> str | None:
         save(run, best=True)
     log_eval(run, bar, "eval", result)
     if c.second_eval_eps is not None:  # on the same seed, so both protocols start from the same no-op draws
-        log_eval(run, bar, "eval2", evaluate(c, run.state.params, episodes=c.eval_episodes, eps=c.second_eval_eps,
+        log_eval(run, bar, "eval2", evaluate(c, params, episodes=c.eval_episodes, eps=c.second_eval_eps,
                                              sticky_action_prob=c.second_eval_sticky_action_prob,
                                              seed=c.seed + 100_000 + counters.iteration))
     return None

@@ -82,20 +82,24 @@ def on_devices(f: Callable, mesh: Mesh, in_specs: tuple, out_specs) -> Callable:
     """`f` written for one device's arguments, run on every device of `mesh` inside `shard_map`.
 
     A `SHARDED` argument or result has its leading [D] axis outside and none inside, where each device sees
-    its own slice; a `REPLICATED` one is the same pytree outside and in. `out_specs` is one spec for a
-    single result, or a tuple of them for a tuple of results.
+    its own slice; a `REPLICATED` one is the same pytree outside and in. A spec may also be a pytree of specs
+    over a prefix of its argument's pytree (a NamedTuple of specs, one per field, for a carry that mixes the
+    two). `out_specs` is one spec for a single result, or a tuple of them for a tuple of results.
     """
-    def local(tree, spec):
-        return jax.tree.map(lambda x: x[0], tree) if spec == SHARDED else tree
-
-    def stacked(tree, spec):
-        return jax.tree.map(lambda x: x[None], tree) if spec == SHARDED else tree
+    def each_sharded(transform, specs, tree):
+        return jax.tree.map(lambda spec, sub: jax.tree.map(transform, sub) if spec == SHARDED else sub,
+                            specs, tree, is_leaf=lambda spec: isinstance(spec, P))
 
     def body(*args):
-        out = f(*map(local, args, in_specs))
-        return stacked(out, out_specs) if isinstance(out_specs, P) else tuple(map(stacked, out, out_specs))
+        out = f(*each_sharded(lambda x: x[0], in_specs, args))
+        return each_sharded(lambda x: x[None], out_specs, out)
 
     return shard_map(body, mesh, in_specs, out_specs)
+
+
+def first_device(tree):
+    """A replicated pytree's copy on its mesh's first device: what code written for one device (evaluation) takes."""
+    return jax.tree.map(lambda x: min(x.addressable_shards, key=lambda shard: shard.device.id).data, tree)
 
 
 def make_data_parallel_learn(c: Config, n_actions: int, mesh: Mesh) -> Callable:

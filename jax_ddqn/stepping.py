@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from ale_py.vector_env import AtariVectorEnv
+from jax.sharding import Mesh
 
-from jax_ddqn import replay
-from jax_ddqn.config import Config, updates_per_iteration
+from jax_ddqn import parallel, replay
+from jax_ddqn.config import Config, env_steps_per_iteration, updates_per_iteration
 from jax_ddqn.envs import AtariEnvs, LaneState, advance_lanes, crop_frames, initial_lanes
 from jax_ddqn.learner import Learner, LearnerState
 
@@ -44,7 +45,7 @@ def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
 def learning_due(c: Config, env_steps, rows_in_buffer, iteration):
     """Whether the iteration that has just added its row runs `learn` (numpy-vectorisable)."""
     _, learn_every = updates_per_iteration(c)
-    return ((env_steps >= c.warmup_env_steps) & (rows_in_buffer * c.num_envs >= c.warmup_env_steps)
+    return ((env_steps >= c.warmup_env_steps) & (rows_in_buffer * env_steps_per_iteration(c) >= c.warmup_env_steps)
             & (iteration % learn_every == 0))
 
 
@@ -52,8 +53,8 @@ def compiled_chunk_iterations(c: Config, max_env_steps: int = 1000) -> int:
     """Iterations per compiled chunk: the most, up to `max_env_steps` env steps (so the progress bar and Ctrl-C
     answer within seconds), that still land on every log, eval and checkpoint boundary."""
     intervals = [n for n in (c.log_every_env_steps, c.eval_every_env_steps, c.checkpoint_every_env_steps) if n]
-    aligned = max(1, math.gcd(*intervals) // c.num_envs)
-    cap = max(1, max_env_steps // c.num_envs)
+    aligned = max(1, math.gcd(*intervals) // env_steps_per_iteration(c))
+    cap = max(1, max_env_steps // env_steps_per_iteration(c))
     return max(d for d in range(1, min(aligned, cap) + 1) if aligned % d == 0)
 
 
@@ -157,13 +158,17 @@ def seed_axis(num_seeds: int | None) -> SeedAxis:
 
 
 def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable,
-               num_seeds: int | None = None) -> Callable:
+               num_seeds: int | None = None, data_axis: str | None = None) -> Callable:
     """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each).
 
     With `num_seeds` S, state, buffer, act_key and lanes carry a leading seed axis and the outputs are
     [T, S, N]: act, the replay add, learn and the lane bookkeeping are vmapped over it, and one env of S x N
     lanes steps every seed (an FFI call steps the one env its handle names, so it cannot be vmapped). The plan
-    is shared: every seed is at the same step, so `learn` stays a real branch, not a select of both."""
+    is shared: every seed is at the same step, so `learn` stays a real branch, not a select of both.
+
+    With `data_axis`, the chunk is one device's, run inside `shard_map` over that mesh axis (`CompiledSteps`
+    with a mesh): `learner` must be made with the same `data_axis`, so every device takes the same update, and
+    each device acts with its own keys (act_key folded with its index), so its lanes explore on their own."""
     seeds = seed_axis(num_seeds)
     act = seeds.per_seed(learner.act, (0, 0, 0, None))  # one epsilon for every seed
     add = seeds.per_seed(functools.partial(replay.add, frame_stack=c.frame_stack))
@@ -171,7 +176,8 @@ def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callab
     lanes_after = seeds.per_seed(functools.partial(advance_lanes, jnp, c, True))
 
     def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
-        actions = act(state.params, carry.lanes.obs, seeds.act_keys(act_key, x.iteration), x.epsilon)
+        key = act_key if data_axis is None else jax.random.fold_in(act_key, jax.lax.axis_index(data_axis))
+        actions = act(state.params, carry.lanes.obs, seeds.act_keys(key, x.iteration), x.epsilon)
         buffer = jax.lax.cond(x.add_prev, add, lambda b, _: b, buffer, carry.prev_row)
         state, buffer, metrics = jax.lax.cond(x.learn, learn, lambda s, b: (s, b, carry.metrics), state, buffer)
         handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, seeds.to_env(actions))
@@ -210,6 +216,18 @@ def lane_seeds(env_seeds: list[int], num_envs: int) -> np.ndarray:
     return np.concatenate([np.arange(s, s + num_envs) for s in env_seeds]).astype(np.int32)
 
 
+def reset_lanes(c: Config, seeds: SeedAxis, xla_reset: Callable, handle: jax.Array, seed):
+    """One env reset through its XLA handle -> (handle, its lanes as a chunk carries them, an all-zero previous
+    row); `seed` as `AtariVectorEnv.reset` takes it (an int: lane i gets seed + i)."""
+    handle, (obs, info) = xla_reset(handle, seed=seed)
+    lanes = jax.tree.map(seeds.from_env, initial_lanes(jnp, crop_frames(c, obs), info["lives"]))
+    lead, frame = lanes.episode_length.shape, lanes.obs.shape[-2:]
+    prev_row = replay.StepRow(jnp.zeros(lead + frame, jnp.uint8), jnp.zeros(lead, jnp.int32),
+                              jnp.zeros(lead, jnp.float32), jnp.zeros(lead, bool), jnp.zeros(lead, bool),
+                              jnp.zeros(lead, bool))
+    return handle, lanes, prev_row
+
+
 class CompiledSteps:
     """`chunk` env steps of every lane per `advance` call, inside one jitted scan (see the module doc).
 
@@ -217,20 +235,26 @@ class CompiledSteps:
     takes and returns lists of S learner states and buffers (stacked and unstacked inside the jitted call, so
     each run keeps ordinary arrays of its own, at the cost of copying the buffers in and out once per chunk),
     `act_key` is the S keys stacked, `env_seed` the lanes' seeds (`lane_seeds`), and the metrics and episodes
-    come back per run."""
+    come back per run.
 
-    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed,
-                 rows_in_buffer: int, state, buffer, chunk: int, num_seeds: int | None = None):
-        self.config, self.chunk, self.env, self.num_seeds = c, chunk, env, num_seeds
+    With a `mesh` of D devices (`--num-devices`), the same chunk runs on every device inside `shard_map`
+    (`make_chunk` with `parallel.DATA_AXIS`): `env` is D AtariVectorEnvs, one per device, device d's lanes seeded
+    after device d-1's (`env_seed + d * num_envs`, as one env of D x num_envs lanes would seed them); `learner` is
+    made with `data_axis=parallel.DATA_AXIS`; the state is `REPLICATED` and the buffer the D replay shards,
+    `SHARDED` (`parallel.init_replay`). Episodes come back from every device's lanes, device by device."""
+
+    def __init__(self, c: Config, env: AtariVectorEnv | list[AtariVectorEnv], learner: Learner, act_key: jax.Array,
+                 env_seed, rows_in_buffer: int, state, buffer, chunk: int, num_seeds: int | None = None,
+                 mesh: Mesh | None = None):
+        self.config, self.chunk, self.num_seeds, self.mesh = c, chunk, num_seeds, mesh
+        self.envs = [env] if mesh is None else list(env)
         seeds = seed_axis(num_seeds)
-        handle, xla_reset, xla_step = self.env.xla()
-        handle, (obs, info) = xla_reset(handle, seed=env_seed)
-        lanes = jax.tree.map(seeds.from_env, initial_lanes(jnp, crop_frames(c, obs), info["lives"]))
-        lead, frame = lanes.episode_length.shape, lanes.obs.shape[-2:]
-        prev_row = replay.StepRow(jnp.zeros(lead + frame, jnp.uint8), jnp.zeros(lead, jnp.int32),
-                                  jnp.zeros(lead, jnp.float32), jnp.zeros(lead, bool), jnp.zeros(lead, bool),
-                                  jnp.zeros(lead, bool))
-        chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds)
+        handles = [one.xla() for one in self.envs]
+        xla_step = handles[0][2]  # an FFI call steps the env its handle names: one function serves every device's
+        starts = [reset_lanes(c, seeds, xla_reset, handle, env_seed + d * c.num_envs)
+                  for d, (handle, xla_reset, _) in enumerate(handles)]
+        chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds, None if mesh is None else parallel.DATA_AXIS)
+        learn = seeds.per_seed(learner.learn)
         if num_seeds is not None:
             state, buffer, one_chunk = stack(state), stack(buffer), chunk_fn
 
@@ -238,9 +262,17 @@ class CompiledSteps:
                 state, buffer, carry, out = one_chunk(stack(states), stack(buffers), carry, plan)
                 return unstack(state, num_seeds), unstack(buffer, num_seeds), carry, out
 
-        metric_shapes = jax.eval_shape(seeds.per_seed(learner.learn), state, buffer)[2]
+        if mesh is not None:
+            rep, sharded = parallel.REPLICATED, parallel.SHARDED
+            carry = ChunkCarry(sharded, sharded, sharded, rep)  # the metrics are the global batch's, as the state
+            chunk_fn = parallel.on_devices(chunk_fn, mesh, (rep, sharded, carry, rep), (rep, sharded, carry, sharded))
+            learn = parallel.on_devices(learner.learn, mesh, (rep, sharded), (rep, sharded, rep))
+        metric_shapes = jax.eval_shape(learn, state, buffer)[2]
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
-        self.carry = ChunkCarry(handle, lanes, prev_row, metrics)
+        if mesh is None:
+            self.carry = ChunkCarry(*starts[0], metrics)
+        else:
+            self.carry = ChunkCarry(*parallel.shard(starts, mesh), parallel.replicate(metrics, mesh))
         self.run_chunk = jax.jit(chunk_fn, donate_argnums=1)
         self.rows_in_buffer = rows_in_buffer
         self.first_step_done = False
@@ -248,7 +280,7 @@ class CompiledSteps:
     def plan(self, iteration: int, env_steps: int) -> tuple[ChunkPlan, np.ndarray]:
         """The chunk's per-step inputs, and the rows per lane after each step's add [T]."""
         c, t = self.config, np.arange(self.chunk)
-        iterations, steps = iteration + t, env_steps + t * c.num_envs
+        iterations, steps = iteration + t, env_steps + t * env_steps_per_iteration(c)
         active = steps < c.total_env_steps
         add_prev = active.copy()
         add_prev[0] &= self.first_step_done
@@ -264,24 +296,27 @@ class CompiledSteps:
         plan, rows = self.plan(iteration, env_steps)
         state, buffer, self.carry, (ended, returns, lengths) = self.run_chunk(state, buffer, self.carry, plan)
         done = int(plan.active.sum())
-        chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
         self.rows_in_buffer = int(rows[done - 1])
         self.first_step_done = True
         ended, returns, lengths = jax.device_get((ended, returns, lengths))
+        if self.mesh is not None:  # [D, T, N] -> [T, D, N], as a seed axis would be; the lanes are [D, N]
+            ended, returns, lengths = (np.moveaxis(x, 0, 1) for x in (ended, returns, lengths))
+        chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
 
         def episodes(ended, returns, lengths):
-            return [Episode(env_steps + (int(t) + 1) * c.num_envs, float(plan.epsilon[t]),
+            return [Episode(env_steps + (int(t) + 1) * env_steps_per_iteration(c), float(plan.epsilon[t]),
                             float(returns[t, lane]), int(lengths[t, lane])) for t, lane in zip(*np.nonzero(ended[:done]))]
 
         metrics = self.carry.metrics if plan.learn.any() else None
-        if self.num_seeds is None:
-            return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes(ended, returns, lengths)
+        if self.num_seeds is None:  # a mesh's [T, D, N] as [T, D * N]: every device's lanes, device by device
+            flat = (x.reshape(self.chunk, -1) for x in (ended, returns, lengths))
+            return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes(*flat)
         per_run = [episodes(ended[:, k], returns[:, k], lengths[:, k]) for k in range(self.num_seeds)]
         metrics = [None] * self.num_seeds if metrics is None else unstack(metrics, self.num_seeds)
         return state, buffer, metrics, done, float(plan.epsilon[done - 1]), per_run
 
     def close(self) -> None:
-        """Closes the env once (the runs of a num_seeds program share this stepper, and each one closes it)."""
-        if self.env is not None:
-            self.env.close()
-            self.env = None
+        """Closes the envs once (the runs of a num_seeds program share this stepper, and each one closes it)."""
+        for env in self.envs:
+            env.close()
+        self.envs = []
