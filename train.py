@@ -4,6 +4,9 @@
     python train.py --game breakout --preset seed  # the report's settings on Breakout
     python train.py --resume runs/pong-default-s0  # continue a run from its latest checkpoint
     python train.py --preset tiny --help           # every setting, with that preset's defaults
+
+On P machines (one process each), the same command on each with --coordinator HOST:PORT (process 0's address)
+--num-processes P --process-id I and --num-devices set to every machine's devices together.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import sys
 
 import tyro
 
+from jax_ddqn import parallel
 from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
 from jax_ddqn.checkpoint import CheckpointError
@@ -36,9 +40,22 @@ def parse(argv: list[str]) -> tuple[Config, bool]:
     return config, False
 
 
+def start_processes(argv: list[str]) -> list[str]:
+    """Joins this process to a run of several (`parallel.initialize`) when the flags ask; the other flags, returned,
+    are the run's. First of all, so that JAX starts its backend only once every process is known."""
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)  # so no run flag is taken for one of these
+    pre.add_argument("--coordinator", default=None)
+    pre.add_argument("--num-processes", type=int, default=None)
+    pre.add_argument("--process-id", type=int, default=None)
+    known, rest = pre.parse_known_args(argv)
+    parallel.initialize(known.coordinator, known.num_processes, known.process_id)
+    return rest
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
-        config, resume = parse(sys.argv[1:] if argv is None else argv)
+        argv = start_processes(sys.argv[1:] if argv is None else argv)
+        config, resume = parse(argv)
         train(config, resume=resume)
     except (ConfigError, UnknownGameError, RunDirError, CheckpointError, NonFiniteError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -45,6 +46,7 @@ def learning_sps(run_dir: Path, warmup: int) -> float:
 
 def leg(args, num_seeds: int, mode: str) -> dict:
     """One program of `num_seeds` seeds, or `num_seeds` single-seed processes at once."""
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         if mode == "one program":
             # A one-seed "program" is a plain run: it writes to its own directory, not to s0/.
@@ -63,7 +65,8 @@ def leg(args, num_seeds: int, mode: str) -> dict:
                        else [learning_sps(d, args.warmup) for d in run_dirs])
     total = sum(per_process)
     print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed", flush=True)
-    return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds)
+    # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
+    return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds, load_before=load_before)
 
 
 PAGE = """# Many seeds in one program, against one process per seed
@@ -77,6 +80,9 @@ random warm-up steps, then {steps:,} learning agent steps per seed ({updates}); 
 {rows}
 
 {verdict}
+
+The 1-minute load average before each leg (0 on an idle machine; each leg's own processes add to it only once
+they run): {loads}.
 """
 
 
@@ -95,7 +101,8 @@ def page(result: dict) -> str:
                f"twice, so how far its ratio is from 1 is the noise of this measurement.")
     every = preset(result["args"]["preset"]).env_steps_per_update
     updates = "one gradient update per agent step" if every == 1 else f"one gradient update per {every} agent steps"
-    return PAGE.format(rows="\n".join(rows), verdict=verdict, machine=describe(result["machine"]), updates=updates,
+    loads = ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['load_before']:.1f}" for leg in result["legs"])
+    return PAGE.format(rows="\n".join(rows), verdict=verdict, loads=loads, machine=describe(result["machine"]), updates=updates,
                        commit=(result["git_commit"] or "?")[:7], **result["args"])
 
 

@@ -1,7 +1,8 @@
 """Atomic, pickle-free checkpoints: flax msgpack for the learner, npz for replay, JSON metadata.
 
 Layout: RUN_DIR/checkpoints/step_<env_steps>/{learner.msgpack, meta.json[, replay.npz]}, and
-RUN_DIR/best/ (same files, no replay) for the best evaluation so far.
+RUN_DIR/best/ (same files, no replay) for the best evaluation so far. A run of several processes writes one such
+checkpoint per process, each in its own directory (`parallel.process_dir`) with the replay shards of its devices.
 Each is written into a temporary sibling directory, fsynced, then renamed into place,
 so a kill at any moment leaves every earlier checkpoint whole. `latest` is found by
 listing complete directories, never by a pointer file that could lag behind.
@@ -20,6 +21,7 @@ import jax
 import numpy as np
 from flax import serialization
 
+from jax_ddqn import parallel
 from jax_ddqn.learner import LearnerState
 from jax_ddqn.prioritized import SumTree
 from jax_ddqn.replay import ReplayState
@@ -72,7 +74,7 @@ def _write_checkpoint(tmp: Path, env_steps: int, learner_state: LearnerState, me
     _write(tmp / "learner.msgpack", serialization.msgpack_serialize(serialization.to_state_dict(host_state)))
     if buffer is not None:
         with open(tmp / "replay.npz", "wb") as f:
-            np.savez(f, **_replay_arrays(buffer))
+            np.savez(f, **_replay_arrays(buffer, as_array=parallel.local_part))  # this process's shards
             f.flush()
             os.fsync(f.fileno())
     full_meta = dict(meta, format_version=FORMAT_VERSION, env_steps=env_steps,
@@ -187,10 +189,11 @@ def restore_replay(ckpt: str | Path, template: ReplayState, put: Callable = jax.
 
     A prioritized checkpoint restored into a uniform template drops its tree: uniform replay needs none.
     Only the template's shapes and dtypes are read, so D stacked replay shards (`parallel.init_replay`) serve
-    as one, and `put` places each array (there: straight onto its devices, so none ever holds all D).
+    as one, and `put` places each array (there: straight onto its devices, so none ever holds all D). Of shards
+    spread over several processes the file holds this process's (`parallel.local_part`), and is checked so.
     """
     ckpt = resolve(ckpt)
-    want = _replay_arrays(template, as_array=lambda x: x)
+    want = _replay_arrays(template, as_array=lambda x: jax.ShapeDtypeStruct(parallel.local_shape(x), x.dtype))
     try:
         with np.load(ckpt / "replay.npz", allow_pickle=False) as data:
             missing = [name for name in _PRIORITY_FIELDS if name in want and name not in data.files]

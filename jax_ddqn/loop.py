@@ -5,6 +5,10 @@ around a stepper (jax_ddqn/stepping.py) that acts, steps the envs, adds to repla
 advance the stepper (one env step on the host loop, a chunk on the compiled one) and log the
 episodes that ended, then log, evaluate and checkpoint when each is due, until the step budget
 is spent, a signal asks to stop or the learner goes non-finite; then finish.
+
+Several processes (`parallel.initialize`) run `train` side by side over one mesh of all their devices, taking every
+decision alike (their learner metrics are the same, and a stop signal to one is agreed by all); process 0 logs the
+run, evaluates and keeps best/; each process checkpoints its own replay shards (`parallel.process_dir`).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from typing import NamedTuple
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
+from jax.sharding import Mesh
 
 from jax_ddqn import checkpoint, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
@@ -62,8 +66,9 @@ def run_info() -> dict:
 
 
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
-    """Create the run directory, or check that it holds this same run; writes config.json with `info` (run_info())."""
-    run_dir = Path(default_run_dir(c))
+    """Create the run directory, or check that it holds this same run; writes config.json with `info` (run_info()).
+    Of several processes, each its own (`parallel.process_dir`), which it returns."""
+    run_dir = parallel.process_dir(default_run_dir(c))
     config_path = run_dir / "config.json"
     if config_path.exists() and not resume and not c.overwrite:
         old = json.loads(config_path.read_text())["config"]
@@ -84,8 +89,8 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
 
 
 def load_run_config(run_dir: str | Path) -> Config:
-    """The config a run directory was started with (for --resume)."""
-    path = Path(run_dir) / "config.json"
+    """The config a run directory was started with (for --resume): this process's copy of it."""
+    path = parallel.process_dir(run_dir) / "config.json"
     if not path.exists():
         raise RunDirError(f"cannot resume {run_dir}: it has no config.json (is it a run directory?)")
     saved = json.loads(path.read_text())["config"]
@@ -202,9 +207,17 @@ def train(c: Config, *, resume: bool = False) -> dict:
     bar = _progress_bar(c, run.counters.env_steps)
     stop_reason = None
     with _StopFlag() as stop:
-        while stop_reason is None and run.counters.env_steps < c.total_env_steps:
-            advance(run, bar)
-            stop_reason = log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run) or stop.signal
+        try:
+            while stop_reason is None and run.counters.env_steps < c.total_env_steps:
+                advance(run, bar)
+                stop_reason = (log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run)
+                               or parallel.signal_on_any(stop.signal))
+        except Exception as e:  # a peer's death surfaces as a failed collective, raised by whichever call waited
+            if jax.process_count() == 1:
+                raise
+            run.log.close()
+            kept = checkpoint.list_checkpoints(run.run_dir)
+            parallel.exit_peer_lost(e, default_run_dir(c), str(kept[-1]) if kept else "none yet")
     bar.close()
     return finish(run, stop_reason or "done")
 
@@ -215,7 +228,7 @@ def set_up(c: Config, resume: bool) -> Run:
     With num_devices D > 1: D envs (one per device), the learner data-parallel over `parallel.DATA_AXIS`, its
     state replicated and the replay D shards (`open_run` with the mesh)."""
     mesh = device_mesh(c)
-    envs = [make_vector_env(c, c.num_envs) for _ in range(c.num_devices)]
+    envs = [make_vector_env(c, c.num_envs) for _ in ([0] if mesh is None else mesh.local_devices)]
     env = envs[0]
     n_actions = int(env.single_action_space.n)
     learner = make_learner(c, n_actions, data_axis=None if mesh is None else parallel.DATA_AXIS)
@@ -227,14 +240,15 @@ def set_up(c: Config, resume: bool) -> Run:
     else:
         steps = HostSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer)
     run = start_run(c, opened, n_actions, steps)
-    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, run.run_dir, n_actions, opened.note)), flush=True)
+    top = Path(default_run_dir(c))  # what the commands printed take on every process (run.run_dir on process 0)
+    print("\n".join(f"[jax-ddqn] {line}" for line in start_lines(c, top, n_actions, opened.note)), flush=True)
     return run
 
 
 def device_mesh(c: Config) -> Mesh | None:
     """The mesh a num_devices > 1 run shards over (None for one device); asking for more devices than JAX sees is
-    a ConfigError, raised before the run directory is touched."""
-    if c.num_devices == 1:
+    a ConfigError, raised before the run directory is touched. Several processes need a mesh of all their devices."""
+    if c.num_devices == 1 and jax.process_count() == 1:
         return None
     try:
         return parallel.data_mesh(c.num_devices)
@@ -265,7 +279,7 @@ def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None
     info = run_info()
     run_dir = prepare_run_dir(c, resume, info)
     init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
-    ckpts = checkpoint.list_checkpoints(run_dir) if resume else []
+    ckpts = resumable_checkpoints(run_dir) if resume else []
     meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
     counters = Counters(**meta["counters"]) if meta is not None else Counters()
     state = learner.init(init_key)
@@ -275,7 +289,7 @@ def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None
         put = jax.numpy.asarray
     else:
         buffer = parallel.init_replay(c, mesh)
-        put = partial(jax.device_put, device=NamedSharding(mesh, parallel.SHARDED))
+        put = partial(parallel.from_local, mesh=mesh)
     note = "fresh run"
     if meta is not None:
         state = checkpoint.restore_learner(ckpts[-1], state)
@@ -292,14 +306,31 @@ def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None
     env_seed = c.seed + 7919 * counters.iteration
     if mesh is not None:
         state = parallel.replicate(state, mesh)
-    rows = int(np.max(buffer.size))  # D replay shards hold the same rows: every device adds every step
+    rows = int(np.max(parallel.local_part(buffer.size)))  # every shard holds the same rows: all devices add each step
     return Opened(run_dir, info, counters, state, buffer, rows, act_key, env_seed, note)
+
+
+def resumable_checkpoints(run_dir: Path) -> list[Path]:
+    """This process's checkpoints up to the newest step that every process has one of (all of them for one).
+
+    A process killed while the others checkpoint leaves them one step ahead, so each keeps two (checkpoint.KEEP)
+    and all resume from the step they share. Collective with several processes: all call."""
+    if jax.process_count() == 1:
+        return checkpoint.list_checkpoints(run_dir)
+    ckpts = checkpoint.list_checkpoints(run_dir)[-checkpoint.KEEP:]
+    steps = [checkpoint.read_meta(p)["env_steps"] for p in ckpts]
+    rows = parallel.all_processes(np.array([-1] * (checkpoint.KEEP - len(steps)) + steps, np.int32)).tolist()
+    shared = set.intersection(*map(set, rows)) - {-1}
+    if not shared and max(map(max, rows)) >= 0:
+        raise CheckpointError(f"cannot resume {run_dir}: the processes' checkpoints share no step (env steps "
+                              f"{rows}, a row per process, -1 for none)")
+    return [p for p, step in zip(ckpts, steps) if shared and step <= max(shared)]
 
 
 def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | CompiledSteps) -> Run:
     """The `Run` over an opened run directory and its stepper; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
-    log = RunLogger(opened.run_dir)
+    log = RunLogger(opened.run_dir, tensorboard=parallel.process_index() == 0)  # the others' records are the same
     at = opened.counters.env_steps
     log.write("start", at, note=opened.note, n_actions=n_actions, loop=c.loop,
               updates_per_call=num_updates, iterations_per_learn_call=learn_every)
@@ -335,6 +366,7 @@ def train_seeds(c: Config, resume: bool) -> dict:
 
 def set_up_seeds(c: Config, resume: bool) -> list[Run]:
     """Each seed's run directory opened as `set_up` opens one, and one stepper of num_seeds x num_envs lanes."""
+    device_mesh(c)  # refuses several processes, which need a mesh
     top = prepare_run_dir(c, resume, run_info())  # its config.json (with num_seeds) is what --resume reads
     env = make_vector_env(c, c.num_envs * c.num_seeds)
     n_actions = int(env.single_action_space.n)
@@ -421,6 +453,11 @@ def evaluate_if_due(run: Run, bar) -> str | None:
     if counters.env_steps < run.next_eval:
         return None
     run.next_eval += c.eval_every_env_steps
+    if jax.process_count() > 1:  # process 0 evaluates; the health check is every process's, so all stop alike
+        if learner_health(run) is None:
+            return "nonfinite"
+        if parallel.process_index() != 0:
+            return None
     # One device's copy of the parameters (every device holds the same): evaluation is written for one device.
     params = run.state.params if c.num_devices == 1 else parallel.first_device(run.state.params)
     result = evaluate(c, params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,

@@ -241,7 +241,8 @@ class CompiledSteps:
     (`make_chunk` with `parallel.DATA_AXIS`): `env` is D AtariVectorEnvs, one per device, device d's lanes seeded
     after device d-1's (`env_seed + d * num_envs`, as one env of D x num_envs lanes would seed them); `learner` is
     made with `data_axis=parallel.DATA_AXIS`; the state is `REPLICATED` and the buffer the D replay shards,
-    `SHARDED` (`parallel.init_replay`). Episodes come back from every device's lanes, device by device."""
+    `SHARDED` (`parallel.init_replay`). Episodes come back from every device's lanes, device by device. A mesh
+    over several processes takes on each only its own devices' envs, in mesh order (`parallel.local_indices`)."""
 
     def __init__(self, c: Config, env: AtariVectorEnv | list[AtariVectorEnv], learner: Learner, act_key: jax.Array,
                  env_seed, rows_in_buffer: int, state, buffer, chunk: int, num_seeds: int | None = None,
@@ -251,8 +252,9 @@ class CompiledSteps:
         seeds = seed_axis(num_seeds)
         handles = [one.xla() for one in self.envs]
         xla_step = handles[0][2]  # an FFI call steps the env its handle names: one function serves every device's
+        devices = [0] if mesh is None else parallel.local_indices(mesh)
         starts = [reset_lanes(c, seeds, xla_reset, handle, env_seed + d * c.num_envs)
-                  for d, (handle, xla_reset, _) in enumerate(handles)]
+                  for d, (handle, xla_reset, _) in zip(devices, handles)]
         chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds, None if mesh is None else parallel.DATA_AXIS)
         learn = seeds.per_seed(learner.learn)
         if num_seeds is not None:
@@ -298,7 +300,7 @@ class CompiledSteps:
         done = int(plan.active.sum())
         self.rows_in_buffer = int(rows[done - 1])
         self.first_step_done = True
-        ended, returns, lengths = jax.device_get((ended, returns, lengths))
+        ended, returns, lengths = map(parallel.to_host, (ended, returns, lengths))  # every process's lanes
         if self.mesh is not None:  # [D, T, N] -> [T, D, N], as a seed axis would be; the lanes are [D, N]
             ended, returns, lengths = (np.moveaxis(x, 0, 1) for x in (ended, returns, lengths))
         chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
