@@ -3,6 +3,12 @@
 Each notebook runs in a fresh `python3` kernel, with the repository root as working directory. The kernelspec's
 `python` resolves to this interpreter, so the kernel sees the same installed `jax_ddqn`. The executed copy stays
 in memory: the committed notebooks keep no outputs.
+
+The kernel runs with JAX_DISABLE_MOST_OPTIMIZATIONS=1 (XLA's backend optimisation level 0): the notebooks' time at
+small sizes is mostly XLA compiling small programs once each (02 builds four learners and differentiates one loss
+eagerly), and this test checks that every cell runs and the figures come out, not how fast the compiled code is.
+Measured back to back on 2 busy cores: notebook 02 96 -> 64 s, 03 38 -> 27 s. The flag is part of the
+compilation-cache key, so the kernel's entries never mix with the other tests' optimised ones.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ def test_notebook_executes_and_draws(name, monkeypatch):
     assert 'os.environ.get("NOTEBOOK_SMALL"' in code[0].source, "the first code cell must hold the SMALL switch"
 
     monkeypatch.setenv("NOTEBOOK_SMALL", "1")  # the kernel inherits this process's environment
+    monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # compile fast: see the module docstring
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                      resources={"metadata": {"path": str(ROOT)}})
     start = time.perf_counter()

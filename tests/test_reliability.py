@@ -30,7 +30,7 @@ def start(args, **kw):
     return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def wait_for_checkpoint(run_dir: Path, proc, timeout=120):
+def wait_for_checkpoint(run_dir: Path, proc, timeout=300):  # a fresh process compiles first: minutes under load
     deadline = time.time() + timeout
     while not checkpoint.list_checkpoints(run_dir):
         assert proc.poll() is None, proc.communicate()
@@ -76,7 +76,7 @@ def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path, loop):
     run_dir = tmp_path / "term"
     proc = start(TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000",
                          "--loop", loop])
-    deadline = time.time() + 120
+    deadline = time.time() + 300  # as wait_for_checkpoint's: the wait ends when the record appears
     while not [r for r in read_metrics(run_dir) if r["kind"] == "train"]:
         assert time.time() < deadline and proc.poll() is None
         time.sleep(0.2)
@@ -124,8 +124,8 @@ def poisoned_after_150_updates(monkeypatch):
 
     real = loop_module.make_learner
 
-    def poisoned(c, n_actions):
-        learner = real(c, n_actions)
+    def poisoned(c, n_actions, **kw):
+        learner = real(c, n_actions, **kw)
 
         def learn(state, buffer):
             state, buffer, metrics = learner.learn(state, buffer)
@@ -152,8 +152,11 @@ def test_nonfinite_loss_stops_with_last_good_checkpoint(tmp_path, poisoned_after
 
 
 def metrics_of(tmp_path, name, seed):
+    # Logging every 100 steps gives the compiled loop chunks of 25 iterations, as tiny() above (gcd of its 500-step
+    # log and 400-step checkpoint intervals): at seed 0 the chunk program is the one the tests above compiled, read
+    # from the compilation cache. Every other log interval compiles one more (about 16 s on 2 cores).
     c = preset("tiny", run_dir=str(tmp_path / name), progress=False, total_env_steps=800, seed=seed,
-               checkpoint_every_env_steps=0, log_every_env_steps=200)
+               checkpoint_every_env_steps=0, log_every_env_steps=100)
     train(c)
     drop = {"steps_per_s", "wall_s"}
     return [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / name)
@@ -255,7 +258,8 @@ def test_best_eval_learner_is_kept_and_loadable(tmp_path, monkeypatch):
     import jax_ddqn.loop as loop
 
     scores = iter([-5.0, -2.0, -9.0])  # the second evaluation is the best
-    monkeypatch.setattr(loop, "evaluate", lambda *a, **k: dict(mean=next(scores), std=0.0, min=0.0, max=0.0))
+    monkeypatch.setattr(loop, "evaluate", lambda *a, **k: dict(mean=next(scores), std=0.0, min=0.0, max=0.0, eps=k["eps"],
+                                                                sticky_action_prob=0.0))
     train(tiny(tmp_path, eval_every_env_steps=400))
     run_dir = tmp_path / "run"
     evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]
