@@ -526,7 +526,8 @@ def write_markdown(result: dict, path: Path) -> None:
              "Every ratio below compares two measurements taken in the same run, seconds apart; "
              "absolute times are context only. What each extension switch (n-step, dueling, noisy, prioritized "
              "replay, the max target) costs per update: [extensions-cost.md](extensions-cost.md); prioritized "
-             "replay's sum tree per operation, 2^10 to 2^21 leaves: [sum-tree.md](sum-tree.md)."
+             "replay's sum tree per operation, 2^10 to 2^21 leaves: [sum-tree.md](sum-tree.md); S seeds in one "
+             "program (`--num-seeds`) against S processes: [seeds.md](seeds.md)."
              + (f" The text was regenerated from the run's JSON by `--from-json` at commit `{r['regenerated_at']}`."
                 if r.get("regenerated_at") else ""), "",
              f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.", "",
