@@ -111,16 +111,18 @@ def resume_config(saved: Config, asked: Config) -> Config:
     return dataclasses.replace(saved, **{k: new[k] for k in RESUME_CHANGES})
 
 
-def start_lines(c: Config, run_dir: Path, n_actions: int, note: str) -> list[str]:
+def start_lines(c: Config, run_dir: Path, n_actions: int, note: str, agent_dir: Path | None = None) -> list[str]:
     """What a run prints first: where it writes, what it resolved to (config.json holds all of it), and the
-    commands to watch, evaluate and resume it."""
+    commands to watch, evaluate and resume it; the evaluate command names `agent_dir`'s learner (default run_dir:
+    a num_seeds run's learners are in its seeds' directories)."""
+    agent_dir = run_dir if agent_dir is None else agent_dir
     base = preset(c.preset, game=c.game)  # the crop the preset gives this game, so only real overrides show
     quiet = {"game", "run_dir", "overwrite", "progress"}
     changed = [f"{k}={v!r}" for k, v in to_dict(c).items() if k not in quiet and to_dict(base)[k] != v]
     if c.eval_every_env_steps:
-        agent, where = f"{run_dir}/{checkpoint.BEST}", f"{run_dir}/eval-{checkpoint.BEST}.json"
+        agent, where = f"{agent_dir}/{checkpoint.BEST}", f"{agent_dir}/eval-{checkpoint.BEST}.json"
     else:  # a run that never evaluates has no best/: its latest checkpoint instead
-        agent, where = f"{run_dir}", f"{run_dir}/eval-step_<N>.json"
+        agent, where = f"{agent_dir}", f"{agent_dir}/eval-step_<N>.json"
     return [
         f"{c.game} ({n_actions} actions), run dir {run_dir}: {note}",
         f"config: preset {c.preset}, game {c.game}, crop rows {c.crop_top} top / {c.crop_bottom} bottom, "
@@ -371,7 +373,8 @@ def set_up_seeds(c: Config, resume: bool) -> list[Run]:
     env = make_vector_env(c, c.num_envs * c.num_seeds)
     n_actions = int(env.single_action_space.n)
     learner = make_learner(c, n_actions)  # the seed only picks keys, which each run's Opened holds
-    opened = [open_run(seed_c, resume, learner) for seed_c in seed_configs(c)]
+    configs = seed_configs(c)
+    opened = [open_run(seed_c, resume, learner) for seed_c in configs]
     at = {o.counters.iteration for o in opened}
     if len(at) > 1:
         raise RunDirError(f"cannot resume {top}: its seeds' latest checkpoints are at different steps "
@@ -381,8 +384,8 @@ def set_up_seeds(c: Config, resume: bool) -> list[Run]:
                           lane_seeds([o.env_seed for o in opened], c.num_envs), opened[0].rows_in_buffer,
                           [o.state for o in opened], [o.buffer for o in opened], chunk=compiled_chunk_iterations(c),
                           num_seeds=c.num_seeds)
-    runs = [start_run(seed_c, o, n_actions, steps) for seed_c, o in zip(seed_configs(c), opened)]
-    lines = start_lines(c, top, n_actions, opened[0].note)
+    runs = [start_run(seed_c, o, n_actions, steps) for seed_c, o in zip(configs, opened)]
+    lines = start_lines(c, top, n_actions, opened[0].note, agent_dir=runs[0].run_dir)
     lines[0] += f"; seeds {c.seed}-{c.seed + c.num_seeds - 1} in one program, seed k's run in {top}/s<k>/"
     print("\n".join(f"[jax-ddqn] {line}" for line in lines), flush=True)
     return runs
