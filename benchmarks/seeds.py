@@ -75,8 +75,6 @@ PAGE = """# Many seeds in one program, against one process per seed
 random warm-up steps, then {steps:,} learning agent steps per seed ({updates}); the figure is the median over the learning log windows after the first (the compilation), summed over the seeds;
 {rounds} round(s), one program and separate processes alternating per S. Median over rounds:
 
-| seeds S | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds | per seed | one program / processes |
-| --- | --- | --- | --- | --- | --- |
 {rows}
 
 {verdict}
@@ -86,8 +84,13 @@ they run): {loads}.
 """
 
 
-def page(result: dict) -> str:
-    rows, ratios = [], {}
+TABLE_HEAD = ("| seeds S | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds | per seed "
+              "| one program / processes |\n| --- | --- | --- | --- | --- | --- |")
+
+
+def table(result: dict) -> tuple[str, str]:
+    """The markdown table (median over rounds per S and mode) and a sentence that reads it."""
+    rows, ratios = [TABLE_HEAD], {}
     for s in result["seeds"]:
         one, many = (statistics.median(leg["steps_per_s"] for leg in result["legs"]
                                        if leg["num_seeds"] == s and leg["mode"] == mode)
@@ -99,10 +102,15 @@ def page(result: dict) -> str:
     verdict = (f"Of S > 1, one program did best against separate processes at S = {best} ({several[best]:.2f}x their "
                f"aggregate); a ratio below 1 means separate processes were faster. The S = 1 row is the same run "
                f"twice, so how far its ratio is from 1 is the noise of this measurement.")
+    return "\n".join(rows), verdict
+
+
+def page(result: dict) -> str:
+    rows, verdict = table(result)
     every = preset(result["args"]["preset"]).env_steps_per_update
     updates = "one gradient update per agent step" if every == 1 else f"one gradient update per {every} agent steps"
     loads = ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['load_before']:.1f}" for leg in result["legs"])
-    return PAGE.format(rows="\n".join(rows), verdict=verdict, loads=loads, machine=describe(result["machine"]), updates=updates,
+    return PAGE.format(rows=rows, verdict=verdict, loads=loads, machine=describe(result["machine"]), updates=updates,
                        commit=(result["git_commit"] or "?")[:7], **result["args"])
 
 

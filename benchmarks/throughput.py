@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from seeds import table as seeds_table  # benchmarks/seeds.py, beside this script
 
 from jax_ddqn import replay
 from jax_ddqn.config import preset
@@ -29,8 +30,8 @@ from jax_ddqn.envs import AtariEnvs, make_vector_env
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe
-from jax_ddqn.stepping import CompiledSteps, make_actor
 from jax_ddqn.networks import ARCHITECTURE_LAYERS
+from jax_ddqn.stepping import CompiledSteps, make_actor
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -517,6 +518,19 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
     return rows
 
 
+def seeds_section(path: Path) -> list[str]:
+    """`benchmarks/seeds.py`'s table, from its own JSON (its own run, commit and machine, named here)."""
+    if not path.exists():
+        return []
+    r = json.loads(path.read_text())
+    rows, verdict = seeds_table(r)
+    return ["## Many seeds in one program (`--num-seeds S`) against S processes", "",
+            f"A separate run, not this page's: `python benchmarks/seeds.py {r['args']['argv']}` at commit "
+            f"`{(r['git_commit'] or '?')[:7]}` on {describe(r['machine'])}, preset `{r['args']['preset']}`, "
+            f"{r['args']['steps']:,} learning agent steps per seed; how it was measured and the load before each leg: "
+            "[seeds.md](seeds.md).", "", rows, "", verdict, ""]
+
+
 def write_markdown(result: dict, path: Path) -> None:
     r = result
     fmt = lambda v, spec=".1f": "n/a" if v is None else format(v, spec)  # noqa: E731
@@ -590,6 +604,7 @@ def write_markdown(result: dict, path: Path) -> None:
     lines += ["", f"Peak RSS of the benchmark process: {max(e['peak_rss_gib'] for e in r['end_to_end']):.2f} GiB "
               "(it includes the 1M-transition 84x84 replay measured above; `benchmarks/soak.py` measures a training "
               "process alone).", ""]
+    lines += seeds_section(ROOT / "benchmarks" / "results" / "seeds.json")
     path.write_text("\n".join(lines) + "\n")
 
 
