@@ -1,7 +1,7 @@
 """S seeds in one program (`--num-seeds S`) against S separate processes, side by side on this machine.
 
     python benchmarks/seeds.py [--seeds 1 2 4 8 --steps 1600 --rounds 1 --preset default]
-        [--out benchmarks/results/seeds.json --page docs/seeds.md]
+        [--out benchmarks/results/seeds.json --page docs/seeds.md] [--add]
 
 For each S, in turn (one program, then S processes started together, then the next S, and again per round, so
 drift in machine speed hits both), train the preset from scratch for a short warm-up (`--warmup`, random actions,
@@ -9,7 +9,8 @@ no learning) and `--steps` learning agent steps per seed. The figure per leg is 
 all seeds: per process, the median of its learning train records' steps/s with the first dropped (it holds the
 compilation), summed over the processes; per seed, that divided by S. Learning at the preset's replay ratio is
 what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run twice: its gap is the
-noise floor.
+noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
+row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from jax_ddqn.config import preset
@@ -71,47 +73,74 @@ def leg(args, num_seeds: int, mode: str) -> dict:
 
 PAGE = """# Many seeds in one program, against one process per seed
 
-`python benchmarks/seeds.py {argv}` at commit `{commit}`, on {machine}. Preset `{preset}`, from scratch: {warmup}
-random warm-up steps, then {steps:,} learning agent steps per seed ({updates}); the figure is the median over the learning log windows after the first (the compilation), summed over the seeds;
-{rounds} round(s), one program and separate processes alternating per S. Median over rounds:
+Preset `{preset}`, from scratch: random warm-up steps, then learning agent steps per seed ({updates}); the figure
+is the median over the learning log windows after the first (the compilation), summed over the seeds; one program
+and separate processes alternate per S, and per round. Median over rounds. Each run (its command below) measured
+the S of its rows, on the machine named there; its S = 1 row is the same run twice, so how far that ratio is from 1
+is the noise of that run's measurement.
 
 {rows}
 
 {verdict}
 
-The 1-minute load average before each leg (0 on an idle machine; each leg's own processes add to it only once
-they run): {loads}.
+{runs}
 """
 
+TABLE_HEAD = ("| seeds S | run | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds "
+              "| per seed | one program / processes |\n| --- | --- | --- | --- | --- | --- | --- |")
 
-TABLE_HEAD = ("| seeds S | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds | per seed "
-              "| one program / processes |\n| --- | --- | --- | --- | --- | --- |")
+
+def runs_of(result: dict) -> list[dict]:
+    """The runs a results file holds (an older file is one run)."""
+    return result.get("runs", [result])
 
 
 def table(result: dict) -> tuple[str, str]:
-    """The markdown table (median over rounds per S and mode) and a sentence that reads it."""
+    """The markdown table (a row per run and S, median over rounds) and a sentence that reads it."""
     rows, ratios = [TABLE_HEAD], {}
-    for s in result["seeds"]:
-        one, many = (statistics.median(leg["steps_per_s"] for leg in result["legs"]
-                                       if leg["num_seeds"] == s and leg["mode"] == mode)
-                     for mode in ("one program", "processes"))
-        ratios[s] = one / many
-        rows.append(f"| {s} | {one:.1f} | {one / s:.1f} | {many:.1f} | {many / s:.1f} | {one / many:.2f} |")
-    several = {s: r for s, r in ratios.items() if s > 1}
-    best = max(several, key=several.get)
-    verdict = (f"Of S > 1, one program did best against separate processes at S = {best} ({several[best]:.2f}x their "
-               f"aggregate); a ratio below 1 means separate processes were faster. The S = 1 row is the same run "
-               f"twice, so how far its ratio is from 1 is the noise of this measurement.")
+    for i, run in enumerate(runs_of(result), 1):
+        for s in run["seeds"]:
+            one, many = (statistics.median(leg["steps_per_s"] for leg in run["legs"]
+                                           if leg["num_seeds"] == s and leg["mode"] == mode)
+                         for mode in ("one program", "processes"))
+            ratios[(s, i)] = one / many
+            rows.append(f"| {s} | {i} | {one:.1f} | {one / s:.1f} | {many:.1f} | {many / s:.1f} | {one / many:.2f} |")
+    several = {k: r for k, r in ratios.items() if k[0] > 1}
+    (best, i), worst = max(several, key=several.get), min(several, key=several.get)
+    verdict = (f"Of S > 1, one program did best against separate processes at S = {best} ({several[best, i]:.2f}x "
+               f"their aggregate) and worst at S = {worst[0]} ({several[worst]:.2f}x); a ratio below 1 means separate "
+               "processes were faster.")
     return "\n".join(rows), verdict
+
+
+def run_line(i: int, run: dict) -> str:
+    loads = ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['load_before']:.1f}" for leg in run["legs"])
+    a = run["args"]
+    return (f"Run {i}: `python benchmarks/seeds.py {a['argv']}` at commit `{(run['git_commit'] or '?')[:7]}`"
+            f"{', ' + run['date'] if run.get('date') else ''}, on {describe(run['machine'])}: {a['warmup']:,} warm-up "
+            f"and {a['steps']:,} learning agent steps per seed, {a['rounds']} round(s). The 1-minute load average "
+            f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}.")
 
 
 def page(result: dict) -> str:
     rows, verdict = table(result)
-    every = preset(result["args"]["preset"]).env_steps_per_update
+    runs = runs_of(result)
+    every = preset(runs[0]["args"]["preset"]).env_steps_per_update
     updates = "one gradient update per agent step" if every == 1 else f"one gradient update per {every} agent steps"
-    loads = ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['load_before']:.1f}" for leg in result["legs"])
-    return PAGE.format(rows=rows, verdict=verdict, loads=loads, machine=describe(result["machine"]), updates=updates,
-                       commit=(result["git_commit"] or "?")[:7], **result["args"])
+    return PAGE.format(rows=rows, verdict=verdict, updates=updates, preset=runs[0]["args"]["preset"],
+                       runs="\n\n".join(run_line(i, r) for i, r in enumerate(runs, 1)))
+
+
+def added_to(path: Path, run: dict) -> dict:
+    """The results at `path` with `run` added: S measured again replace nothing, they get rows of their own. Only
+    runs of one preset on one kind of machine share a table (wall-clock compares on the same machine only)."""
+    runs = runs_of(json.loads(path.read_text())) if path.exists() else []
+    for old in runs:
+        if (old["machine"], old["args"]["preset"]) != (run["machine"], run["args"]["preset"]):
+            raise SystemExit(f"{path} holds a run on {describe(old['machine'])} with preset {old['args']['preset']}; "
+                             f"this one is on {describe(run['machine'])} with {run['args']['preset']}: write it to "
+                             "another --out (and --page), or without --add")
+    return {"runs": [*runs, run]}
 
 
 def main() -> None:
@@ -123,10 +152,13 @@ def main() -> None:
     ap.add_argument("--preset", default="default")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/seeds.json")
     ap.add_argument("--page", type=Path, default=ROOT / "docs/seeds.md")
+    ap.add_argument("--add", action="store_true", help="add this run's rows to the runs already in --out")
     args = ap.parse_args()
     legs = [leg(args, s, mode) for _ in range(args.rounds) for s in args.seeds for mode in ("one program", "processes")]
-    result = dict(seeds=args.seeds, legs=legs, args=dict(vars(args), out=str(args.out), page=str(args.page),
-                                                         argv=" ".join(sys.argv[1:])), **run_info())
+    run = dict(seeds=args.seeds, legs=legs, args=dict(vars(args), out=str(args.out), page=str(args.page),
+                                                      argv=" ".join(sys.argv[1:])),
+               date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), **run_info())
+    result = added_to(args.out, run) if args.add else {"runs": [run]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     args.page.write_text(page(result))

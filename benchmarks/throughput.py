@@ -22,7 +22,9 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from seeds import table as seeds_table  # benchmarks/seeds.py, beside this script
+from seeds import run_line  # benchmarks/seeds.py, beside this script
+from seeds import runs_of as seeds_runs
+from seeds import table as seeds_table
 
 from jax_ddqn import replay
 from jax_ddqn.config import preset
@@ -519,16 +521,15 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
 
 
 def seeds_section(path: Path) -> list[str]:
-    """`benchmarks/seeds.py`'s table, from its own JSON (its own run, commit and machine, named here)."""
+    """`benchmarks/seeds.py`'s table, from its own JSON (its own runs, commits and machine, named here)."""
     if not path.exists():
         return []
     r = json.loads(path.read_text())
     rows, verdict = seeds_table(r)
     return ["## Many seeds in one program (`--num-seeds S`) against S processes", "",
-            f"A separate run, not this page's: `python benchmarks/seeds.py {r['args']['argv']}` at commit "
-            f"`{(r['git_commit'] or '?')[:7]}` on {describe(r['machine'])}, preset `{r['args']['preset']}`, "
-            f"{r['args']['steps']:,} learning agent steps per seed; how it was measured and the load before each leg: "
-            "[seeds.md](seeds.md).", "", rows, "", verdict, ""]
+            "Separate runs, not this page's (`benchmarks/seeds.py`, preset "
+            f"`{seeds_runs(r)[0]['args']['preset']}`); how they were measured: [seeds.md](seeds.md).", "",
+            rows, "", verdict, "", *[run_line(i, run) + "\n" for i, run in enumerate(seeds_runs(r), 1)]]
 
 
 def write_markdown(result: dict, path: Path) -> None:
