@@ -19,12 +19,13 @@ def test_im2col_matches_xla_conv_and_output_shape(architecture, side):
     obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (3, 4, side, side), dtype=np.uint8))
     fast, plain = make_network(architecture, 6, "im2col"), make_network(architecture, 6, "xla")
     params = plain.init(jax.random.PRNGKey(0), obs)
-    q_plain = plain.apply(params, obs)
-    q_fast = fast.apply(params, obs)  # same parameter tree: weights are interchangeable
+    # Jitted: run eagerly, each of the many primitives of the convolutions and their gradients compiled on its own.
+    q_plain = jax.jit(plain.apply)(params, obs)
+    q_fast = jax.jit(fast.apply)(params, obs)  # same parameter tree: weights are interchangeable
     assert q_fast.shape == (3, 6) and q_fast.dtype == jnp.float32
     np.testing.assert_allclose(q_fast, q_plain, rtol=2e-4, atol=2e-5)
-    g_plain = jax.grad(lambda p: plain.apply(p, obs).sum())(params)
-    g_fast = jax.grad(lambda p: fast.apply(p, obs).sum())(params)
+    g_plain = jax.jit(jax.grad(lambda p: plain.apply(p, obs).sum()))(params)
+    g_fast = jax.jit(jax.grad(lambda p: fast.apply(p, obs).sum()))(params)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-4), g_fast, g_plain)
 
 
