@@ -6,8 +6,10 @@
 For each S, in turn (one program, then S processes started together, then the next S, and again per round, so
 drift in machine speed hits both), train the preset from scratch for a short warm-up (`--warmup`, random actions,
 no learning) and `--steps` learning agent steps per seed. The figure per leg is the aggregate agent steps/s over
-all seeds: per process, the median of its learning train records' steps/s with the first dropped (it holds the
-compilation), summed over the processes; per seed, that divided by S. Learning at the preset's replay ratio is
+all seeds: the agent steps the leg's processes made within the window in which all of them were learning (from
+each one's first learning train record, past its compilation, to the first of their last records; the records
+time-stamped by polling), over that window; per seed, that divided by S. (Runs before this method summed each
+process's own median, which overstates S processes whose learning did not overlap; the page names each run's.) Learning at the preset's replay ratio is
 what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run twice: its gap is the
 noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
 row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
@@ -24,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from jax_ddqn.config import preset
 from jax_ddqn.loop import run_info
@@ -46,6 +50,37 @@ def learning_sps(run_dir: Path, warmup: int) -> float:
     return statistics.median(sps[1:])
 
 
+def train_records_seen(procs: list[subprocess.Popen], run_dirs: list[Path]) -> list[list[tuple[int, float]]]:
+    """Per run, (env_step, host time it was first seen) of each train record, polled while the processes run: the
+    runs' own wall_s counts from each one's start, so only the host clock puts the processes on one time line."""
+    seen: list[dict[int, float]] = [{} for _ in run_dirs]
+    while True:
+        running = any(p.poll() is None for p in procs)
+        now = time.time()
+        for d, rows in zip(run_dirs, seen):
+            path = d / "metrics.jsonl"
+            lines = path.read_text().split("\n")[:-1] if path.exists() else []  # the last may be half-written
+            for r in map(json.loads, lines):
+                if r["kind"] == "train":
+                    rows.setdefault(r["env_step"], now)
+        if not running:
+            return [sorted(rows.items()) for rows in seen]
+        time.sleep(0.5)
+
+
+def overlap_sps(seen: list[list[tuple[int, float]]], warmup: int) -> tuple[float | None, float]:
+    """Agent steps/s summed over the runs within the window in which all of them were learning (from each one's
+    first learning record, past its compilation, to the first of their last records), and that window's length.
+    Summing each run's own median instead overstates the total when the runs' learning does not overlap: one that
+    finished compiling first has the cores to itself for a while."""
+    kept = [[(step, t) for step, t in rows if step > warmup] for rows in seen]
+    start, end = max(rows[0][1] for rows in kept), min(rows[-1][1] for rows in kept)
+    if end <= start:
+        return None, 0.0
+    done = [np.interp([start, end], [t for _, t in rows], [step for step, _ in rows]) for rows in kept]
+    return sum(b - a for a, b in done) / (end - start), end - start
+
+
 def leg(args, num_seeds: int, mode: str) -> dict:
     """One program of `num_seeds` seeds, or `num_seeds` single-seed processes at once."""
     load_before = os.getloadavg()[0]
@@ -53,28 +88,37 @@ def leg(args, num_seeds: int, mode: str) -> dict:
         if mode == "one program":
             # A one-seed "program" is a plain run: it writes to its own directory, not to s0/.
             run_dirs = [Path(tmp) / "multi" / f"s{s}" for s in range(num_seeds)] if num_seeds > 1 else [Path(tmp) / "multi"]
-            procs = [subprocess.Popen(flags(args, 0, num_seeds, Path(tmp) / "multi"), cwd=ROOT,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)]
+            commands = [flags(args, 0, num_seeds, Path(tmp) / "multi")]
         else:
             run_dirs = [Path(tmp) / f"s{s}" for s in range(num_seeds)]
-            procs = [subprocess.Popen(flags(args, s, 1, d), cwd=ROOT, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.PIPE) for s, d in enumerate(run_dirs)]
-        for proc in procs:
-            _, err = proc.communicate()
+            commands = [flags(args, s, 1, d) for s, d in enumerate(run_dirs)]
+        logs = [open(Path(tmp) / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
+        procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)]
+        seen = train_records_seen(procs, run_dirs)
+        for proc, log in zip(procs, logs):
+            log.seek(0)
             if proc.returncode:
-                raise RuntimeError(f"{mode} S={num_seeds} failed:\n{err.decode()[-2000:]}")
-        per_process = ([learning_sps(run_dirs[0], args.warmup) * num_seeds] if mode == "one program"
-                       else [learning_sps(d, args.warmup) for d in run_dirs])
-    total = sum(per_process)
-    print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed", flush=True)
+                raise RuntimeError(f"{mode} S={num_seeds} failed:\n{log.read()[-2000:]}")
+            log.close()
+        medians = ([learning_sps(run_dirs[0], args.warmup) * num_seeds] if mode == "one program"
+                   else [learning_sps(d, args.warmup) for d in run_dirs])
+    total, overlap_s = overlap_sps(seen, args.warmup)
+    if mode == "one program" and total is not None:
+        total *= num_seeds  # seed 0's record stands for all: the seeds step together
+    if total is None:
+        raise RuntimeError(f"{mode} S={num_seeds}: the runs' learning windows did not overlap; raise --steps")
+    print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
+          f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {sum(medians):.1f})", flush=True)
     # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
-    return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds, load_before=load_before)
+    return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds, load_before=load_before,
+                overlap_s=overlap_s, sum_of_medians=sum(medians))
 
 
 PAGE = """# Many seeds in one program, against one process per seed
 
 Preset `{preset}`, from scratch: random warm-up steps, then learning agent steps per seed ({updates}); the figure
-is the median over the learning log windows after the first (the compilation), summed over the seeds; one program
+is the agent steps/s of all seeds together while all of a leg's runs were learning, past their compilation (run 1
+summed each run's own median instead: see its line); one program
 and separate processes alternate per S, and per round. Median over rounds. Each run (its command below) measured
 the S of its rows, on the machine named there; its S = 1 row is the same run twice, so how far that ratio is from 1
 is the noise of that run's measurement.
@@ -119,7 +163,13 @@ def run_line(i: int, run: dict) -> str:
     return (f"Run {i}: `python benchmarks/seeds.py {a['argv']}` at commit `{(run['git_commit'] or '?')[:7]}`"
             f"{', ' + run['date'] if run.get('date') else ''}, on {describe(run['machine'])}: {a['warmup']:,} warm-up "
             f"and {a['steps']:,} learning agent steps per seed, {a['rounds']} round(s). The 1-minute load average "
-            f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}.")
+            f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}. "
+            + (("Seconds in which all of a leg's runs were learning, and what summing each run's own median would have "
+                "given instead: " + ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['overlap_s']:.0f} s, "
+                                              f"{leg['sum_of_medians']:.1f}" for leg in run["legs"]) + ".")
+               if "overlap_s" in run["legs"][0] else
+               "Its figures sum each run's own median over its learning windows (the method before run 2), which "
+               "overstates a leg of several processes where their learning did not overlap."))
 
 
 def page(result: dict) -> str:
