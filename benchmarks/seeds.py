@@ -1,15 +1,16 @@
 """S seeds in one program (`--num-seeds S`) against S separate processes, side by side on this machine.
 
     python benchmarks/seeds.py [--seeds 1 2 4 8 --steps 1600 --rounds 1 --preset default]
-        [--out benchmarks/results/seeds.json --page docs/seeds.md] [--add]
+        [--out benchmarks/results/seeds.json --page docs/seeds.md] [--add | --from-json]
 
 For each S, in turn (one program, then S processes started together, then the next S, and again per round, so
 drift in machine speed hits both), train the preset from scratch for a short warm-up (`--warmup`, random actions,
 no learning) and `--steps` learning agent steps per seed. The figure per leg is the aggregate agent steps/s over
-all seeds: the agent steps the leg's processes made within the window in which all of them were learning (from
+all seeds. S processes: the agent steps they made within the window in which all of them were learning (from
 each one's first learning train record, past its compilation, to the first of their last records; the records
-time-stamped by polling), over that window; per seed, that divided by S. (Runs before this method summed each
-process's own median, which overstates S processes whose learning did not overlap; the page names each run's.) Learning at the preset's replay ratio is
+time-stamped by polling), over that window. One program: its median over its learning log windows, the first
+(compilation) dropped, times S. Per seed: that divided by S. (Run 1 summed each process's own median for S
+processes too, which overstates them where their learning did not overlap; the page says so.) Learning at the preset's replay ratio is
 what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run twice: its gap is the
 noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
 row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
@@ -81,6 +82,14 @@ def overlap_sps(seen: list[list[tuple[int, float]]], warmup: int) -> tuple[float
     return sum(b - a for a, b in done) / (end - start), end - start
 
 
+def figure(leg: dict) -> float:
+    """A leg's agent steps/s, all seeds. One program is one process: the median of its learning windows (x S) is
+    the robust figure and has no overlap to get wrong. S processes: steps while all were learning (overlap_sps).
+    (Run 2's one-program legs stored steps_per_s summed over the S seeds' directories and then multiplied by S once
+    more, a bug of that commit; their sum_of_medians, which this reads, is right.)"""
+    return leg["sum_of_medians"] if leg["mode"] == "one program" and "sum_of_medians" in leg else leg["steps_per_s"]
+
+
 def leg(args, num_seeds: int, mode: str) -> dict:
     """One program of `num_seeds` seeds, or `num_seeds` single-seed processes at once."""
     load_before = os.getloadavg()[0]
@@ -102,23 +111,23 @@ def leg(args, num_seeds: int, mode: str) -> dict:
             log.close()
         medians = ([learning_sps(run_dirs[0], args.warmup) * num_seeds] if mode == "one program"
                    else [learning_sps(d, args.warmup) for d in run_dirs])
-    total, overlap_s = overlap_sps(seen, args.warmup)
-    if mode == "one program" and total is not None:
-        total *= num_seeds  # seed 0's record stands for all: the seeds step together
-    if total is None:
+    overlap, overlap_s = overlap_sps(seen, args.warmup)
+    if overlap is None:
         raise RuntimeError(f"{mode} S={num_seeds}: the runs' learning windows did not overlap; raise --steps")
+    total = figure(dict(mode=mode, steps_per_s=overlap, sum_of_medians=sum(medians)))
     print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
           f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {sum(medians):.1f})", flush=True)
     # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
     return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds, load_before=load_before,
-                overlap_s=overlap_s, sum_of_medians=sum(medians))
+                overlap_s=overlap_s, overlap_steps_per_s=overlap, sum_of_medians=sum(medians))
 
 
 PAGE = """# Many seeds in one program, against one process per seed
 
 Preset `{preset}`, from scratch: random warm-up steps, then learning agent steps per seed ({updates}); the figure
-is the agent steps/s of all seeds together while all of a leg's runs were learning, past their compilation (run 1
-summed each run's own median instead: see its line); one program
+is agent steps/s of all seeds together past their compilation: for one program its median over its learning log
+windows (x S), for S processes the steps they made while all of them were learning over that time (run 1 summed
+each one's own median instead: see its line); one program
 and separate processes alternate per S, and per round. Median over rounds. Each run (its command below) measured
 the S of its rows, on the machine named there; its S = 1 row is the same run twice, so how far that ratio is from 1
 is the noise of that run's measurement.
@@ -144,7 +153,7 @@ def table(result: dict) -> tuple[str, str]:
     rows, ratios = [TABLE_HEAD], {}
     for i, run in enumerate(runs_of(result), 1):
         for s in run["seeds"]:
-            one, many = (statistics.median(leg["steps_per_s"] for leg in run["legs"]
+            one, many = (statistics.median(figure(leg) for leg in run["legs"]
                                            if leg["num_seeds"] == s and leg["mode"] == mode)
                          for mode in ("one program", "processes"))
             ratios[(s, i)] = one / many
@@ -154,6 +163,12 @@ def table(result: dict) -> tuple[str, str]:
     verdict = (f"Of S > 1, one program did best against separate processes at S = {best} ({several[best, i]:.2f}x "
                f"their aggregate) and worst at S = {worst[0]} ({several[worst]:.2f}x); a ratio below 1 means separate "
                "processes were faster.")
+    if max(several.values()) < 1:
+        verdict += (" So on this machine one program did not pay at any S measured: each agent step of the preset is a "
+                    "gradient update, the learner's arithmetic already fills the cores, and a vmapped program does S "
+                    "times that work on the same cores, while separate processes also overlap one's env stepping and "
+                    "Python with another's learning. What one program saves, one dispatch and one env call per step for "
+                    "all seeds, pays where per-call overhead dominates, an accelerator, which these runs did not have.")
     return "\n".join(rows), verdict
 
 
@@ -164,9 +179,10 @@ def run_line(i: int, run: dict) -> str:
             f"{', ' + run['date'] if run.get('date') else ''}, on {describe(run['machine'])}: {a['warmup']:,} warm-up "
             f"and {a['steps']:,} learning agent steps per seed, {a['rounds']} round(s). The 1-minute load average "
             f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}. "
-            + (("Seconds in which all of a leg's runs were learning, and what summing each run's own median would have "
-                "given instead: " + ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['overlap_s']:.0f} s, "
-                                              f"{leg['sum_of_medians']:.1f}" for leg in run["legs"]) + ".")
+            + (("For S processes, the seconds in which all were learning, and what summing each one's own median "
+                "would have given instead: " + ", ".join(f"S={leg['num_seeds']}: {leg['overlap_s']:.0f} s, "
+                                                         f"{leg['sum_of_medians']:.1f}" for leg in run["legs"]
+                                                         if leg["mode"] == "processes") + ".")
                if "overlap_s" in run["legs"][0] else
                "Its figures sum each run's own median over its learning windows (the method before run 2), which "
                "overstates a leg of several processes where their learning did not overlap."))
@@ -203,7 +219,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/seeds.json")
     ap.add_argument("--page", type=Path, default=ROOT / "docs/seeds.md")
     ap.add_argument("--add", action="store_true", help="add this run's rows to the runs already in --out")
+    ap.add_argument("--from-json", action="store_true", help="measure nothing: rewrite --page from --out")
     args = ap.parse_args()
+    if args.from_json:  # the same measurements, the text (and each leg's figure) from this commit's code
+        args.page.write_text(page(json.loads(args.out.read_text())))
+        print(f"wrote {args.page}")
+        return
     legs = [leg(args, s, mode) for _ in range(args.rounds) for s in args.seeds for mode in ("one program", "processes")]
     run = dict(seeds=args.seeds, legs=legs, args=dict(vars(args), out=str(args.out), page=str(args.page),
                                                       argv=" ".join(sys.argv[1:])),
