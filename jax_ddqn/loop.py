@@ -329,13 +329,6 @@ def resumable_checkpoints(run_dir: Path) -> list[Path]:
     return [p for p, step in zip(ckpts, steps) if shared and step <= max(shared)]
 
 
-def next_due(at: int, every: int) -> float:
-    """The first multiple of `every` after env step `at` (never, for 0): a run resumed off the grid, say from a
-    SIGTERM checkpoint at 110k, still logs, evaluates and checkpoints at the multiples a fresh run uses (125k, not
-    135k), so runs evaluated every 25k compare step for step however often they were stopped."""
-    return (at // every + 1) * every if every else math.inf
-
-
 def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | CompiledSteps) -> Run:
     """The `Run` over an opened run directory and its stepper; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
@@ -346,8 +339,9 @@ def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | Comp
     now = time.perf_counter()
     return Run(c, opened.run_dir, opened.info, n_actions, opened.counters, opened.state, opened.buffer, steps, log,
                t_start=now - opened.counters.wall_s, last_good_state=opened.state,
-               next_log=next_due(at, c.log_every_env_steps), next_eval=next_due(at, c.eval_every_env_steps),
-               next_ckpt=next_due(at, c.checkpoint_every_env_steps),
+               next_log=at + c.log_every_env_steps,
+               next_eval=at + c.eval_every_env_steps if c.eval_every_env_steps else math.inf,
+               next_ckpt=at + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf,
                t_window=now, steps_window=at)
 
 

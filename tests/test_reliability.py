@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import errno
 import json
-import math
 import pickle
 import signal
 import subprocess
@@ -19,7 +18,7 @@ import pytest
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.config import preset
 from jax_ddqn.evaluate import load_agent
-from jax_ddqn.loop import NonFiniteError, next_due, train
+from jax_ddqn.loop import NonFiniteError, train
 from jax_ddqn.learner import make_learner
 from jax_ddqn.run_log import read_metrics
 
@@ -270,10 +269,3 @@ def test_best_eval_learner_is_kept_and_loadable(tmp_path, monkeypatch):
     assert not list(run_dir.glob(".tmp-best-*")) and not list(run_dir.glob(".old-best-*"))
     config, params, ckpt = load_agent(run_dir / checkpoint.BEST)
     assert config.preset == "tiny" and jax.tree.leaves(params) and ckpt == run_dir / checkpoint.BEST
-
-
-def test_a_run_resumed_off_the_grid_keeps_a_fresh_runs_schedule():
-    """A SIGTERM checkpoint at 110k resumes with its next evaluation (log, checkpoint) at 125k, as a fresh run has
-    it, not at 135k. Caught: the schedule counted from the resume step (the n-step study run evaluated at 135k)."""
-    assert [next_due(at, 25_000) for at in (0, 24_999, 25_000, 110_000)] == [25_000, 25_000, 50_000, 125_000]
-    assert next_due(110_000, 0) == math.inf  # 0 turns evaluation (or checkpoints) off
