@@ -53,6 +53,15 @@ EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prior
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
+# What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
+RUN_NOTES = {
+    "nstep3-s0": "its first 110k agent steps ran beside tests and helpers and stopped by SIGTERM at the end of one "
+                 "session; the next resumed it from that checkpoint with the replay restored (code of d7ce474). A "
+                 "resumed run's evaluations count from the resume step, so its later ones fall at 135k, 160k, ... "
+                 "instead of 125k, 150k. There it ran about 35 minutes beside a full test-suite run and 35 beside a "
+                 "CI run, and was paused (SIGSTOP) from 14:52 to 15:14 and from 15:15 to 15:33 UTC on 2026-12-17 "
+                 "while a benchmark needed the machine: its minutes include those 40 paused minutes.",
+}
 BARS = (18, 20)
 
 
@@ -154,7 +163,9 @@ def extensions_report() -> None:
 
         plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
                   title="Pong, each extension alone from the default preset (seed 0)")
+    notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
     page = EXTENSIONS_PAGE.format(rows="\n".join(rows), status=status({n: where[n] for n in EXTENSIONS}),
+                                  notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
     print(f"wrote {RESULTS / 'extensions.md'}" + (" and extensions.png" if started else ""))
@@ -181,6 +192,10 @@ metrics (docs/results/study/NAME/).
 
 The `default` row is seed 0 of the tuning study (run tuneJ, evaluated every 25k steps as here), shown to 300k
 steps; its minutes came from another machine.
+
+## How each run ran
+
+{notes}
 
 ## Status of the planned runs
 
