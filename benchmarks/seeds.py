@@ -10,9 +10,9 @@ all seeds. S processes: the agent steps they made within the window in which all
 each one's first learning train record, past its compilation, to the first of their last records; the records
 time-stamped by polling), over that window. One program: its median over its learning log windows, the first
 (compilation) dropped, times S. Per seed: that divided by S. (Run 1 summed each process's own median for S
-processes too, which overstates them where their learning did not overlap; the page says so.) Learning at the preset's replay ratio is
-what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run twice: its gap is the
-noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
+processes too, which overstates them where their learning did not overlap; the page says so.) Learning at the
+preset's replay ratio is what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run
+twice: its gap is the noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
 row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
 """
 
@@ -114,12 +114,13 @@ def leg(args, num_seeds: int, mode: str) -> dict:
     overlap, overlap_s = overlap_sps(seen, args.warmup)
     if overlap is None:
         raise RuntimeError(f"{mode} S={num_seeds}: the runs' learning windows did not overlap; raise --steps")
-    total = figure(dict(mode=mode, steps_per_s=overlap, sum_of_medians=sum(medians)))
+    measured = dict(num_seeds=num_seeds, mode=mode, overlap_s=overlap_s, overlap_steps_per_s=overlap,
+                    sum_of_medians=sum(medians), steps_per_s=overlap)
+    total = figure(measured)
     print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
           f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {sum(medians):.1f})", flush=True)
     # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
-    return dict(num_seeds=num_seeds, mode=mode, steps_per_s=total, per_seed=total / num_seeds, load_before=load_before,
-                overlap_s=overlap_s, overlap_steps_per_s=overlap, sum_of_medians=sum(medians))
+    return {**measured, "steps_per_s": total, "per_seed": total / num_seeds, "load_before": load_before}
 
 
 PAGE = """# Many seeds in one program, against one process per seed
@@ -159,8 +160,8 @@ def table(result: dict) -> tuple[str, str]:
             ratios[(s, i)] = one / many
             rows.append(f"| {s} | {i} | {one:.1f} | {one / s:.1f} | {many:.1f} | {many / s:.1f} | {one / many:.2f} |")
     several = {k: r for k, r in ratios.items() if k[0] > 1}
-    (best, i), worst = max(several, key=several.get), min(several, key=several.get)
-    verdict = (f"Of S > 1, one program did best against separate processes at S = {best} ({several[best, i]:.2f}x "
+    best, worst = max(several, key=several.get), min(several, key=several.get)
+    verdict = (f"Of S > 1, one program did best against separate processes at S = {best[0]} ({several[best]:.2f}x "
                f"their aggregate) and worst at S = {worst[0]} ({several[worst]:.2f}x); a ratio below 1 means separate "
                "processes were faster.")
     if max(several.values()) < 1:
