@@ -58,8 +58,8 @@ RUN_NOTES = {
     "nstep3-s0": "its first 110k agent steps ran beside tests and helpers and stopped by SIGTERM at the end of one "
                  "session; the next resumed it from that checkpoint with the replay restored (code of d7ce474). A "
                  "resumed run's evaluations count from the resume step, so its later ones fall at 135k, 160k, ... "
-                 "instead of 125k, 150k. There it ran about 35 minutes beside a full test-suite run and 35 beside a "
-                 "CI run, and was paused (SIGSTOP) from 14:52 to 15:14 and from 15:15 to 15:33 UTC on 2026-12-17 "
+                 "instead of 125k, 150k. There it ran about 35 minutes beside a full test-suite run, 27 beside a CI "
+                 "run and about 30 more beside single test files, and was paused (SIGSTOP) from 14:52 to 15:14 and from 15:15 to 15:33 UTC on 2026-12-17 "
                  "while a benchmark needed the machine: its minutes include those 40 paused minutes.",
 }
 BARS = (18, 20)
