@@ -118,7 +118,7 @@ def leg(args, num_seeds: int, mode: str) -> dict:
                     sum_of_medians=sum(medians), steps_per_s=overlap)
     total = figure(measured)
     print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
-          f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {sum(medians):.1f})", flush=True)
+          f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {measured['sum_of_medians']:.1f})", flush=True)
     # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
     return {**measured, "steps_per_s": total, "per_seed": total / num_seeds, "load_before": load_before}
 
