@@ -329,6 +329,14 @@ def resumable_checkpoints(run_dir: Path) -> list[Path]:
     return [p for p, step in zip(ckpts, steps) if shared and step <= max(shared)]
 
 
+def next_on_grid(at: int, every: int) -> float:
+    """The first multiple of `every` after env step `at` (never, for 0). Evaluations and checkpoints keep a fresh
+    run's grid however often a run is stopped: resumed from a SIGTERM checkpoint at 236k, it evaluates at 250k, not
+    261k, so study runs compare step for step. (Logging counts from the resume step instead: the compiled loop's
+    chunks do, and a chunk ends on each log boundary.)"""
+    return (at // every + 1) * every if every else math.inf
+
+
 def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | CompiledSteps) -> Run:
     """The `Run` over an opened run directory and its stepper; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
@@ -339,9 +347,8 @@ def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | Comp
     now = time.perf_counter()
     return Run(c, opened.run_dir, opened.info, n_actions, opened.counters, opened.state, opened.buffer, steps, log,
                t_start=now - opened.counters.wall_s, last_good_state=opened.state,
-               next_log=at + c.log_every_env_steps,
-               next_eval=at + c.eval_every_env_steps if c.eval_every_env_steps else math.inf,
-               next_ckpt=at + c.checkpoint_every_env_steps if c.checkpoint_every_env_steps else math.inf,
+               next_log=at + c.log_every_env_steps, next_eval=next_on_grid(at, c.eval_every_env_steps),
+               next_ckpt=next_on_grid(at, c.checkpoint_every_env_steps),
                t_window=now, steps_window=at)
 
 

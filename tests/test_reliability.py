@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import pickle
 import signal
 import subprocess
@@ -18,7 +19,7 @@ import pytest
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.config import preset
 from jax_ddqn.evaluate import load_agent
-from jax_ddqn.loop import NonFiniteError, train
+from jax_ddqn.loop import NonFiniteError, next_on_grid, train
 from jax_ddqn.learner import make_learner
 from jax_ddqn.run_log import read_metrics
 
@@ -269,3 +270,10 @@ def test_best_eval_learner_is_kept_and_loadable(tmp_path, monkeypatch):
     assert not list(run_dir.glob(".tmp-best-*")) and not list(run_dir.glob(".old-best-*"))
     config, params, ckpt = load_agent(run_dir / checkpoint.BEST)
     assert config.preset == "tiny" and jax.tree.leaves(params) and ckpt == run_dir / checkpoint.BEST
+
+
+def test_a_run_resumed_off_the_grid_evaluates_and_checkpoints_on_a_fresh_runs_grid():
+    """A SIGTERM checkpoint at 236k resumes with its next evaluation (and checkpoint) at 250k, as a fresh run has
+    it, not at 261k. Caught: the schedule counted from the resume step (the n-step study run evaluated at 135k)."""
+    assert [next_on_grid(at, 25_000) for at in (0, 24_999, 25_000, 236_000)] == [25_000, 25_000, 50_000, 250_000]
+    assert next_on_grid(236_000, 0) == math.inf  # 0 turns evaluation (or checkpoints) off
