@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -46,10 +46,15 @@ PLANNED: dict[str, list[str]] = {
     "dueling-s0": ["--dueling", "--seed", "0"],
     "per-s0": ["--per-alpha", "0.6", "--seed", "0"],
     "noisy-s0": ["--noisy", "--eps-start", "0", "--eps-end", "0", "--seed", "0"],
+    # Preset candidates for the fastest wall-clock to 18 (the issue's 150k-step target): n-step 3, the extension
+    # ahead of the default from 125k to 210k on seed 0, with epsilon annealed over 50k agent steps instead of
+    # 150k, so less of the first 150k is near-random play (epsilon is 0.74 at 50k under the default's schedule).
+    "fast-s0": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
               "noisy-s0": "noisy nets (eps 0)"}
+CANDIDATES = {"fast-s0": "n-step 3, epsilon over 50k"}
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
@@ -60,7 +65,13 @@ RUN_NOTES = {
                  "resumed run's evaluations count from the resume step, so its later ones fall at 135k, 160k, ... "
                  "instead of 125k, 150k. There it ran about 35 minutes beside a full test-suite run, 27 beside a CI "
                  "run and about 30 more beside single test files, and was paused (SIGSTOP) from 14:52 to 15:14 and from 15:15 to 15:33 UTC on 2026-12-17 "
-                 "while a benchmark needed the machine: its minutes include those 40 paused minutes.",
+                 "while a benchmark needed the machine: its minutes include those 40 paused minutes. It stopped "
+                 "by SIGTERM at 236k. The third session resumed it at 16:35 UTC (commit 7a72f46, whose evaluations "
+                 "are on a fresh run's grid again: 250k, 275k, 300k). Until 16:58 a stray second copy of it ran "
+                 "beside it (an earlier resume whose wrapper was stopped but whose train.py was not) and, from "
+                 "16:43, update timings too. That copy had its own handle on the old metrics file, so none of its "
+                 "records are in metrics.jsonl, but its evaluation at 261k (18.8) wrote best/, which is not "
+                 "committed.",
 }
 BARS = (18, 20)
 
@@ -146,26 +157,32 @@ def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: flo
             f"{'-' if ms is None else f'{ms:.1f}'} | {machine} |")
 
 
+def extension_rows(labels: dict[str, str], where: dict[str, tuple[str, int]]) -> list[str]:
+    """A table row for each started run of `labels` (name -> label)."""
+    return [extension_row(label, " ".join(PLANNED[name]), f"{where[name][0]} ({where[name][1]:,} steps)",
+                          [r for r in records(name) if r["kind"] == "eval"], learning_ms_per_step(name),
+                          run_machine(name))
+            for name, label in labels.items() if where[name][0] != "not started"]
+
+
 def extensions_report() -> None:
-    """docs/results/extensions.md: each extension alone against the default preset, from whatever has run."""
-    where = {name: progress(name) for name in EXTENSIONS}
+    """docs/results/extensions.md: each extension alone, and the preset candidates, against the default preset,
+    from whatever has run."""
+    where = {name: progress(name) for name in {**EXTENSIONS, **CANDIDATES}}
     started = [name for name, (state, _) in where.items() if state != "not started"]
     base = json.loads(BASELINE.read_text())
-    rows = [extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)",
-                          [e for e in base["evals"] if e["env_step"] <= STEPS], None,
-                          f"{describe(base['machine'], base.get('cpus'))}, commit {base['git_commit'][:7]}")]
-    for name in started:
-        evals = [r for r in records(name) if r["kind"] == "eval"]
-        rows.append(extension_row(EXTENSIONS[name], " ".join(PLANNED[name]), f"{where[name][0]} "
-                                  f"({where[name][1]:,} steps)", evals, learning_ms_per_step(name), run_machine(name)))
+    baseline = extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)",
+                             [e for e in base["evals"] if e["env_step"] <= STEPS], None,
+                             f"{describe(base['machine'], base.get('cpus'))}, commit {base['git_commit'][:7]}")
     if started:
         from jax_ddqn.plot import plot_runs
 
         plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
-                  title="Pong, each extension alone from the default preset (seed 0)")
+                  title="Pong from the default preset: each extension alone, and the preset candidates (seed 0)")
     notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
-    page = EXTENSIONS_PAGE.format(rows="\n".join(rows), status=status({n: where[n] for n in EXTENSIONS}),
-                                  notes=notes or "- none",
+    page = EXTENSIONS_PAGE.format(rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
+                                  candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or "| none started |",
+                                  status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
     print(f"wrote {RESULTS / 'extensions.md'}" + (" and extensions.png" if started else ""))
@@ -192,6 +209,16 @@ metrics (docs/results/study/NAME/).
 
 The `default` row is seed 0 of the tuning study (run tuneJ, evaluated every 25k steps as here), shown to 300k
 steps; its minutes came from another machine.
+
+## Preset candidates
+
+Combinations meant for the issue's preset targets (median of 3 seeds: first evaluation >= 18 within 150k agent
+steps and in at most half of `default`'s wall-clock on the same machine, >= 20 within 300k). Seed 0 first; a
+candidate that misses on seed 0 gets no more seeds. Same protocol and columns as above.
+
+| candidate | flags beyond `default` | state | first eval >= 18: agent steps (minutes) | first >= 20 | best eval (at) | ms per agent step | machine, commit |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+{candidate_rows}
 
 ## How each run ran
 
@@ -306,7 +333,11 @@ def main() -> None:
         print(status({name: progress(name) for name in PLANNED}))
     elif args.what == "run":
         RUNS.mkdir(parents=True, exist_ok=True)
-        raise SystemExit(subprocess.call(command(args.name), cwd=ROOT))
+        # Replaced by train.py, not its parent: the PID that `nohup ... &` prints is the training run's, so a
+        # SIGTERM sent to it checkpoints and stops the run (a parent would die and leave train.py running).
+        os.chdir(ROOT)
+        cmd = command(args.name)
+        os.execv(cmd[0], cmd)
     elif args.what == "archive":
         archive()
     else:
