@@ -74,6 +74,12 @@ RUN_NOTES = {
                  "committed.",
 }
 BARS = (18, 20)
+# What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
+FINDINGS = {
+    "nstep3-s0": "n-step 3 was ahead of the default from 135k to 185k (5.2, 1.0, 12.3 against the default's -12.3 "
+                 "at 150k and 4.8 at 175k), but reached 18 later (275k against 225k), swung on the way (-4.2 at "
+                 "235k, games of both 21 and -21) and ended at 13.2 at 300k (the default: 16.5).",
+}
 
 
 def command(name: str) -> list[str]:
@@ -171,16 +177,20 @@ def extensions_report() -> None:
     where = {name: progress(name) for name in {**EXTENSIONS, **CANDIDATES}}
     started = [name for name, (state, _) in where.items() if state != "not started"]
     base = json.loads(BASELINE.read_text())
-    baseline = extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)",
-                             [e for e in base["evals"] if e["env_step"] <= STEPS], None,
+    base_evals = [e for e in base["evals"] if e["env_step"] <= STEPS]
+    baseline = extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)", base_evals, None,
                              f"{describe(base['machine'], base.get('cpus'))}, commit {base['git_commit'][:7]}")
     if started:
         from jax_ddqn.plot import plot_runs
 
         plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
+                  references=[("default (tuneJ)", [e["env_step"] for e in base_evals],
+                               [e["mean"] for e in base_evals])],
                   title="Pong from the default preset: each extension alone, and the preset candidates (seed 0)")
     notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
+    findings = "\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS)
     page = EXTENSIONS_PAGE.format(rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
+                                  findings=findings or "- no run has finished yet",
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or "| none started |",
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
@@ -209,6 +219,10 @@ metrics (docs/results/study/NAME/).
 
 The `default` row is seed 0 of the tuning study (run tuneJ, evaluated every 25k steps as here), shown to 300k
 steps; its minutes came from another machine.
+
+What the runs say so far:
+
+{findings}
 
 ## Preset candidates
 

@@ -69,10 +69,13 @@ def _labels(run_dirs: list[Path]) -> list[str]:
     return names if len(set(names)) == len(names) else [str(p) for p in run_dirs]
 
 
-def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None, window: int = 100) -> Path:
+def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None, window: int = 100,
+              references=()) -> Path:
     """Draw every run into one PNG at `out`: panel 1 against agent steps, panel 2 against minutes of training.
     Each run is one colour: its evaluation means (line, markers, +- std band), a second protocol's means if it
-    ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say)."""
+    ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say).
+    `references` are (label, agent steps, evaluation means) of runs known only by a summary, drawn black on the
+    agent-steps panel alone (their minutes came from another machine, say)."""
     try:
         import matplotlib
     except ImportError as e:
@@ -100,6 +103,8 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
             if len(d["episode_rolling"]):
                 ax.plot(d[f"episode_{unit}"], d["episode_rolling"], color=color, lw=0.8, alpha=0.6, ls="--",
                         label=f"{label}: training, rolling {window}-episode mean")
+    for label, steps, means in references:
+        axes[0].plot(steps, means, marker="x", ms=4, color="black", lw=1, label=f"{label}: eval mean")
     for ax, xlabel in ((axes[0], "agent steps"), (axes[1], "training wall-clock (minutes)")):
         for y in hlines:
             ax.axhline(y, ls=":", c="gray", lw=1)

@@ -211,6 +211,9 @@ def test_plot_draws_one_or_several_runs_into_a_png(tmp_path):
     out = plot.main([str(a), str(b), "--out", str(tmp_path / "figs" / "curve.png"), "--hlines", "18", "20"])
     assert png_size(out) == (round(plot.FIGSIZE[0] * plot.DPI), round(plot.FIGSIZE[1] * plot.DPI))
     assert png_size(plot.plot_runs([a], tmp_path / "one.png")) == png_size(out)
+    # A run known only by its summary's evaluations (the study's default baseline) draws beside them.
+    with_reference = plot.plot_runs([a], tmp_path / "ref.png", references=[("summary", [1000, 3000], [-20.0, 2.0])])
+    assert png_size(with_reference) == png_size(out)
 
 
 def test_plot_curves_and_rolling_mean():
