@@ -49,12 +49,12 @@ PLANNED: dict[str, list[str]] = {
     # Preset candidates for the fastest wall-clock to 18 (the issue's 150k-step target): n-step 3, the extension
     # ahead of the default from 125k to 210k on seed 0, with epsilon annealed over 50k agent steps instead of
     # 150k, so less of the first 150k is near-random play (epsilon is 0.74 at 50k under the default's schedule).
-    "fast-s0": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--seed", "0"],
+    **{f"fast-s{s}": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--seed", str(s)] for s in range(3)},
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
               "noisy-s0": "noisy nets (eps 0)"}
-CANDIDATES = {"fast-s0": "n-step 3, epsilon over 50k"}
+CANDIDATES = {f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in range(3)}
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
@@ -72,6 +72,9 @@ RUN_NOTES = {
                  "16:43, update timings too. That copy had its own handle on the old metrics file, so none of its "
                  "records are in metrics.jsonl, but its evaluation at 261k (18.8) wrote best/, which is not "
                  "committed.",
+    "fast-s0": "started 2026-12-17 17:22 UTC at commit 9c497bb, alone on the machine (short single test files "
+               "and page builds aside) at about 32-39 agent steps/s; stopped by SIGTERM at 161k at 18:40 UTC to "
+               "leave the CPU to the final CI; checkpoint and replay kept, to be resumed.",
 }
 BARS = (18, 20)
 # What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
@@ -79,6 +82,10 @@ FINDINGS = {
     "nstep3-s0": "n-step 3 was ahead of the default from 135k to 185k (5.2, 1.0, 12.3 against the default's -12.3 "
                  "at 150k and 4.8 at 175k), but reached 18 later (275k against 225k), swung on the way (-4.2 at "
                  "235k, games of both 21 and -21) and ended at 13.2 at 300k (the default: 16.5).",
+    "fast-s0": "(partial, 161k) epsilon over 50k with n-step 3 left the random-play phase early: 2.8 at 75k, 5.5 "
+               "at 100k, 13.9 at 125k and 19.4 +- 0.9 at 150k, its first evaluation >= 18, where the default's "
+               "seed 0 was at -15.2, -14.7, -14.0 and -12.3. Seed 0 meets the 150k-step target; the target is a "
+               "median of 3 seeds, and seeds 1 and 2 have not run.",
 }
 
 
