@@ -64,8 +64,9 @@ RUN_NOTES = {
                  "session; the next resumed it from that checkpoint with the replay restored (code of d7ce474). A "
                  "resumed run's evaluations count from the resume step, so its later ones fall at 135k, 160k, ... "
                  "instead of 125k, 150k. There it ran about 35 minutes beside a full test-suite run, 27 beside a CI "
-                 "run and about 30 more beside single test files, and was paused (SIGSTOP) from 14:52 to 15:14 and from 15:15 to 15:33 UTC on 2026-12-17 "
-                 "while a benchmark needed the machine: its minutes include those 40 paused minutes. It stopped "
+                 "run and about 30 more beside single test files, and was paused (SIGSTOP) from 14:52 to 15:14 "
+                 "and from 15:15 to 15:33 UTC on 2026-12-17 while a benchmark needed the machine: its minutes "
+                 "include those 40 paused minutes. It stopped "
                  "by SIGTERM at 236k. The third session resumed it at 16:35 UTC (commit 7a72f46, whose evaluations "
                  "are on a fresh run's grid again: 250k, 275k, 300k). Until 16:58 a stray second copy of it ran "
                  "beside it (an earlier resume whose wrapper was stopped but whose train.py was not) and, from "
@@ -74,8 +75,8 @@ RUN_NOTES = {
                  "committed.",
     "fast-s0": "started 2026-12-17 17:22 UTC at commit 9c497bb, alone on the machine (short single test files "
                "and page builds aside) at about 32-39 agent steps/s; stopped by SIGTERM at 161k at 18:40 UTC to "
-               "leave the CPU to the final CI; resumed at 19:04 UTC (commit b9bc122, the same learner) and stopped by "
-               "SIGTERM again at 182k at 19:14; checkpoint and replay kept, to be resumed.",
+               "leave the CPU to the final CI; resumed at 19:04 UTC (commit b9bc122, the same learner) and "
+               "stopped by SIGTERM again at 182k at 19:14; checkpoint and replay kept, to be resumed.",
 }
 BARS = (18, 20)
 # What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
@@ -85,8 +86,8 @@ FINDINGS = {
                  "235k, games of both 21 and -21) and ended at 13.2 at 300k (the default: 16.5).",
     "fast-s0": "(partial, 182k) epsilon over 50k with n-step 3 left the random-play phase early: 2.8 at 75k, 5.5 "
                "at 100k, 13.9 at 125k and 19.4 +- 0.9 at 150k, its first evaluation >= 18, where the default's "
-               "seed 0 was at -15.2, -14.7, -14.0 and -12.3; then 18.5 at 175k (the default: 4.8). Seed 0 meets the 150k-step target; the target is a "
-               "median of 3 seeds, and seeds 1 and 2 have not run.",
+               "seed 0 was at -15.2, -14.7, -14.0 and -12.3; then 18.5 at 175k (the default: 4.8). Seed 0 "
+               "meets the 150k-step target; the target is a median of 3 seeds, and seeds 1 and 2 have not run.",
 }
 
 
@@ -194,12 +195,14 @@ def extensions_report() -> None:
         plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
                   references=[("default (tuneJ)", [e["env_step"] for e in base_evals],
                                [e["mean"] for e in base_evals])],
-                  title="Pong from the default preset: each extension alone, and the preset candidates (seed 0)")
+                  title="Pong from the default preset: each extension alone, and the preset candidates "
+                        "(seed in each name)")
     notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
     findings = "\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS)
+    no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
     page = EXTENSIONS_PAGE.format(rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
                                   findings=findings or "- no run has finished yet",
-                                  candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or "| none started |",
+                                  candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
