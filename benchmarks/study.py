@@ -76,7 +76,9 @@ RUN_NOTES = {
     "fast-s0": "started 2026-12-17 17:22 UTC at commit 9c497bb, alone on the machine (short single test files "
                "and page builds aside) at about 32-39 agent steps/s; stopped by SIGTERM at 161k at 18:40 UTC to "
                "leave the CPU to the final CI; resumed at 19:04 UTC (commit b9bc122, the same learner) and "
-               "stopped by SIGTERM again at 182k at 19:14; checkpoint and replay kept, to be resumed.",
+               "stopped by SIGTERM again at 182k at 19:14; resumed 2026-12-17 19:39 UTC (commit 920d725, the "
+               "same learner), alone on the machine (a two-file test run aside for about 3 minutes), done at 300k "
+               "at 20:44.",
 }
 BARS = (18, 20)
 # What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
@@ -84,10 +86,12 @@ FINDINGS = {
     "nstep3-s0": "n-step 3 was ahead of the default from 135k to 185k (5.2, 1.0, 12.3 against the default's -12.3 "
                  "at 150k and 4.8 at 175k), but reached 18 later (275k against 225k), swung on the way (-4.2 at "
                  "235k, games of both 21 and -21) and ended at 13.2 at 300k (the default: 16.5).",
-    "fast-s0": "(partial, 182k) epsilon over 50k with n-step 3 left the random-play phase early: 2.8 at 75k, 5.5 "
-               "at 100k, 13.9 at 125k and 19.4 +- 0.9 at 150k, its first evaluation >= 18, where the default's "
-               "seed 0 was at -15.2, -14.7, -14.0 and -12.3; then 18.5 at 175k (the default: 4.8). Seed 0 "
-               "meets the 150k-step target; the target is a median of 3 seeds, and seeds 1 and 2 have not run.",
+    "fast-s0": "epsilon over 50k with n-step 3 left the random-play phase early: 2.8 at 75k, 5.5 at 100k, 13.9 "
+               "at 125k and 19.4 +- 0.9 at 150k, its first evaluation >= 18, where the default's seed 0 was at "
+               "-15.2, -14.7, -14.0 and -12.3. From there it held 18.5-19.1 at every evaluation to 300k but one: "
+               "-12.2 at 250k (eight games of -21 or -15, two of 20), so it never reached 20 (the default's seed 0: "
+               "19.7 at 275k). Seed 0 meets the 150k-step target and misses the 300k one for 20; both targets are "
+               "medians of 3 seeds.",
 }
 
 
