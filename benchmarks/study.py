@@ -50,11 +50,17 @@ PLANNED: dict[str, list[str]] = {
     # ahead of the default from 125k to 210k on seed 0, with epsilon annealed over 50k agent steps instead of
     # 150k, so less of the first 150k is near-random play (epsilon is 0.74 at 50k under the default's schedule).
     **{f"fast-s{s}": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--seed", str(s)] for s in range(3)},
+    # fast-s0 took 72 minutes to 150k at about 29 ms per agent step, most of it the one update per agent step; at
+    # the same cost per step no preset reaching 18 at 150k can take half the default's median 275k steps' time.
+    # This one updates every 2nd agent step (half the updates, about half the cost per step) and is screened on
+    # seed 0 before any more seeds.
+    "lean-s0": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--env-steps-per-update", "2", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
               "noisy-s0": "noisy nets (eps 0)"}
-CANDIDATES = {f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in range(3)}
+CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in range(3)},
+              "lean-s0": "n-step 3, epsilon over 50k, an update every 2nd agent step (seed 0)"}
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
