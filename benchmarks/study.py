@@ -85,6 +85,8 @@ RUN_NOTES = {
                "stopped by SIGTERM again at 182k at 19:14; resumed 2026-12-17 19:39 UTC (commit 920d725, the "
                "same learner), alone on the machine (a two-file test run aside for about 3 minutes), done at 300k "
                "at 20:44.",
+    "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
+               "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
 BARS = (18, 20)
 # What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
@@ -98,6 +100,13 @@ FINDINGS = {
                "-12.2 at 250k (eight games of -21 or -15, two of 20), so it never reached 20 (the default's seed 0: "
                "19.7 at 275k). Seed 0 meets the 150k-step target and misses the 300k one for 20; both targets are "
                "medians of 3 seeds.",
+    "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
+               "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
+               "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
+               "200k: games of 20 beside games of -21) while its training episodes at the same steps scored 7-21. "
+               "A lead, not a verdict: a fixed snapshot of a near-greedy policy on the deterministic game (no "
+               "sticky actions) can repeat one losing rally every point. No wall-clock gain on seed 0, so no more "
+               "seeds.",
 }
 
 
