@@ -36,6 +36,7 @@ RESULTS = ROOT / "docs/results"
 STEPS = 300_000
 COMMON = ["--total-steps", str(STEPS), "--eval-every", "25000", "--no-progress"]
 
+FAST_FLAGS = ["--n-step", "3", "--eps-decay-env-steps", "50000"]
 # name -> the flags that make it differ from the default preset (seed included).
 PLANNED: dict[str, list[str]] = {
     **{f"dqn-s{s}": ["--target", "max", "--seed", str(s)] for s in range(3)},
@@ -49,12 +50,12 @@ PLANNED: dict[str, list[str]] = {
     # Preset candidates for the fastest wall-clock to 18 (the issue's 150k-step target): n-step 3, the extension
     # ahead of the default from 125k to 210k on seed 0, with epsilon annealed over 50k agent steps instead of
     # 150k, so less of the first 150k is near-random play (epsilon is 0.74 at 50k under the default's schedule).
-    **{f"fast-s{s}": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--seed", str(s)] for s in range(3)},
-    # fast-s0 took 72 minutes to 150k at about 29 ms per agent step, most of it the one update per agent step; at
-    # the same cost per step no preset reaching 18 at 150k can take half the default's median 275k steps' time.
-    # This one updates every 2nd agent step (half the updates, about half the cost per step) and is screened on
-    # seed 0 before any more seeds.
-    "lean-s0": ["--n-step", "3", "--eps-decay-env-steps", "50000", "--env-steps-per-update", "2", "--seed", "0"],
+    **{f"fast-s{s}": [*FAST_FLAGS, "--seed", str(s)] for s in range(3)},
+    # fast-s0 took 72 minutes to 150k at about 29 ms per agent step, most of it the one update per agent step. If
+    # the default costs the same per step (not yet measured on this machine), a preset reaching 18 at 150k takes
+    # about 0.55x the time of the default's median 275k steps, not half. This one updates every 2nd agent step
+    # (half the updates, about half the cost per step) and is screened on seed 0 before any more seeds.
+    "lean-s0": [*FAST_FLAGS, "--env-steps-per-update", "2", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
