@@ -288,7 +288,13 @@ def report() -> None:
     data = {name: eval_table(name) for name, (state, _) in where.items() if state != "not started"}
     data = {name: d for name, d in data.items() if len(d["env_step"])}
     if not data:
-        print("no DQN or Double DQN run has an evaluation here: overestimation page left as it is")
+        # A page whose figures no committed run backs would mislead (runs lost with a machine before `archive`).
+        for stale in ("overestimation.png", "overestimation-data.json"):
+            (RESULTS / stale).unlink(missing_ok=True)
+        (RESULTS / "overestimation.md").write_text(OVERESTIMATION_PAGE.split("![")[0].format(
+            state="**Not started: no DQN or Double DQN run has an evaluation yet.**\n\n")
+            + f"## Status of the planned runs\n\n```\n{status(where)}\n```\n")
+        print(f"no DQN or Double DQN run has an evaluation here: wrote {RESULTS / 'overestimation.md'} without data")
         return
     fig, (ax_q, ax_score) = plt.subplots(1, 2, figsize=(11, 4))
     rows = []
