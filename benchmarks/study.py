@@ -56,6 +56,11 @@ PLANNED: dict[str, list[str]] = {
     # about 0.55x the time of the default's median 275k steps, not half. This one updates every 2nd agent step
     # (half the updates, about half the cost per step) and is screened on seed 0 before any more seeds.
     "lean-s0": [*FAST_FLAGS, "--env-steps-per-update", "2", "--seed", "0"],
+    # #23's sticky-action agent (pretrained/pong-sticky): the fast candidate trained and evaluated under sticky
+    # actions (p = 0.25), its main evaluation at eps 0.05 (the shipping bar's protocol) and a second at eps 0.01
+    # without sticky actions (the easy protocol the other runs use), so one curve shows what robustness costs.
+    "sticky-s0": [*FAST_FLAGS, "--sticky-action-prob", "0.25", "--eval-eps", "0.05", "--second-eval-eps", "0.01",
+                  "--second-eval-sticky-action-prob", "0", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
@@ -86,6 +91,10 @@ RUN_NOTES = {
                "stopped by SIGTERM again at 182k at 19:14; resumed 2026-12-17 19:39 UTC (commit 920d725, the "
                "same learner), alone on the machine (a two-file test run aside for about 3 minutes), done at 300k "
                "at 20:44.",
+    "fast-s1": "started 2026-12-17 22:14 UTC at commit 5e44069 and stopped by SIGTERM at 47k at 22:29 (the "
+               "session's end); resumed 2026-12-17 22:59 UTC at commit 8647d99 (the same learner; its config.json "
+               "records the resume's commit), alone on the machine (page edits aside), done at 300k at 00:52 UTC. "
+               "Its minutes include both legs' training, not the 30 minutes between them.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -101,6 +110,12 @@ FINDINGS = {
                "-12.2 at 250k (eight games of -21 or -15, two of 20), so it never reached 20 (the default's seed 0: "
                "19.7 at 275k). Seed 0 meets the 150k-step target and misses the 300k one for 20; both targets are "
                "medians of 3 seeds.",
+    "fast-s1": "slower than seed 0: 4.2 at 75k, 8.1 at 100k, 12.1 at 125k, 13.1 at 150k (misses the 150k-step "
+               "target on this seed), 9.0 +- 10.2 at 175k (games of 20 and 21 beside -9), 16.8 at 200k, then its "
+               "first evaluation >= 18 at 225k (18.6) and 18.0-18.9 at every evaluation to 300k, never 20. The "
+               "default's seed 1 (tuneJ-s1) was at -5.4 at 150k and first reached 18 at 300k (19.5). Two seeds: "
+               "150k and 225k to 18, so the median of 3 is fast-s2's figure clamped to [150k, 225k]; neither "
+               "seed reached 20 by 300k, so that target is missed whatever seed 2 does.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -232,7 +247,8 @@ def extensions_report() -> None:
 EXTENSIONS_PAGE = """# What each extension buys on Pong, alone
 
 **In progress: one seed per extension is the plan, and not every run has finished (status below). Not yet a
-result, and no preset comes from it yet.**
+result. The lead candidate, n-step 3 with epsilon over 50k, is the `fast` preset in `config.py`; 2 of its 3 seeds
+have run.**
 
 Each run is the `default` preset (Double DQN, 42x42, a3c42, replay 10k, one update per agent step) with one
 switch, seed 0, to 300k agent steps. Evaluation every 25k agent steps: 10 episodes, eps 0.01, no sticky actions,

@@ -58,7 +58,7 @@ class Config:
 
     # --- run -------------------------------------------------------------------
     preset: str = "default"
-    """Named preset the other defaults came from (default, seed, cleanrl, tiny)."""
+    """Named preset the other defaults came from (default, fast, seed, cleanrl, tiny)."""
     game: str = "pong"
     """ALE game, snake_case ROM name (pong, breakout, ms_pacman, ...)."""
     seed: int = 0
@@ -335,6 +335,12 @@ PRESETS: dict[str, dict] = {
     # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
     # elsewhere, network and crop included.
     "default": {},
+    # The Pong study's fastest to a first evaluation >= 18 so far (docs/results/extensions.md, runs fast-s0..2):
+    # the default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a
+    # 2-core AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0 and 1 of 3: first
+    # >= 18 at 150k and 225k agent steps (the default's same seeds: 225k and 300k), in 72 and 94 minutes;
+    # neither reached 20 by 300k (the issue's targets: median 150k to 18, 20 within 300k).
+    "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
         architecture="nature", crop_top=0, crop_bottom=0,
