@@ -3,7 +3,9 @@ recorded, and the plot of a run. Fast: nothing here trains."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib.util
 import json
 import shutil
 import struct
@@ -102,6 +104,17 @@ def test_help_states_the_per_game_crop_and_run_length(capsys):
     with pytest.raises(SystemExit):
         train.parse(["--preset", "seed", "--help"])
     assert "(default: 0)" in capsys.readouterr().out
+
+
+def test_fast_preset_is_the_config_the_study_measured():
+    """Its figures (config.py, README) come from the study runs fast-s0..2, which ran the default preset with
+    study.FAST_FLAGS: the preset must be that config, or the figures beside it describe another one."""
+    spec = importlib.util.spec_from_file_location("study", Path(__file__).resolve().parents[1] / "benchmarks/study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    measured, _ = train.parse([*study.FAST_FLAGS, "--seed", "0"])
+    fast, _ = train.parse(["--preset", "fast", "--seed", "0"])
+    assert dataclasses.replace(measured, preset="fast") == fast
 
 
 def test_default_run_length_and_presets_that_set_their_own():
