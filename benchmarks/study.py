@@ -95,6 +95,9 @@ RUN_NOTES = {
                "session's end); resumed 2026-12-17 22:59 UTC at commit 8647d99 (the same learner; its config.json "
                "records the resume's commit), alone on the machine (page edits aside), done at 300k at 00:52 UTC. "
                "Its minutes include both legs' training, not the 30 minutes between them.",
+    "fast-s2": "started 2026-12-18 00:53 UTC at commit 3a1dc68 (the learner of a984412 and after), alone on "
+               "the machine (page edits and one single-test run aside); stopped by SIGTERM at 79k at 01:22 UTC (the "
+               "session's end), checkpoint and replay kept in runs/study/fast-s2.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
