@@ -167,7 +167,7 @@ def test_refuses_to_overwrite_a_different_run(trained_run):
     (["--target-tau", "0"], "invalid target_tau=0.0: must be in (0, 1]"),
     (["--eps-end", "0.5", "--eps-start", "0.2"], "invalid eps_end=0.5: must be <= eps_start=0.2"),
     (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
-    (["--preset", "fast"], "invalid preset='fast'"),
+    (["--preset", "turbo"], "invalid preset='turbo'"),
     (["--crop-top", "100", "--crop-bottom", "100"], "invalid crop_bottom=100: crop_top + crop_bottom must leave"),
 ])
 def test_bad_input_fails_early_naming_the_field(args, message, tmp_path):
