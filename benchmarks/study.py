@@ -218,6 +218,32 @@ def extension_rows(labels: dict[str, str], where: dict[str, tuple[str, int]]) ->
             for name, label in labels.items() if where[name][0] != "not started"]
 
 
+def seed_median(names: list[str], bar: float) -> str:
+    """The median over seeds of the first evaluation >= bar, agent steps and minutes each a median of the seeds'
+    own figures. A seed that never got there counts as later than any that did; one still running that has not
+    got there yet can only get there later than where it is now, so the median is given once that cannot move it."""
+    def median(firsts):
+        return tuple(sorted(f[i] for f in firsts)[len(firsts) // 2] for i in (0, 1))
+
+    known, soonest = [], []
+    for name in names:
+        rs = records(name)
+        hit = first_at([r for r in rs if r["kind"] == "eval"], bar)
+        if hit is not None:
+            known.append((hit["env_step"], hit["wall_s"] / 60))
+        elif progress(name)[0] == "done":
+            known.append((np.inf, np.inf))
+        else:
+            soonest.append((progress(name)[1], max((r.get("wall_s", 0) for r in rs), default=0) / 60))
+    latest = median(known + [(np.inf, np.inf)] * len(soonest))
+    if soonest and median(known + soonest) != latest:
+        return f"pending ({len(soonest)} seed(s) still running)"
+    steps, minutes = latest
+    if not np.isfinite(steps):
+        return f"not reached by {STEPS // 1000}k on {sum(not np.isfinite(k[0]) for k in known)} of {len(names)} seeds"
+    return f"{steps / 1000:.0f}k, {minutes:.0f} min"
+
+
 def extensions_report() -> None:
     """docs/results/extensions.md: each extension alone, and the preset candidates, against the default preset,
     from whatever has run."""
@@ -239,9 +265,14 @@ def extensions_report() -> None:
     findings = "\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS)
     no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
     fast_done = sum(where[f"fast-s{s}"][0] == "done" for s in range(3))
+    fast, default = [f"fast-s{s}" for s in range(3)], [f"ddqn-s{s}" for s in range(3)]
+    default_here = ("not yet measured on this machine (runs ddqn-s0..2 are the `default` preset)"
+                    if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
     page = EXTENSIONS_PAGE.format(fast_done=fast_done, rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
                                   findings=findings or "- no run has finished yet",
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
+                                  fast_18=seed_median(fast, 18), fast_20=seed_median(fast, 20),
+                                  default_18=default_here,
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
@@ -284,6 +315,14 @@ candidate that misses on seed 0 gets no more seeds. Same protocol and columns as
 | candidate | flags beyond `default` | state | first eval >= 18: agent steps (minutes) | first >= 20 | best eval (at) | ms per agent step | machine, commit |
 | --- | --- | --- | --- | --- | --- | --- | --- |
 {candidate_rows}
+
+The `fast` preset (seeds 0-2 of the first candidate) against the targets, medians of the seeds' own figures:
+
+| median of 3 seeds | `fast` | target |
+| --- | --- | --- |
+| first eval >= 18: agent steps, minutes | {fast_18} | 150k; half of `default`'s minutes on the same machine |
+| first eval >= 20 | {fast_20} | 300k |
+| `default` here, first eval >= 18 | {default_18} | - |
 
 ## How each run ran
 

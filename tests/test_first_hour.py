@@ -106,15 +106,48 @@ def test_help_states_the_per_game_crop_and_run_length(capsys):
     assert "(default: 0)" in capsys.readouterr().out
 
 
+def load_study():
+    spec = importlib.util.spec_from_file_location("study", ROOT / "benchmarks/study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    return study
+
+
 def test_fast_preset_is_the_config_the_study_measured():
     """Its figures (config.py, README) come from the study runs fast-s0..2, which ran the default preset with
     study.FAST_FLAGS: the preset must be that config, or the figures beside it describe another one."""
-    spec = importlib.util.spec_from_file_location("study", Path(__file__).resolve().parents[1] / "benchmarks/study.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
+    study = load_study()
     measured, _ = train.parse([*study.FAST_FLAGS, "--seed", "0"])
     fast, _ = train.parse(["--preset", "fast", "--seed", "0"])
     assert dataclasses.replace(measured, preset="fast") == fast
+
+
+@pytest.mark.parametrize("runs, expected", [
+    # (state, agent steps now, agent steps of the first eval >= 18 or None) per seed; 10 s per 1k agent steps
+    ({"a": ("done", 300_000, 100_000), "b": ("done", 300_000, 225_000), "c": ("done", 300_000, 150_000)},
+     "150k, 25 min"),
+    ({"a": ("done", 300_000, None), "b": ("done", 300_000, None), "c": ("partial", 50_000, None)},
+     "not reached by 300k on 2 of 3 seeds"),
+    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, None), "c": ("partial", 250_000, None)},
+     "pending (1 seed(s) still running)"),
+    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 100_000, None)},
+     "pending (1 seed(s) still running)"),
+    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 250_000, None)},
+     "200k, 33 min"),
+])
+def test_study_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, expected, monkeypatch):
+    """The preset's 'median of 3 seeds' on the results page is computed, not written in: a seed still running
+    counts only once neither its best nor its worst outcome could change the median."""
+    study = load_study()
+    def records(name):
+        _, now, hit = runs[name]
+        evals = [{"kind": "eval", "env_step": step, "mean": 18.5 if step == hit else 0.0, "wall_s": step / 100}
+                 for step in range(25_000, now + 1, 25_000)]
+        return [*evals, {"kind": "train", "env_step": now, "wall_s": now / 100}]
+
+    monkeypatch.setattr(study, "records", records)
+    monkeypatch.setattr(study, "progress", lambda name: runs[name][:2])
+    assert study.seed_median(list(runs), 18) == expected
 
 
 def test_default_run_length_and_presets_that_set_their_own():
