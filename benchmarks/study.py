@@ -97,7 +97,9 @@ RUN_NOTES = {
                "Its minutes include both legs' training, not the 30 minutes between them.",
     "fast-s2": "started 2026-12-18 00:53 UTC at commit 3a1dc68 (the learner of a984412 and after), alone on "
                "the machine (page edits and one single-test run aside); stopped by SIGTERM at 79k at 01:22 UTC (the "
-               "session's end), checkpoint and replay kept in runs/study/fast-s2.",
+               "session's end), checkpoint and replay kept; resumed 2026-12-18 02:09 UTC at commit 4dad619 (the "
+               "same learner), alone on the machine (page edits and a 12-second test run aside), done at 300k at "
+               "04:00 UTC. Its minutes include both legs' training, not the 47 minutes between them.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -119,6 +121,13 @@ FINDINGS = {
                "default's seed 1 (tuneJ-s1) was at -5.4 at 150k and first reached 18 at 300k (19.5). Two seeds: "
                "150k and 225k to 18, so the median of 3 is fast-s2's figure clamped to [150k, 225k]; neither "
                "seed reached 20 by 300k, so that target is missed whatever seed 2 does.",
+    "fast-s2": "the fastest seed to 18 and the least steady: -1.7 at 75k, then 18.1 +- 3.6 at 100k (its first "
+               "evaluation >= 18, in 43 minutes; the default's seed 2, tuneJ-s2, was at -17.9 there and first "
+               "reached 18 at 275k), then 17.1, 13.7, 11.0, 19.5 at 200k, 2.1 at 225k (games of -19 beside 21), "
+               "17.4, 11.4 and 19.0 at 300k, never 20. Three seeds reached 18 at 100k, 150k and 225k: a median of "
+               "150k in 72 minutes, which meets the 150k-step target; none reached 20 by 300k, which misses that "
+               "target. Whether 72 minutes is half the default's wall-clock here waits for the default on this "
+               "machine (runs ddqn-s0..2).",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -283,7 +292,7 @@ EXTENSIONS_PAGE = """# What each extension buys on Pong, alone
 
 **In progress: one seed per extension is the plan, and not every run has finished (status below). Not yet a
 result. The lead candidate, n-step 3 with epsilon over 50k, is the `fast` preset in `config.py`; {fast_done} of its 3
-seeds have run to 300k.**
+seeds have run to 300k (its medians against the targets are below the candidates' table).**
 
 Each run is the `default` preset (Double DQN, 42x42, a3c42, replay 10k, one update per agent step) with one
 switch, seed 0, to 300k agent steps. Evaluation every 25k agent steps: 10 episodes, eps 0.01, no sticky actions,

@@ -335,11 +335,12 @@ PRESETS: dict[str, dict] = {
     # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
     # elsewhere, network and crop included.
     "default": {},
-    # The Pong study's fastest to a first evaluation >= 18 so far (docs/results/extensions.md, runs fast-s0..2):
-    # the default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a
-    # 2-core AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0 and 1 of 3: first
-    # >= 18 at 150k and 225k agent steps (the default's same seeds: 225k and 300k), in 72 and 94 minutes;
-    # neither reached 20 by 300k (the targets: median 150k to 18, 20 within 300k).
+    # The Pong study's fastest to a first evaluation >= 18 (docs/results/extensions.md, runs fast-s0..2): the
+    # default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a 2-core
+    # AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0-2: first >= 18 at 150k,
+    # 225k and 100k agent steps (the default's same seeds: 225k, 300k, 275k), a median of 150k in 72 minutes
+    # (the target: 150k); none reached 20 by 300k (the target: 300k). The default's minutes on that machine are
+    # not measured yet, so the target of half of them is open.
     "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
