@@ -114,7 +114,8 @@ def resume_config(saved: Config, asked: Config) -> Config:
 def start_lines(c: Config, run_dir: Path, n_actions: int, note: str, agent_dir: Path | None = None) -> list[str]:
     """What a run prints first: where it writes, what it resolved to (config.json holds all of it), and the
     commands to watch, evaluate and resume it; the evaluate command names `agent_dir`'s learner (default run_dir:
-    a num_seeds run's learners are in its seeds' directories)."""
+    a num_seeds run's learners are in its seeds' directories) at the run's own eval eps (evaluate takes the
+    sticky-action probability from the run's config), so a run evaluated at eps 0.05 is not re-scored at 0.01."""
     agent_dir = run_dir if agent_dir is None else agent_dir
     base = preset(c.preset, game=c.game)  # the crop the preset gives this game, so only real overrides show
     quiet = {"game", "run_dir", "overwrite", "progress"}
@@ -130,7 +131,7 @@ def start_lines(c: Config, run_dir: Path, n_actions: int, note: str, agent_dir: 
         f"({c.num_envs} envs, seed {c.seed}); the whole config is in {run_dir}/config.json",
         f"changed from preset {c.preset!r}: {', '.join(changed) if changed else 'nothing'}",
         f"watch:    tensorboard --logdir {run_dir}/tb",
-        f"evaluate: python -m jax_ddqn.evaluate {agent} --episodes 10 --eps 0.01   (writes {where})",
+        f"evaluate: python -m jax_ddqn.evaluate {agent} --episodes 10 --eps {c.eval_eps:g}   (writes {where})",
         f"resume:   python train.py --resume {run_dir}   (Ctrl-C saves a checkpoint first; "
         f"--total-steps N continues further)",
     ]

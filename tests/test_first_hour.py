@@ -166,6 +166,9 @@ def test_start_lines_name_the_run_dir_and_the_commands():
     assert "tensorboard --logdir runs/pong-default-s0/tb" in text
     assert "python -m jax_ddqn.evaluate runs/pong-default-s0/best --episodes 10 --eps 0.01" in text
     assert "python train.py --resume runs/pong-default-s0" in text
+    # A run evaluated under another protocol prints the command that reproduces its own evaluations.
+    sticky = "\n".join(start_lines(preset("default", eval_eps=0.05), run_dir, 6, "fresh run"))
+    assert "python -m jax_ddqn.evaluate runs/pong-default-s0/best --episodes 10 --eps 0.05" in sticky
 
 
 def test_run_info_records_the_machine():
