@@ -3,7 +3,7 @@
     python benchmarks/study.py status              # every planned run: steps reached, and the command to go on
     nohup python benchmarks/study.py run NAME &    # start NAME, or resume it from its latest checkpoint
     python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl into the repo
-    python benchmarks/study.py report              # docs/results/overestimation.md (+ .png, -data.json)
+    python benchmarks/study.py report              # docs/results/overestimation.md, extensions.md, sticky.md
 
 Each run lives in runs/study/NAME and is an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay buffer), so `python train.py --resume runs/study/NAME` continues it
@@ -70,6 +70,8 @@ CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
+# #23's sticky-action runs (docs/results/sticky.md), each beside the same seed of the fast preset without them.
+STICKY = {"sticky-s0": "fast-s0"}
 # What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
 RUN_NOTES = {
     "nstep3-s0": "its first 110k agent steps ran beside tests and helpers and stopped by SIGTERM at the end of one "
@@ -100,6 +102,8 @@ RUN_NOTES = {
                "session's end), checkpoint and replay kept; resumed 2026-12-18 02:09 UTC at commit 4dad619 (the "
                "same learner), alone on the machine (page edits and a 12-second test run aside), done at 300k at "
                "04:00 UTC. Its minutes include both legs' training, not the 47 minutes between them.",
+    "sticky-s0": "started 2026-12-18 04:14 UTC at commit b30f61e, alone on the machine (page builds and two "
+                 "short single-test runs aside).",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -345,6 +349,82 @@ The `fast` preset (seeds 0-2 of the first candidate) against the targets, median
 """
 
 
+def sticky_report() -> None:
+    """docs/results/sticky.md: the sticky-action runs under both their protocols, from whatever has run."""
+    where = {name: progress(name) for name in STICKY}
+    started = [name for name, (state, _) in where.items() if state != "not started"]
+    rows, evals = [], []
+    for name in started:
+        rs = records(name)
+        main, easy = ([r for r in rs if r["kind"] == kind] for kind in ("eval", "eval2"))
+        plain = [r for r in records(STICKY[name]) if r["kind"] == "eval"]
+
+        def hit(evals):
+            e = first_at(evals, 18)
+            return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
+
+        ms = learning_ms_per_step(name)
+        rows.append(f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {hit(main)} | {hit(easy)} | "
+                    f"{hit(plain)} ({STICKY[name]}) | {'-' if ms is None else f'{ms:.1f}'} | {run_machine(name)} |")
+        easy_at = {e["env_step"]: f"{e['mean']:.1f} +- {e['std']:.1f}" for e in easy}
+        evals += [f"| {name} | {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- "
+                  f"{e['std']:.1f} | {easy_at.get(e['env_step'], '-')} |" for e in main]
+    if started:
+        from jax_ddqn.plot import plot_runs
+
+        plot_runs([run_files(name) for name in started], RESULTS / "sticky.png", hlines=(18,),
+                  title="Pong, fast preset trained with sticky actions (p = 0.25): evaluation at eps 0.05 with "
+                        "sticky actions, and at eps 0.01 without")
+    page = STICKY_PAGE.format(
+        rows="\n".join(rows) or "| none started" + " | -" * 6 + " |",
+        evals="\n".join(evals) or "| - | - | - | - | - |",
+        picture="![curves](sticky.png)" if started else "(no run has started yet)",
+        findings="\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS) or "- none yet",
+        notes="\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES) or "- none",
+        status=status(where))
+    (RESULTS / "sticky.md").write_text(page)
+    print(f"wrote {RESULTS / 'sticky.md'}" + (" and sticky.png" if started else ""))
+
+
+STICKY_PAGE = """# Pong with sticky actions (issue #23)
+
+**In progress: not every run has finished (status below). Not yet a result, and no agent is shipped from it.**
+
+| run | state | first eval >= 18, eps 0.05, sticky p = 0.25: agent steps (minutes) | first >= 18, eps 0.01, no sticky actions | the same seed without sticky actions in training: first >= 18, eps 0.01, no sticky | ms per agent step | machine, commit |
+| --- | --- | --- | --- | --- | --- | --- |
+{rows}
+
+{picture}
+
+Each run is the `fast` preset (`--n-step 3 --eps-decay-env-steps 50000`) trained with sticky actions
+(`--sticky-action-prob 0.25`, ALE's repeat_action_probability: at every emulator frame the previous action is
+repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 300k agent steps. Every 25k agent steps it is evaluated twice on
+the same episode seeds: 10 episodes at eps 0.05 with sticky actions (the protocol of the shipping bar, >= 18 over
+30 episodes by `python -m jax_ddqn.evaluate RUN/best --protocols --episodes 30`), and 10 at eps 0.01 without them
+(the easy protocol of the rest of the Pong study, so the cost of training for robustness shows beside it). Both
+evaluation returns, up to 30 no-op starts, full games. Minutes are the training loop's wall-clock, evaluations
+included. Generated by `python benchmarks/study.py report` from the committed metrics (docs/results/study/NAME/).
+
+| run | agent steps | minutes | eps 0.05, sticky p = 0.25 | eps 0.01, no sticky actions |
+| --- | --- | --- | --- | --- |
+{evals}
+
+What the runs say so far:
+
+{findings}
+
+## How each run ran
+
+{notes}
+
+## Status
+
+```
+{status}
+```
+"""
+
+
 def report() -> None:
     """Overestimation page from whatever evaluations the DQN and Double DQN runs have so far."""
     import matplotlib
@@ -465,6 +545,7 @@ def main() -> None:
     else:
         report()
         extensions_report()
+        sticky_report()
 
 
 if __name__ == "__main__":
