@@ -103,7 +103,8 @@ RUN_NOTES = {
                "same learner), alone on the machine (page edits and a 12-second test run aside), done at 300k at "
                "04:00 UTC. Its minutes include both legs' training, not the 47 minutes between them.",
     "sticky-s0": "started 2026-12-18 04:14 UTC at commit b30f61e, alone on the machine (page builds and two "
-                 "short single-test runs aside).",
+                 "short single-test runs aside); stopped by SIGTERM at 86k at 04:49 UTC (the session's end), "
+                 "checkpoint and replay kept in runs/study/sticky-s0.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
