@@ -206,6 +206,12 @@ def first_at(evals: list[dict], bar: float) -> dict | None:
     return next((e for e in evals if e["mean"] >= bar), None)
 
 
+def first_at_text(evals: list[dict], bar: float) -> str:
+    """A table cell: the first evaluation >= bar as agent steps (minutes), or that none got there."""
+    e = first_at(evals, bar)
+    return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
+
+
 def learning_ms_per_step(name: str) -> float | None:
     """Median ms per agent step over the run's logging windows once learning runs (evaluations excluded)."""
     warmup = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"]
@@ -214,13 +220,9 @@ def learning_ms_per_step(name: str) -> float | None:
 
 
 def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: float | None, machine: str) -> str:
-    def hit(bar):
-        e = first_at(evals, bar)
-        return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
-
     best = max(evals, key=lambda e: e["mean"], default=None)
     best_text = "-" if best is None else f"{best['mean']:.1f} at {best['env_step'] / 1000:.0f}k"
-    return (f"| {label} | `{flags}` | {state} | {hit(18)} | {hit(20)} | {best_text} | "
+    return (f"| {label} | `{flags}` | {state} | {first_at_text(evals, 18)} | {first_at_text(evals, 20)} | {best_text} | "
             f"{'-' if ms is None else f'{ms:.1f}'} | {machine} |")
 
 
@@ -241,14 +243,14 @@ def seed_median(names: list[str], bar: float) -> str:
 
     known, soonest = [], []
     for name in names:
-        rs = records(name)
+        rs, (state, steps_now) = records(name), progress(name)
         hit = first_at([r for r in rs if r["kind"] == "eval"], bar)
         if hit is not None:
             known.append((hit["env_step"], hit["wall_s"] / 60))
-        elif progress(name)[0] == "done":
+        elif state == "done":
             known.append((np.inf, np.inf))
         else:
-            soonest.append((progress(name)[1], max((r.get("wall_s", 0) for r in rs), default=0) / 60))
+            soonest.append((steps_now, max((r.get("wall_s", 0) for r in rs), default=0) / 60))
     latest = median(known + [(np.inf, np.inf)] * len(soonest))
     if soonest and median(known + soonest) != latest:
         return f"pending ({len(soonest)} seed(s) still running)"
@@ -278,8 +280,8 @@ def extensions_report() -> None:
     notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
     findings = "\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS)
     no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
-    fast_done = sum(where[f"fast-s{s}"][0] == "done" for s in range(3))
     fast, default = [f"fast-s{s}" for s in range(3)], [f"ddqn-s{s}" for s in range(3)]
+    fast_done = sum(where[name][0] == "done" for name in fast)
     default_here = ("not yet measured on this machine (runs ddqn-s0..2 are the `default` preset)"
                     if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
     page = EXTENSIONS_PAGE.format(fast_done=fast_done, rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
@@ -359,14 +361,9 @@ def sticky_report() -> None:
         rs = records(name)
         main, easy = ([r for r in rs if r["kind"] == kind] for kind in ("eval", "eval2"))
         plain = [r for r in records(STICKY[name]) if r["kind"] == "eval"]
-
-        def hit(evals):
-            e = first_at(evals, 18)
-            return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
-
         ms = learning_ms_per_step(name)
-        rows.append(f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {hit(main)} | {hit(easy)} | "
-                    f"{hit(plain)} ({STICKY[name]}) | {'-' if ms is None else f'{ms:.1f}'} | {run_machine(name)} |")
+        rows.append(f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {first_at_text(main, 18)} | "
+                    f"{first_at_text(easy, 18)} | {first_at_text(plain, 18)} ({STICKY[name]}) | {'-' if ms is None else f'{ms:.1f}'} | {run_machine(name)} |")
         easy_at = {e["env_step"]: f"{e['mean']:.1f} +- {e['std']:.1f}" for e in easy}
         evals += [f"| {name} | {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- "
                   f"{e['std']:.1f} | {easy_at.get(e['env_step'], '-')} |" for e in main]
