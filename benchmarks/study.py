@@ -2,15 +2,17 @@
 
     python benchmarks/study.py status              # every planned run: steps reached, and the command to go on
     nohup python benchmarks/study.py run NAME &    # start NAME, or resume it from its latest checkpoint
-    python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl into the repo
+    python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl (+ carry) into the repo
     python benchmarks/study.py report              # docs/results/overestimation.md, extensions.md, sticky.md
 
 Each run lives in runs/study/NAME and is an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay buffer), so `python train.py --resume runs/study/NAME` continues it
 while the directory exists. runs/ is not in git and did not survive from one session's machine to the next, so
 `archive` copies each run's config.json and metrics.jsonl to docs/results/study/NAME/, which is committed; status
-and report read a run from there when runs/study/NAME is gone. A partial run whose checkpoint is gone can only
-be started again from scratch. Training evaluations record, besides the score, the mean predicted Q(s_t, a_t) of the played
+and report read a run from there when runs/study/NAME is gone. For a run not yet done it also keeps its carry:
+the newest checkpoint and best/ without the replay buffer (a few MB), from which `run` rebuilds runs/study/NAME on
+a machine that lacks it and resumes, the buffer refilling from empty (the run's notes say where that happened).
+Training evaluations record, besides the score, the mean predicted Q(s_t, a_t) of the played
 actions and the realised discounted return G_t of the same steps (jax_ddqn.evaluate, value_estimates), which is
 what the overestimation page reads.
 """
@@ -26,12 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from jax_ddqn import checkpoint
 from jax_ddqn.machine import describe
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs/study"
 ARCHIVE = ROOT / "docs/results/study"
 KEPT_FILES = ("config.json", "metrics.jsonl")
+CARRY = "carry"  # ARCHIVE/NAME/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
 RESULTS = ROOT / "docs/results"
 STEPS = 300_000
 COMMON = ["--total-steps", str(STEPS), "--eval-every", "25000", "--no-progress"]
@@ -175,7 +179,12 @@ def status(where: dict[str, tuple[str, int]]) -> str:
     """The table `status` prints, from each planned run's `progress`."""
     lines = [f"{'run':<10} {'state':<12} {'agent steps':>11}  command to continue"]
     for name, (state, steps) in where.items():
-        cmd = "" if state == "done" else " ".join(["python", *command(name)[1:]])
+        if state == "done":
+            cmd = ""
+        elif not (RUNS / name).exists() and (ARCHIVE / name / CARRY).is_dir():
+            cmd = f"python benchmarks/study.py run {name}   (rebuilds runs/study/{name} from its carry, then resumes)"
+        else:
+            cmd = " ".join(["python", *command(name)[1:]])
         lines.append(f"{name:<10} {state:<12} {steps:>11,}  {cmd}")
     return "\n".join(lines)
 
@@ -192,14 +201,38 @@ def run_machine(name: str) -> str:
 
 
 def archive() -> None:
-    """Copy each started run's small files into the repo (the curve and table inputs; no checkpoints)."""
+    """Copy each started run's small files into the repo (the curve and table inputs) and, while it is not done,
+    its carry (the newest learner and best/, no replay)."""
     for name in PLANNED:
         if not (RUNS / name / "metrics.jsonl").exists():
             continue
         (ARCHIVE / name).mkdir(parents=True, exist_ok=True)
         for file in KEPT_FILES:
             shutil.copyfile(RUNS / name / file, ARCHIVE / name / file)
-        print(f"{name}: {progress(name)[0]} ({progress(name)[1]:,} agent steps) -> {ARCHIVE / name}")
+        state, steps = progress(name)
+        carry = ARCHIVE / name / CARRY
+        shutil.rmtree(carry, ignore_errors=True)
+        newest = checkpoint.list_checkpoints(RUNS / name)[-1:]
+        if state != "done" and newest:
+            checkpoint.save_learner_copy(newest[0], carry / "checkpoints")
+            if (RUNS / name / checkpoint.BEST / "meta.json").is_file():
+                shutil.copytree(RUNS / name / checkpoint.BEST, carry / checkpoint.BEST)
+        kept = f", carry {newest[0].name}" if carry.is_dir() else ""
+        print(f"{name}: {state} ({steps:,} agent steps) -> {ARCHIVE / name}{kept}")
+
+
+def restore_from_carry(name: str) -> bool:
+    """Rebuild runs/study/NAME from its committed files and carry when the machine lacks it; True if it did."""
+    carry, run_dir = ARCHIVE / name / CARRY, RUNS / name
+    if run_dir.exists() or not (carry / "checkpoints").is_dir():
+        return False
+    run_dir.mkdir(parents=True)
+    for file in KEPT_FILES:
+        shutil.copyfile(ARCHIVE / name / file, run_dir / file)
+    shutil.copytree(carry / "checkpoints", run_dir / "checkpoints")
+    if (carry / checkpoint.BEST).is_dir():
+        shutil.copytree(carry / checkpoint.BEST, run_dir / checkpoint.BEST)
+    return True
 
 
 def first_at(evals: list[dict], bar: float) -> dict | None:
@@ -536,6 +569,8 @@ def main() -> None:
         # Replaced by train.py, not its parent: the PID that `nohup ... &` prints is the training run's, so a
         # SIGTERM sent to it checkpoints and stops the run (a parent would die and leave train.py running).
         os.chdir(ROOT)
+        if restore_from_carry(args.name):
+            print(f"{args.name}: runs/study/{args.name} rebuilt from {ARCHIVE / args.name / CARRY} (no replay)")
         cmd = command(args.name)
         os.execv(cmd[0], cmd)
     elif args.what == "archive":

@@ -80,7 +80,22 @@ def _write_checkpoint(tmp: Path, env_steps: int, learner_state: LearnerState, me
     full_meta = dict(meta, format_version=FORMAT_VERSION, env_steps=env_steps,
                      param_shapes=_shapes(host_state.params), has_replay=buffer is not None)
     _write(tmp / "meta.json", json.dumps(full_meta, indent=1).encode())
-    _fsync_dir(tmp)
+
+
+def _publish(final: Path, fill: Callable[[Path], None]) -> Path:
+    """Fill a temporary sibling of `final`, fsync it and rename it into place (replacing an older `final`)."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=final.parent))
+    try:
+        fill(tmp)
+        _fsync_dir(tmp)
+        if final.exists():  # same step saved twice (e.g. final save right after a periodic one)
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(final.parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
 
 
 def save(run_dir: str | Path, env_steps: int, learner_state: LearnerState, meta: dict,
@@ -88,17 +103,8 @@ def save(run_dir: str | Path, env_steps: int, learner_state: LearnerState, meta:
     """Write checkpoint `step_<env_steps>` atomically and prune old ones; returns its path."""
     root = Path(run_dir) / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
-    final = root / f"step_{env_steps:012d}"
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-step_{env_steps:012d}-", dir=root))
-    try:
-        _write_checkpoint(tmp, env_steps, learner_state, meta, buffer)
-        if final.exists():  # same step saved twice (e.g. final save right after a periodic one)
-            shutil.rmtree(final)
-        os.rename(tmp, final)
-        _fsync_dir(root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    final = _publish(root / f"step_{env_steps:012d}",
+                     lambda tmp: _write_checkpoint(tmp, env_steps, learner_state, meta, buffer))
     for old in list_checkpoints(run_dir)[:-KEEP]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -116,6 +122,7 @@ def save_best(run_dir: str | Path, env_steps: int, learner_state: LearnerState, 
     old = None
     try:
         _write_checkpoint(tmp, env_steps, learner_state, meta, None)
+        _fsync_dir(tmp)
         if final.exists():
             old = Path(tempfile.mkdtemp(prefix=".old-best-", dir=run_dir))
             os.rename(final, old / BEST)
@@ -128,6 +135,22 @@ def save_best(run_dir: str | Path, env_steps: int, learner_state: LearnerState, 
         shutil.rmtree(old, ignore_errors=True)
     return final
 
+
+def save_learner_copy(ckpt: str | Path, dest_root: str | Path) -> Path:
+    """Checkpoint `ckpt` without its replay buffer, as dest_root/<its name> (atomically, like `save`).
+
+    A few MB instead of the buffer's hundreds: small enough to commit, so a run can go on from it on another
+    machine, where `train.py --resume` finds no replay in it and refills the buffer from empty."""
+    ckpt = resolve(ckpt)
+    meta = dict(read_meta(ckpt), has_replay=False)
+    learner_bytes = (ckpt / "learner.msgpack").read_bytes()
+    Path(dest_root).mkdir(parents=True, exist_ok=True)
+
+    def fill(tmp: Path) -> None:
+        _write(tmp / "learner.msgpack", learner_bytes)
+        _write(tmp / "meta.json", json.dumps(meta, indent=1).encode())
+
+    return _publish(Path(dest_root) / ckpt.name, fill)
 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
     root = Path(run_dir) / "checkpoints"

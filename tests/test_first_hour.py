@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 import train
-from jax_ddqn import checkpoint, evaluate, plot
+from jax_ddqn import checkpoint, evaluate, plot, replay
 from jax_ddqn.config import GAME_CROPS, PRESETS, ConfigError, from_dict, game_crop, preset, to_dict
+from jax_ddqn.learner import LearnerState
 from jax_ddqn.loop import load_run_config, run_info, start_lines
 from jax_ddqn.machine import FLAGS, machine_info
 
@@ -149,6 +150,46 @@ def test_study_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, 
     monkeypatch.setattr(study, "progress", lambda name: runs[name][:2])
     assert study.seed_median(list(runs), 18) == expected
 
+
+def test_study_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, monkeypatch):
+    """runs/ does not outlive a session's machine: `archive` commits a partial run's newest learner and best/
+    without the replay, and `run` rebuilds the run directory from them, so the next session resumes where this
+    one stopped instead of starting over (test_reliability resumes a checkpoint without replay: the buffer
+    refills from empty). A done run keeps no carry."""
+    study = load_study()
+    monkeypatch.setattr(study, "RUNS", tmp_path / "runs")
+    monkeypatch.setattr(study, "ARCHIVE", tmp_path / "archive")
+    monkeypatch.setattr(study, "ROOT", tmp_path)
+    monkeypatch.setattr(study, "PLANNED", {"a-s0": ["--seed", "0"]})
+    run_dir = tmp_path / "runs/a-s0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
+    (run_dir / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+    state = LearnerState(params={"w": np.arange(6.0).reshape(2, 3)}, target_params={"w": np.zeros((2, 3))},
+                         opt_state=(), update_count=np.int32(7), rng=np.zeros(2, np.uint32))
+    buffer = replay.init(16, 2, (4, 4), 2)
+    saved = [checkpoint.save(run_dir, steps, state, {"counters": {"env_steps": steps}}, buffer)
+             for steps in (500, 1_000)]
+    checkpoint.save_best(run_dir, 500, state, {})
+
+    study.archive()
+    carry = tmp_path / "archive/a-s0/carry"
+    assert sorted(p.name for p in (carry / "checkpoints").iterdir()) == [saved[-1].name]
+    assert not list(carry.rglob("replay.npz")) and (carry / "best/learner.msgpack").is_file()
+    newest = carry / "checkpoints" / saved[-1].name
+    assert checkpoint.read_meta(newest) == {**checkpoint.read_meta(saved[-1]), "has_replay": False}
+    assert (newest / "learner.msgpack").read_bytes() == (saved[-1] / "learner.msgpack").read_bytes()
+
+    shutil.rmtree(tmp_path / "runs")  # the next session's machine
+    assert "rebuilds runs/study/a-s0 from its carry" in study.status({"a-s0": study.progress("a-s0")})
+    assert study.restore_from_carry("a-s0") and not study.restore_from_carry("a-s0")
+    assert study.command("a-s0")[2:4] == ["--resume", "runs/a-s0"]
+    assert checkpoint.resolve(run_dir).name == saved[-1].name and (run_dir / "best/meta.json").is_file()
+    assert (run_dir / "config.json").is_file() and study.progress("a-s0") == ("partial", 1_000)
+
+    (run_dir / "metrics.jsonl").write_text(json.dumps({"kind": "end", "env_step": study.STEPS}) + "\n")
+    study.archive()
+    assert not carry.exists()
 
 def test_default_run_length_and_presets_that_set_their_own():
     assert preset("default").total_env_steps == 600_000
