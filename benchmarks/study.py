@@ -38,7 +38,7 @@ KEPT_FILES = ("config.json", "metrics.jsonl")
 CARRY = "carry"  # ARCHIVE/NAME/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
 RESULTS = ROOT / "docs/results"
 STEPS = 300_000
-COMMON = ["--total-steps", str(STEPS), "--eval-every", "25000", "--no-progress"]
+COMMON = ["--eval-every", "25000", "--no-progress"]
 
 FAST_FLAGS = ["--n-step", "3", "--eps-decay-env-steps", "50000"]
 # name -> the flags that make it differ from the default preset (seed included).
@@ -76,6 +76,10 @@ CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in
 BASELINE = RESULTS / "tuneJ-summary.json"
 # #23's sticky-action runs (docs/results/sticky.md), each beside the same seed of the fast preset without them.
 STICKY = {"sticky-s0": "fast-s0"}
+# Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
+# which may take longer than 300k: sticky-s0's first 86k (lost with its machine) scored -12.6 at 75k, where
+# fast-s0 without sticky actions was at 2.8.
+TOTAL_STEPS = {"sticky-s0": 600_000}
 # What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
 RUN_NOTES = {
     "nstep3-s0": "its first 110k agent steps ran beside tests and helpers and stopped by SIGTERM at the end of one "
@@ -147,12 +151,22 @@ FINDINGS = {
 }
 
 
+def total_steps(name: str) -> int:
+    return TOTAL_STEPS.get(name, STEPS)
+
+
+def flags(name: str) -> list[str]:
+    """train.py's flags for `name`, from the default preset."""
+    return [*PLANNED[name], "--total-steps", str(total_steps(name)), *COMMON]
+
+
 def command(name: str) -> list[str]:
-    """The train.py command that starts `name`, or resumes it when it has a checkpoint."""
+    """The train.py command that starts `name`, or resumes it (to its total steps) when it has a checkpoint."""
     run_dir = RUNS / name
     if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
-        return [sys.executable, "train.py", "--resume", str(run_dir.relative_to(ROOT)), "--no-progress"]
-    return [sys.executable, "train.py", *PLANNED[name], *COMMON, "--run-dir", str(run_dir.relative_to(ROOT))]
+        return [sys.executable, "train.py", "--resume", str(run_dir.relative_to(ROOT)), "--total-steps",
+                str(total_steps(name)), "--no-progress"]
+    return [sys.executable, "train.py", *flags(name), "--run-dir", str(run_dir.relative_to(ROOT))]
 
 
 def run_files(name: str) -> Path:
@@ -170,8 +184,8 @@ def progress(name: str) -> tuple[str, int]:
     rs = records(name)
     if not rs:
         return "not started", 0
-    if any(r["kind"] == "end" and r["env_step"] >= STEPS for r in rs):
-        return "done", STEPS
+    if any(r["kind"] == "end" and r["env_step"] >= total_steps(name) for r in rs):
+        return "done", total_steps(name)
     return "partial", max(r["env_step"] for r in rs)
 
 
@@ -429,7 +443,7 @@ STICKY_PAGE = """# Pong with sticky actions (issue #23)
 
 Each run is the `fast` preset (`--n-step 3 --eps-decay-env-steps 50000`) trained with sticky actions
 (`--sticky-action-prob 0.25`, ALE's repeat_action_probability: at every emulator frame the previous action is
-repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 300k agent steps. Every 25k agent steps it is evaluated twice on
+repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 600k agent steps at most (`TOTAL_STEPS` in study.py). Every 25k agent steps it is evaluated twice on
 the same episode seeds: 10 episodes at eps 0.05 with sticky actions (the protocol of the shipping bar, >= 18 over
 30 episodes by `python -m jax_ddqn.evaluate RUN/best --protocols --episodes 30`), and 10 at eps 0.01 without them
 (the easy protocol of the rest of the Pong study, so the cost of training for robustness shows beside it). Both
@@ -512,7 +526,7 @@ def report() -> None:
     table += [f"| {a} | {s:,} | {n} | {q:.3f} | {g:.3f} | {gap:+.3f} | {lo:+.3f} .. {hi:+.3f} | {score:.1f} |"
               for a, s, n, q, g, gap, lo, hi, score in rows]
     runs = [f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {run_machine(name)} | "
-            f"`python train.py {' '.join(PLANNED[name] + COMMON)} --run-dir runs/study/{name}` |" for name in data]
+            f"`python train.py {' '.join(flags(name))} --run-dir runs/study/{name}` |" for name in data]
     done = sum(state == "done" for state, _ in where.values())
     state = ("" if done == len(where) else f"**In progress: {done} of {len(where)} planned runs done. The table "
              "holds what the evaluations so far say; it is not yet a result.**\n\n")
