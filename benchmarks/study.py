@@ -110,9 +110,11 @@ RUN_NOTES = {
                "session's end), checkpoint and replay kept; resumed 2026-12-18 02:09 UTC at commit 4dad619 (the "
                "same learner), alone on the machine (page edits and a 12-second test run aside), done at 300k at "
                "04:00 UTC. Its minutes include both legs' training, not the 47 minutes between them.",
-    "sticky-s0": "started 2026-12-18 04:14 UTC at commit b30f61e, alone on the machine (page builds and two "
-                 "short single-test runs aside); stopped by SIGTERM at 86k at 04:49 UTC (the session's end), "
-                 "checkpoint and replay kept in runs/study/sticky-s0.",
+    "sticky-s0": "a first start (2026-12-18 04:14 UTC, commit b30f61e) reached 86k and was lost with its machine "
+                 "(runs/ did not survive to the next session; it had scored -20.4, -17.6 and -12.6 at eps 0.05 "
+                 "with sticky actions at 25k, 50k and 75k). Started again from scratch 2026-12-18 08:28 UTC at "
+                 "commit 0e0fe08 (the same learner), alone on the machine (page edits and a few "
+                 "single-test runs of seconds aside), to 300k, its total then.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
