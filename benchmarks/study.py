@@ -120,7 +120,9 @@ RUN_NOTES = {
                  "(runs/ did not survive to the next session; it had scored -20.4, -17.6 and -12.6 at eps 0.05 "
                  "with sticky actions at 25k, 50k and 75k). Started again from scratch 2026-12-18 08:28 UTC at "
                  "commit 0e0fe08 (the same learner), alone on the machine (page edits and a few "
-                 "single-test runs of seconds aside), to 300k, its total then.",
+                 "single-test runs of seconds aside), done at 300k (its total then) at 09:25 UTC. Its "
+                 "evaluations to 75k repeat the lost start's to the decimal, on another CPU (AMD EPYC 25/1 here, "
+                 "23/1 there). Its carry (the 300k learner, no replay) is committed, to go on to 600k.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -149,6 +151,13 @@ FINDINGS = {
                "150k in 72 minutes, which meets the 150k-step target; none reached 20 by 300k, which misses that "
                "target. Whether 72 minutes is half the default's wall-clock here waits for the default on this "
                "machine (runs ddqn-s0..2).",
+    "sticky-s0": "under its own protocol (eps 0.05, sticky actions) it rose from -20.4 at 25k to 1.4 at 150k and "
+                 "then held between -1.8 and 1.4 to 300k (1.3 +- 5.6 there, best game 12); its training episodes "
+                 "(sticky, eps 0.01) averaged 4 to 10 per 25k from 175k on. Under the easy protocol (eps 0.01, no "
+                 "sticky actions) the same learner reached 13.8 at 100k and first 18.4 at 200k (fast-s0, trained "
+                 "without sticky actions: 150k), then swung to 4.0 +- 16.9 at 300k (games of -21 beside 19). "
+                 "Training with sticky actions did not make it hold up under them by 300k: the bar of 18 at eps "
+                 "0.05 with sticky actions is 17 points away, and the curve was flat for its last 125k.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -451,7 +460,9 @@ STICKY_PAGE = """# Pong with sticky actions (issue #23)
 
 Each run is the `fast` preset (`--n-step 3 --eps-decay-env-steps 50000`) trained with sticky actions
 (`--sticky-action-prob 0.25`, ALE's repeat_action_probability: at every emulator frame the previous action is
-repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 600k agent steps at most (`TOTAL_STEPS` in study.py). Every 25k agent steps it is evaluated twice on
+repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 300k agent steps
+(sticky-s0 on to 600k at most, `TOTAL_STEPS` in study.py); sticky-r100k-s0 also keeps 100k transitions in its
+replay instead of the preset's 10k (`--replay-capacity 100000`). Every 25k agent steps a run is evaluated twice on
 the same episode seeds: 10 episodes at eps 0.05 with sticky actions (the protocol of the shipping bar, >= 18 over
 30 episodes by `python -m jax_ddqn.evaluate RUN/best --protocols --episodes 30`), and 10 at eps 0.01 without them
 (the easy protocol of the rest of the Pong study, so the cost of training for robustness shows beside it). Both
