@@ -1,9 +1,10 @@
-"""The Pong study (#20): which runs it needs, which are done, how to continue the rest, and its pages.
+"""The study runs (#20 and #23 on Pong, #22's Breakout): which are needed, which are done, how to continue the
+rest, and their pages.
 
     python benchmarks/study.py status              # every planned run: steps reached, and the command to go on
     nohup python benchmarks/study.py run NAME &    # start NAME, or resume it from its latest checkpoint
     python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl (+ carry) into the repo
-    python benchmarks/study.py report              # docs/results/overestimation.md, extensions.md, sticky.md
+    python benchmarks/study.py report              # docs/results/overestimation.md, extensions.md, sticky.md, breakout.md
 
 Each run lives in runs/study/NAME and is an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay buffer), so `python train.py --resume runs/study/NAME` continues it
@@ -38,7 +39,7 @@ KEPT_FILES = ("config.json", "metrics.jsonl")
 CARRY = "carry"  # ARCHIVE/NAME/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
 RESULTS = ROOT / "docs/results"
 STEPS = 300_000
-COMMON = ["--eval-every", "25000", "--no-progress"]
+EVAL_EVERY = 25_000
 
 FAST_FLAGS = ["--n-step", "3", "--eps-decay-env-steps", "50000"]
 # #23: the fast preset trained with sticky actions, evaluated at eps 0.05 with them and at eps 0.01 without.
@@ -71,6 +72,10 @@ PLANNED: dict[str, list[str]] = {
     # keeps 100k transitions instead of 10k (Dopamine and CleanRL keep 1M), so each update averages over more of
     # the noisy game's outcomes and less of the last few minutes' play.
     "sticky-r100k-s0": [*STICKY_FLAGS, "--replay-capacity", "100000", "--seed", "0"],
+    # #22's second game: the fast preset on Breakout with its per-game defaults (the full frame), to 1M agent steps
+    # (TOTAL_STEPS), evaluated every 50k (RUN_EVAL_EVERY): its episodes are longer than Pong's, and 1M needs fewer
+    # points.
+    "breakout-s0": ["--preset", "fast", "--game", "breakout", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
@@ -85,7 +90,8 @@ STICKY = {"sticky-s0": "fast-s0", "sticky-r100k-s0": "fast-s0"}
 # Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
 # which may take longer than 300k: sticky-s0's first 86k (lost with its machine) scored -12.6 at 75k, where
 # fast-s0 without sticky actions was at 2.8.
-TOTAL_STEPS = {"sticky-s0": 600_000}
+TOTAL_STEPS = {"sticky-s0": 600_000, "breakout-s0": 1_000_000}
+RUN_EVAL_EVERY = {"breakout-s0": 50_000}
 # What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
 RUN_NOTES = {
     "nstep3-s0": "its first 110k agent steps ran beside tests and helpers and stopped by SIGTERM at the end of one "
@@ -174,7 +180,8 @@ def total_steps(name: str) -> int:
 
 def flags(name: str) -> list[str]:
     """train.py's flags for `name`, from the default preset."""
-    return [*PLANNED[name], "--total-steps", str(total_steps(name)), *COMMON]
+    return [*PLANNED[name], "--total-steps", str(total_steps(name)), "--eval-every",
+            str(RUN_EVAL_EVERY.get(name, EVAL_EVERY)), "--no-progress"]
 
 
 def command(name: str) -> list[str]:
@@ -283,10 +290,14 @@ def learning_ms_per_step(name: str) -> float | None:
     return 1000 / float(np.median(sps)) if sps else None
 
 
-def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: float | None, machine: str) -> str:
+def best_eval_text(evals: list[dict]) -> str:
+    """A table cell: the best evaluation mean and where it came."""
     best = max(evals, key=lambda e: e["mean"], default=None)
-    best_text = "-" if best is None else f"{best['mean']:.1f} at {best['env_step'] / 1000:.0f}k"
-    return (f"| {label} | `{flags}` | {state} | {first_at_text(evals, 18)} | {first_at_text(evals, 20)} | {best_text} | "
+    return "-" if best is None else f"{best['mean']:.1f} at {best['env_step'] / 1000:.0f}k"
+
+
+def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: float | None, machine: str) -> str:
+    return (f"| {label} | `{flags}` | {state} | {first_at_text(evals, 18)} | {first_at_text(evals, 20)} | {best_eval_text(evals)} | "
             f"{'-' if ms is None else f'{ms:.1f}'} | {machine} |")
 
 
@@ -491,6 +502,73 @@ What the runs say so far:
 """
 
 
+def breakout_report() -> None:
+    """docs/results/breakout.md: the second game's run, from whatever has run."""
+    name = "breakout-s0"
+    state, steps = progress(name)
+    evals = [r for r in records(name) if r["kind"] == "eval"]
+    rows = [f"| {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- {e['std']:.1f} | "
+            f"{e['min']:g} | {e['max']:g} |" for e in evals]
+    if evals:
+        from jax_ddqn.plot import plot_runs
+
+        plot_runs([run_files(name)], RESULTS / "breakout-curve.png", hlines=(30,),
+                  title="Breakout, fast preset, seed 0: evaluation (10 episodes, eps 0.01) and training scores")
+    page = BREAKOUT_PAGE.format(
+        headline=("**In progress: the run has not reached 1M agent steps (status below). Not yet a result.**"
+                  if state != "done" else "**Done: 1M agent steps.**"),
+        summary=(f"| {name} | {state} ({steps:,} agent steps) | {first_at_text(evals, 30)} | "
+                 f"{best_eval_text(evals)} | "
+                 f"{run_machine(name) if state != 'not started' else '-'} |"),
+        picture="![curve](breakout-curve.png)" if evals else "(no evaluation yet)",
+        command=" ".join(["python train.py", *flags(name), "--run-dir", f"runs/study/{name}"]),
+        evals="\n".join(rows) or "| - | - | - | - | - |",
+        findings=FINDINGS.get(name, "none yet"), notes=RUN_NOTES.get(name, "none"),
+        status=status({name: (state, steps)}))
+    (RESULTS / "breakout.md").write_text(page)
+    print(f"wrote {RESULTS / 'breakout.md'}" + (" and breakout-curve.png" if evals else ""))
+
+
+BREAKOUT_PAGE = """# Breakout, the second game (issue #22)
+
+{headline}
+
+| run | state | first eval >= 30: agent steps (minutes) | best eval (at) | machine, commit |
+| --- | --- | --- | --- | --- |
+{summary}
+
+{picture}
+
+The `fast` preset (Double DQN, n-step 3, epsilon annealed over 50k agent steps, replay 10k, one update per agent
+step) on Breakout with its per-game defaults: the full frame (no crop), resized to 42x42, 4 actions, a lost life
+a terminal for learning only. Target: an evaluation mean >= 30. For scale: random play scores about 1.7, and
+Dopamine's published DQN, under sticky actions, is at about 18 in training returns by 1M agent steps (another
+protocol: a landmark, not a comparison). Evaluation every 50k agent steps: 10 episodes, eps 0.01, no sticky
+actions, up to 30 no-op starts, full games (all five lives); evaluation returns, not training returns. Minutes are
+the training loop's wall-clock, evaluations included, on the machine named above.
+
+```bash
+{command}
+```
+
+| agent steps | minutes | eval mean +- std | min | max |
+| --- | --- | --- | --- | --- |
+{evals}
+
+What it says so far: {findings}
+
+How it ran: {notes}
+
+Generated by `python benchmarks/study.py report` from the run's committed metrics (docs/results/study/breakout-s0/);
+the curve is `python -m jax_ddqn.plot runs/study/breakout-s0 --out docs/results/breakout-curve.png` drawn from
+the same metrics.
+
+```
+{status}
+```
+"""
+
+
 def report() -> None:
     """Overestimation page from whatever evaluations the DQN and Double DQN runs have so far."""
     import matplotlib
@@ -614,6 +692,7 @@ def main() -> None:
         report()
         extensions_report()
         sticky_report()
+        breakout_report()
 
 
 if __name__ == "__main__":
