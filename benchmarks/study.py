@@ -156,7 +156,11 @@ FINDINGS = {
                "17.4, 11.4 and 19.0 at 300k, never 20. Three seeds reached 18 at 100k, 150k and 225k: a median of "
                "150k in 72 minutes, which meets the 150k-step target; none reached 20 by 300k, which misses that "
                "target. Whether 72 minutes is half the default's wall-clock here waits for the default on this "
-               "machine (runs ddqn-s0..2).",
+               "machine (runs ddqn-s0..2). Until then, an estimate from figures measured elsewhere: both "
+               "presets make one update per agent step, n-step 3 cost 0.97x plain Double DQN's update "
+               "(docs/extensions-cost.md, interleaved in one run), and the default's median to 18 is 275k "
+               "agent steps (tuneJ-s0..2), so the fast preset's wall-clock to 18 would be about 150/275 x 0.97 "
+               "= 0.53 of the default's: just over half, a miss by that estimate.",
     "sticky-s0": "under its own protocol (eps 0.05, sticky actions) it rose from -20.4 at 25k to 1.4 at 150k and "
                  "then held between -1.8 and 1.4 to 300k (1.3 +- 5.6 there, best game 12); its training episodes "
                  "(sticky, eps 0.01) averaged 4 to 10 per 25k from 175k on. Under the easy protocol (eps 0.01, no "
