@@ -88,9 +88,8 @@ BASELINE = RESULTS / "tuneJ-summary.json"
 # #23's sticky-action runs (docs/results/sticky.md), each beside the same seed of the fast preset without them.
 STICKY = {"sticky-s0": "fast-s0", "sticky-r100k-s0": "fast-s0"}
 # Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
-# which may take longer than 300k: sticky-s0's first 86k (lost with its machine) scored -12.6 at 75k, where
-# fast-s0 without sticky actions was at 2.8.
-TOTAL_STEPS = {"sticky-s0": 600_000, "breakout-s0": 1_000_000}
+# which neither sticky run reached by 300k (their best: 1.4 and 6.4).
+TOTAL_STEPS = {"sticky-s0": 600_000, "sticky-r100k-s0": 600_000, "breakout-s0": 1_000_000}
 RUN_EVAL_EVERY = {"breakout-s0": 50_000}
 # What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
 RUN_NOTES = {
@@ -129,6 +128,9 @@ RUN_NOTES = {
                  "single-test runs of seconds aside), done at 300k (its total then) at 09:25 UTC. Its "
                  "evaluations to 75k repeat the lost start's to the decimal, on another CPU (AMD EPYC 25/1 here, "
                  "23/1 there). Its carry (the 300k learner, no replay) is committed, to go on to 600k.",
+    "sticky-r100k-s0": "started 2026-12-18 09:26 UTC at commit bac4db6 on the AMD EPYC 25/1 that ran sticky-s0, "
+                       "alone on the machine (page builds and two single-test runs of seconds aside), to 300k "
+                       "at 10:27 UTC (its total then).",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -168,6 +170,13 @@ FINDINGS = {
                  "without sticky actions: 150k), then swung to 4.0 +- 16.9 at 300k (games of -21 beside 19). "
                  "Training with sticky actions did not make it hold up under them by 300k: the bar of 18 at eps "
                  "0.05 with sticky actions is 17 points away, and the curve was flat for its last 125k.",
+    "sticky-r100k-s0": "the 100k replay learned more slowly at first and then kept rising: under its own "
+                       "protocol -7.6 at 75k (sticky-s0: -12.6), -1.6 at 150k (1.4), -7.0 at 200k (-1.8), then "
+                       "-0.6, -0.7, 6.4 at 275k (its best; sticky-s0: -1.5) and 3.9 +- 4.3 at 300k (1.3). Its "
+                       "training episodes averaged -4.9 per 25k at 200k, 0.5 at 225k and 6.9 at 275k, still "
+                       "climbing where sticky-s0's had levelled at 4-10. Under the easy protocol it first came "
+                       "near 18 at 275k (17.9) and never reached it by 300k (sticky-s0: 200k). A lead on one seed: "
+                       "the bigger replay is the one of the two to take on towards 600k.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -476,7 +485,7 @@ STICKY_PAGE = """# Pong with sticky actions (issue #23)
 Each run is the `fast` preset (`--n-step 3 --eps-decay-env-steps 50000`) trained with sticky actions
 (`--sticky-action-prob 0.25`, ALE's repeat_action_probability: at every emulator frame the previous action is
 repeated with probability 0.25, Machado et al. 2018, as Dopamine and ALE's v5 envs play) to 300k agent steps
-(sticky-s0 on to 600k at most, `TOTAL_STEPS` in study.py); sticky-r100k-s0 also keeps 100k transitions in its
+(each then on to 600k at most, `TOTAL_STEPS` in study.py); sticky-r100k-s0 also keeps 100k transitions in its
 replay instead of the preset's 10k (`--replay-capacity 100000`). Every 25k agent steps a run is evaluated twice on
 the same episode seeds: 10 episodes at eps 0.05 with sticky actions (the protocol of the shipping bar, >= 18 over
 30 episodes by `python -m jax_ddqn.evaluate RUN/best --protocols --episodes 30`), and 10 at eps 0.01 without them
