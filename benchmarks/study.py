@@ -130,7 +130,9 @@ RUN_NOTES = {
                  "23/1 there). Its carry (the 300k learner, no replay) is committed, to go on to 600k.",
     "sticky-r100k-s0": "started 2026-12-18 09:26 UTC at commit bac4db6 on the AMD EPYC 25/1 that ran sticky-s0, "
                        "alone on the machine (page builds and two single-test runs of seconds aside), to 300k "
-                       "at 10:27 UTC (its total then).",
+                       "at 10:27 UTC (its total then); resumed 10:40 UTC at commit f71ffa1 (the same learner) with "
+                       "the replay restored, alone on the machine, and stopped by SIGTERM at 413k at 11:07 UTC (the "
+                       "session's end). Its carry (the 413k learner and best/, no replay) is committed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -176,7 +178,9 @@ FINDINGS = {
                        "training episodes averaged -4.9 per 25k at 200k, 0.5 at 225k and 6.9 at 275k, still "
                        "climbing where sticky-s0's had levelled at 4-10. Under the easy protocol it first came "
                        "near 18 at 275k (17.9) and never reached it by 300k (sticky-s0: 200k). A lead on one seed: "
-                       "the bigger replay is the one of the two to take on towards 600k.",
+                       "the bigger replay is the one of the two to take on towards 600k. Resumed past 300k: 6.2 "
+                       "at 325k, 4.0, 9.3 at 375k (its best so far) and 1.8 at 400k, still 9 or more points "
+                       "short of 18.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
