@@ -236,7 +236,7 @@ def status(where: dict[str, tuple[str, int]]) -> str:
     for name, (state, steps) in where.items():
         if state == "done":
             cmd = ""
-        elif not (RUNS / name).exists() and (ARCHIVE / name / CARRY).is_dir():
+        elif rebuildable(name):
             cmd = f"python benchmarks/study.py run {name}   (rebuilds runs/study/{name} from its carry, then resumes)"
         else:
             cmd = " ".join(["python", *command(name)[1:]])
@@ -276,11 +276,16 @@ def archive() -> None:
         print(f"{name}: {state} ({steps:,} agent steps) -> {ARCHIVE / name}{kept}")
 
 
+def rebuildable(name: str) -> bool:
+    """This machine lacks runs/study/NAME, and a committed carry can rebuild it."""
+    return not (RUNS / name).exists() and (ARCHIVE / name / CARRY / "checkpoints").is_dir()
+
+
 def restore_from_carry(name: str) -> bool:
     """Rebuild runs/study/NAME from its committed files and carry when the machine lacks it; True if it did."""
-    carry, run_dir = ARCHIVE / name / CARRY, RUNS / name
-    if run_dir.exists() or not (carry / "checkpoints").is_dir():
+    if not rebuildable(name):
         return False
+    carry, run_dir = ARCHIVE / name / CARRY, RUNS / name
     run_dir.mkdir(parents=True)
     for file in KEPT_FILES:
         shutil.copyfile(ARCHIVE / name / file, run_dir / file)

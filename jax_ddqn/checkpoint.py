@@ -152,6 +152,7 @@ def save_learner_copy(ckpt: str | Path, dest_root: str | Path) -> Path:
 
     return _publish(Path(dest_root) / ckpt.name, fill)
 
+
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
     root = Path(run_dir) / "checkpoints"
     if not root.is_dir():

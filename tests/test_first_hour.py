@@ -191,6 +191,7 @@ def test_study_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tm
     study.archive()
     assert not carry.exists()
 
+
 def test_default_run_length_and_presets_that_set_their_own():
     assert preset("default").total_env_steps == 600_000
     assert preset("cleanrl").total_env_steps == 10_000_000 and preset("tiny").total_env_steps == 2_000
