@@ -74,8 +74,10 @@ PLANNED: dict[str, list[str]] = {
     "sticky-r100k-s0": [*STICKY_FLAGS, "--replay-capacity", "100000", "--seed", "0"],
     # #22's second game: the fast preset on Breakout with its per-game defaults (the full frame), to 1M agent steps
     # (TOTAL_STEPS), evaluated every 50k (RUN_EVAL_EVERY): its episodes are longer than Pong's, and 1M needs fewer
-    # points.
-    "breakout-s0": ["--preset", "fast", "--game", "breakout", "--seed", "0"],
+    # points. It keeps 100k transitions, not the preset's 10k: on Pong under sticky actions, the harder task we
+    # have measured, the 10k buffer held at 1.4 by 300k where 100k reached 6.4 (sticky-s0 against sticky-r100k-s0),
+    # and a run of 1M steps would otherwise learn from its last 1% only.
+    "breakout-s0": ["--preset", "fast", "--game", "breakout", "--replay-capacity", "100000", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
@@ -535,7 +537,8 @@ def breakout_report() -> None:
         from jax_ddqn.plot import plot_runs
 
         plot_runs([run_files(name)], RESULTS / "breakout-curve.png", hlines=(30,),
-                  title="Breakout, fast preset, seed 0: evaluation (10 episodes, eps 0.01) and training scores")
+                  title="Breakout, fast preset with replay 100k, seed 0: evaluation (10 episodes, eps 0.01) "
+                        "and training scores")
     page = BREAKOUT_PAGE.format(
         headline=("**In progress: the run has not reached 1M agent steps (status below). Not yet a result.**"
                   if state != "done" else "**Done: 1M agent steps.**"),
@@ -561,12 +564,13 @@ BREAKOUT_PAGE = """# Breakout, the second game (issue #22)
 
 {picture}
 
-The `fast` preset (Double DQN, n-step 3, epsilon annealed over 50k agent steps, replay 10k, one update per agent
-step) on Breakout with its per-game defaults: the full frame (no crop), resized to 42x42, 4 actions, a lost life
-a terminal for learning only. Target: an evaluation mean >= 30. For scale: random play scores about 1.7, and
-Dopamine's published DQN, under sticky actions, is at about 18 in training returns by 1M agent steps (another
-protocol: a landmark, not a comparison). Evaluation every 50k agent steps: 10 episodes, eps 0.01, no sticky
-actions, up to 30 no-op starts, full games (all five lives); evaluation returns, not training returns. Minutes are
+The `fast` preset (Double DQN, n-step 3, epsilon annealed over 50k agent steps, one update per agent step) with
+a 100k replay instead of its 10k (why: the comment on breakout-s0 in study.py), on Breakout with its per-game
+defaults: the full frame (no crop), resized to 42x42, 4 actions, a lost life a terminal for learning only.
+Target: an evaluation mean >= 30. For scale: random play scores about 1.7, and Dopamine's published DQN, under
+sticky actions, is at about 18 in training returns by 1M agent steps (another protocol: a landmark, not a
+comparison). Evaluation every 50k agent steps: 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts,
+full games (all five lives); evaluation returns, not training returns. Minutes are
 the training loop's wall-clock, evaluations included, on the machine named above.
 
 ```bash
