@@ -134,7 +134,11 @@ RUN_NOTES = {
                        "alone on the machine (page builds and two single-test runs of seconds aside), to 300k "
                        "at 10:27 UTC (its total then); resumed 10:40 UTC at commit f71ffa1 (the same learner) with "
                        "the replay restored, alone on the machine, and stopped by SIGTERM at 413k at 11:07 UTC (the "
-                       "session's end). Its carry (the 413k learner and best/, no replay) is committed.",
+                       "session's end). Resumed 11:35 UTC at commit ee22833 (the same learner) with the replay "
+                       "restored, alone on the machine (page edits and a 5-second Breakout frame check aside), "
+                       "and stopped by SIGTERM at 512k at 12:04 UTC, after its 500k evaluation, to give the "
+                       "machine to breakout-s0. That leg ran at 14.9 ms per agent step against 10.6 before, on "
+                       "the same CPU model. Its carry (the 512k learner and best/, no replay) is committed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -181,8 +185,12 @@ FINDINGS = {
                        "climbing where sticky-s0's had levelled at 4-10. Under the easy protocol it first came "
                        "near 18 at 275k (17.9) and never reached it by 300k (sticky-s0: 200k). A lead on one seed: "
                        "the bigger replay is the one of the two to take on towards 600k. Resumed past 300k: 6.2 "
-                       "at 325k, 4.0, 9.3 at 375k (its best so far) and 1.8 at 400k, still 9 or more points "
-                       "short of 18.",
+                       "at 325k, 4.0, 9.3 at 375k (its best) and 1.8 at 400k; then 5.4, 6.8, 1.6 and 4.1 +- 5.8 "
+                       "at 500k. Its training episodes (sticky, eps 0.01) averaged 9.4 to 10.0 per 25k from 375k "
+                       "to 500k: the climb had stopped. Under the easy protocol it held 14.0 to 19.5 from 425k. "
+                       "Stopped at 512k, 14 points short of the bar of 18 with neither curve rising, so more "
+                       "steps of this run alone are not a plan to reach it soon (for scale, Dopamine's Rainbow "
+                       "needs about 4.5M agent steps for 18 in training returns under sticky actions).",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
