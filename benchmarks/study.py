@@ -141,8 +141,9 @@ RUN_NOTES = {
                        "the same CPU model. Its carry (the 512k learner and best/, no replay) is committed.",
     "breakout-s0": "started 2026-12-18 12:04 UTC at commit b90a1b5 on an AMD EPYC 25/1, alone on the machine "
                    "(page edits aside), and stopped by SIGTERM at 537k at 13:45 UTC (the session's end), after its "
-                   "500k evaluation. Its carry (the 537k learner and best/, no replay) is committed, to go on to "
-                   "1M.",
+                   "500k evaluation; resumed 13:56 UTC at commit 7aa35c6 (the same learner) with the replay "
+                   "restored, alone on the machine, and stopped by SIGTERM at 632k at 14:11 UTC, after its 600k "
+                   "evaluation. Its carry (the 632k learner and best/, no replay) is committed, to go on to 1M.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -198,8 +199,8 @@ FINDINGS = {
     "breakout-s0": "it learned fast and then stopped climbing: 10.8 at 50k (random play: about 1.7), 17.2 at "
                    "100k, then between 9.9 and 17.0 at every evaluation to 500k (12.2 +- 4.0 there; best games 30). "
                    "Its training episodes (eps 0.01 after 50k, a lost life a terminal) averaged 13.1 per 50k from "
-                   "50k, 15.8 at 100k and 11.0 to 15.4 after: flat from 100k. At 537k it is about half of the "
-                   "target of 30 with nothing rising. A guess, not tested: at 42x42 over the full frame one input "
+                   "50k, 15.8 at 100k and 11.0 to 15.4 after: flat from 100k. At 537k it was about half of the "
+                   "target of 30 with nothing rising (then 11.8 at 550k and 12.7 +- 4.0 at 600k). A guess, not tested: at 42x42 over the full frame one input "
                    "pixel covers about 4x5 native pixels, more than Breakout's 2x4 ball, so the ball is a faint "
                    "sub-pixel blob; the next thing to try is Breakout's own screen settings (84x84 or a playfield "
                    "crop), which would be a per-game default like Pong's crop.",
