@@ -200,10 +200,11 @@ FINDINGS = {
                    "100k, then between 9.9 and 17.0 at every evaluation to 500k (12.2 +- 4.0 there; best games 30). "
                    "Its training episodes (eps 0.01 after 50k, a lost life a terminal) averaged 13.1 per 50k from "
                    "50k, 15.8 at 100k and 11.0 to 15.4 after: flat from 100k. At 537k it was about half of the "
-                   "target of 30 with nothing rising (then 11.8 at 550k and 12.7 +- 4.0 at 600k). A guess, not tested: at 42x42 over the full frame one input "
-                   "pixel covers about 4x5 native pixels, more than Breakout's 2x4 ball, so the ball is a faint "
-                   "sub-pixel blob; the next thing to try is Breakout's own screen settings (84x84 or a playfield "
-                   "crop), which would be a per-game default like Pong's crop.",
+                   "target of 30 with nothing rising (then 11.8 at 550k and 12.7 +- 4.0 at 600k). A guess, not "
+                   "tested: at 42x42 over the full frame one input pixel covers about 4x5 native pixels, more "
+                   "than Breakout's 2x4 ball, so the ball is a faint sub-pixel blob; the next thing to try is "
+                   "Breakout's own screen settings (84x84 or a playfield crop), which would be a per-game "
+                   "default like Pong's crop.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -591,8 +592,8 @@ defaults: the full frame (no crop), resized to 42x42, 4 actions, a lost life a t
 Target: an evaluation mean >= 30. For scale: random play scores about 1.7, and Dopamine's published DQN, under
 sticky actions, is at about 18 in training returns by 1M agent steps (another protocol: a landmark, not a
 comparison). Evaluation every 50k agent steps: 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts,
-full games (all five lives); evaluation returns, not training returns. Minutes are
-the training loop's wall-clock, evaluations included, on the machine named above.
+full games (all five lives); evaluation returns, not training returns. Minutes are the training loop's
+wall-clock, evaluations included, on the machine named above.
 
 ```bash
 {command}
