@@ -5,6 +5,7 @@ rest, and their pages.
     nohup python benchmarks/study.py run NAME &    # start NAME, or resume it from its latest checkpoint
     python benchmarks/study.py archive             # copy every run's config.json + metrics.jsonl (+ carry) into the repo
     python benchmarks/study.py report              # docs/results/overestimation.md, extensions.md, sticky.md, breakout.md
+    python benchmarks/study.py returns NAME --every 50000 --after 537000   # training-return averages, ms per step
 
 Each run lives in runs/study/NAME and is an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay buffer), so `python train.py --resume runs/study/NAME` continues it
@@ -334,6 +335,27 @@ def learning_ms_per_step(name: str) -> float | None:
     warmup = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"]
     sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r["env_step"] > warmup + 5_000]
     return 1000 / float(np.median(sps)) if sps else None
+
+
+def training_returns(name: str, every: int) -> list[tuple[int, float, int]]:
+    """(bucket start, mean training return, episodes) for each `every` agent steps that ended an episode: the
+    training-return averages the run notes quote."""
+    scores: dict[int, list[float]] = {}
+    for r in records(name):
+        if r["kind"] == "episode":
+            scores.setdefault(r["env_step"] // every * every, []).append(r["score"])
+    return [(start, float(np.mean(s)), len(s)) for start, s in sorted(scores.items())]
+
+
+def returns_text(name: str, every: int, after: int) -> str:
+    """What `study.py returns` prints: the training-return averages and the learning speed after `after`."""
+    sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r.get("updates", 0) > 0
+           and r["env_step"] > after]
+    lines = [f"{name}: training returns (episode scores, as trained) per {every:,} agent steps"]
+    lines += [f"  {start:>9,}  {mean:6.1f}  ({n} episodes)" for start, mean, n in training_returns(name, every)]
+    speed = f"{1000 / float(np.median(sps)):.1f}" if sps else "-"
+    lines.append(f"  ms per agent step (median over learning windows after {after:,}): {speed}")
+    return "\n".join(lines)
 
 
 def best_eval_text(evals: list[dict]) -> str:
@@ -720,6 +742,10 @@ def main() -> None:
     sub.add_parser("status")
     run = sub.add_parser("run")
     run.add_argument("name", choices=sorted(PLANNED))
+    returns = sub.add_parser("returns", help="a run's training-return averages and speed, as its notes quote them")
+    returns.add_argument("name", choices=sorted(PLANNED))
+    returns.add_argument("--every", type=int, default=EVAL_EVERY, help="agent steps per average")
+    returns.add_argument("--after", type=int, default=0, help="speed from windows after this agent step only")
     sub.add_parser("archive")
     sub.add_parser("report")
     args = parser.parse_args()
@@ -734,6 +760,8 @@ def main() -> None:
             print(f"{args.name}: runs/study/{args.name} rebuilt from {ARCHIVE / args.name / CARRY} (no replay)")
         cmd = command(args.name)
         os.execv(cmd[0], cmd)
+    elif args.what == "returns":
+        print(returns_text(args.name, args.every, args.after))
     elif args.what == "archive":
         archive()
     else:

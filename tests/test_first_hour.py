@@ -151,6 +151,20 @@ def test_study_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, 
     assert study.seed_median(list(runs), 18) == expected
 
 
+def test_study_returns_averages_training_scores_by_bucket_and_speed_after_a_step(monkeypatch):
+    """The training-return averages and ms per agent step the run notes quote come from `study.py returns`,
+    checked here against numbers worked by hand."""
+    study = load_study()
+    rs = [{"kind": "episode", "env_step": step, "score": score}
+          for step, score in ((10, 1.0), (40, 3.0), (50, 10.0), (99, 20.0), (100, -4.0))]
+    rs += [{"kind": "train", "env_step": step, "updates": updates, "steps_per_s": sps}
+           for step, updates, sps in ((20, 0, 1.0), (60, 5, 100.0), (120, 9, 200.0), (140, 12, 400.0))]
+    monkeypatch.setattr(study, "records", lambda name: rs)
+    assert study.training_returns("x", 50) == [(0, 2.0, 2), (50, 15.0, 2), (100, -4.0, 1)]
+    text = study.returns_text("x", 50, after=100)
+    assert "50 15.0 (2 episodes)" in " ".join(text.split()) and text.endswith("after 100): 3.3")  # 1000/300
+
+
 def test_study_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, monkeypatch):
     """runs/ does not outlive a session's machine: `archive` commits a partial run's newest learner and best/
     without the replay, and `run` rebuilds the run directory from them, so the next session resumes where this
