@@ -144,7 +144,10 @@ RUN_NOTES = {
                    "(page edits aside), and stopped by SIGTERM at 537k at 13:45 UTC (the session's end), after its "
                    "500k evaluation; resumed 13:56 UTC at commit 7aa35c6 (the same learner) with the replay "
                    "restored, alone on the machine, and stopped by SIGTERM at 632k at 14:11 UTC, after its 600k "
-                   "evaluation. Its carry (the 632k learner and best/, no replay) is committed, to go on to 1M.",
+                   "evaluation; resumed 2026-12-18 14:22 UTC at commit 5647280 with the replay restored, alone on "
+                   "the machine (page edits and one `ball_contrast.py` measurement of seconds aside), and done at "
+                   "1M at 15:23 UTC, at 9.7 ms per agent step on that leg (`study.py returns breakout-s0 --after "
+                   "632000`).",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -197,15 +200,18 @@ FINDINGS = {
                        "Stopped at 512k, 14 points short of the bar of 18 with neither curve rising, so more "
                        "steps of this run alone are not a plan to reach it soon (for scale, Dopamine's Rainbow "
                        "needs about 4.5M agent steps for 18 in training returns under sticky actions).",
-    "breakout-s0": "it learned fast and then stopped climbing: 10.8 at 50k (random play: about 1.7), 17.2 at "
-                   "100k, then between 9.9 and 17.0 at every evaluation to 500k (12.2 +- 4.0 there; best games 30). "
-                   "Its training episodes (eps 0.01 after 50k, a lost life a terminal) averaged 13.1 per 50k from "
-                   "50k, 15.8 at 100k and 11.0 to 15.4 after: flat from 100k. At 537k it was about half of the "
-                   "target of 30 with nothing rising (then 11.8 at 550k and 12.7 +- 4.0 at 600k). A guess, not "
-                   "tested: at 42x42 over the full frame one input pixel covers about 4x5 native pixels, more "
-                   "than Breakout's 2x4 ball, so the ball is a faint sub-pixel blob; the next thing to try is "
-                   "Breakout's own screen settings (84x84 or a playfield crop), which would be a per-game "
-                   "default like Pong's crop.",
+    "breakout-s0": "it learned fast and then stopped climbing, and ended at 1M about half-way to the target of "
+                   "30: 10.8 at 50k (random play: about 1.7), 17.2 at 100k, then between 8.6 and 17.0 at every "
+                   "evaluation to 950k, and 17.2 +- 4.5 at 1M, which ties 100k's as its best (best single games: "
+                   "30). Its training episodes (eps 0.01 after 50k, a lost life a terminal) averaged 15.6 per 100k "
+                   "from 100k to 200k, 11.5 to 14.9 per 100k from 200k to 800k, and 15.3 and 16.1 in the last two "
+                   "(`study.py returns breakout-s0 --every 100000`): flat from 100k, perhaps rising a little at the "
+                   "end. What may limit it, measured in part: at 42x42 over the full frame one input pixel covers "
+                   "about 4x5 native pixels, more than Breakout's 2x4 ball, and the ball keeps 42% of its native "
+                   "contrast (46 of 110 grey levels; 64x64 keeps 76%, 84x84 96%: `python "
+                   "benchmarks/ball_contrast.py --sizes 42 64 84`). Whether that is what stops the learning is not "
+                   "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
+                   "which costs more per update (not measured).",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -585,15 +591,17 @@ def breakout_report() -> None:
                         "and training scores")
     page = BREAKOUT_PAGE.format(
         headline=("**In progress: the run has not reached 1M agent steps (status below). Not yet a result.**"
-                  if state != "done" else "**Done: 1M agent steps.**"),
+                  if state != "done" else
+                  f"**Done: 1M agent steps. The target, an evaluation mean >= 30, was "
+                  f"{'reached' if first_at(evals, 30) else 'not reached'}: best {best_eval_text(evals)}.**"),
         summary=(f"| {name} | {state} ({steps:,} agent steps) | {first_at_text(evals, 30)} | "
                  f"{best_eval_text(evals)} | "
                  f"{run_machine(name) if state != 'not started' else '-'} |"),
         picture="![curve](breakout-curve.png)" if evals else "(no evaluation yet)",
         command=" ".join(["python train.py", *flags(name), "--run-dir", f"runs/study/{name}"]),
         evals="\n".join(rows) or "| - | - | - | - | - |",
-        findings=FINDINGS.get(name, "none yet"), notes=RUN_NOTES.get(name, "none"),
-        status=status({name: (state, steps)}))
+        findings=FINDINGS.get(name, "none yet"), so_far="" if state == "done" else " so far",
+        notes=RUN_NOTES.get(name, "none"), status=status({name: (state, steps)}))
     (RESULTS / "breakout.md").write_text(page)
     print(f"wrote {RESULTS / 'breakout.md'}" + (" and breakout-curve.png" if evals else ""))
 
@@ -625,7 +633,7 @@ wall-clock, evaluations included, on the machine named above.
 | --- | --- | --- | --- | --- |
 {evals}
 
-What it says so far: {findings}
+What it says{so_far}: {findings}
 
 How it ran: {notes}
 
