@@ -148,6 +148,13 @@ RUN_NOTES = {
                    "the machine (page edits and one `ball_contrast.py` measurement of seconds aside), and done at "
                    "1M at 15:23 UTC, at 9.7 ms per agent step on that leg (`study.py returns breakout-s0 --after "
                    "632000`).",
+    "ddqn-s0": "started 2026-12-18 15:23 UTC at commit 0286cf0 on an AMD EPYC 25/1, alone on the machine (page "
+               "edits and a 16-second test run aside), and done at 300k at 16:16 UTC, at 10.0 ms per agent step "
+               "(`study.py returns ddqn-s0 --after 10000`).",
+    "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
+              "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
+              "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
+              "returns dqn-s0 --after 10000`). Its carry (the 201k learner and best/, no replay) is committed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -212,6 +219,15 @@ FINDINGS = {
                    "benchmarks/ball_contrast.py --sizes 42 64 84`). Whether that is what stops the learning is not "
                    "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
                    "which costs more per update (not measured).",
+    # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
+    "overestimation": "one seed of each (ddqn-s0 done at 300k, dqn-s0 at 201k): not yet a result. Both "
+                      "predicted more than they realised at every evaluation. From 25k to 75k the gaps were alike "
+                      "(DQN +1.87, +1.20, +1.10; Double DQN +2.28, +1.39, +0.99). From 100k to 200k DQN's gap was "
+                      "+1.40 to +2.46 against Double DQN's +0.67 to +1.19, 1.6 to 2.7 times as large at each "
+                      "step, and DQN predicted more (Q 0.91 to 1.51 against 0.64 to 0.99) while it played worse "
+                      "(-19.7 to 4.0 against -5.8 to 8.7) and realised less: the shape van Hasselt et al. report. "
+                      "Double DQN's gap shrank to +0.39 at 300k (17.7 there). Two more seeds of each, and dqn-s0 "
+                      "to 300k, decide it.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -707,7 +723,11 @@ def report() -> None:
     done = sum(state == "done" for state, _ in where.values())
     state = ("" if done == len(where) else f"**In progress: {done} of {len(where)} planned runs done. The table "
              "holds what the evaluations so far say; it is not yet a result.**\n\n")
-    results = OVERESTIMATION_RESULTS.format(table="\n".join(table), runs="\n".join(runs))
+    results = OVERESTIMATION_RESULTS.format(table="\n".join(table), runs="\n".join(runs),
+                                            so_far=" so far" if state else "",
+                                            findings=FINDINGS.get("overestimation", "nothing yet"),
+                                            notes="\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in data
+                                                            if name in RUN_NOTES) or "- none yet")
     page = OVERESTIMATION_PAGE.format(state=state, results=results, status=status(where))
     (RESULTS / "overestimation.md").write_text(page)
     print(f"wrote {RESULTS / 'overestimation.md'}, overestimation.png, overestimation-data.json")
@@ -733,13 +753,18 @@ OVERESTIMATION_RESULTS = """![predicted vs realised](overestimation.png)
 
 {table}
 
+What it says{so_far}: {findings}
+
 ## Runs
 
 | run | state | machine, commit | command |
 | --- | --- | --- | --- |
 {runs}
 
-The runs ran side by side on one 2-core VM with other work, so their wall-clock is not a speed figure.
+The page compares agent steps, not minutes: runs may run in different sessions, each on the machine named beside it.
+How each ran:
+
+{notes}
 
 """
 
