@@ -352,10 +352,13 @@ def first_at_text(evals: list[dict], bar: float) -> str:
     return "not reached" if e is None else f"{e['env_step'] / 1000:.0f}k ({e['wall_s'] / 60:.0f} min)"
 
 
-def learning_ms_per_step(name: str) -> float | None:
-    """Median ms per agent step over the run's logging windows once learning runs (evaluations excluded)."""
-    warmup = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"]
-    sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r["env_step"] > warmup + 5_000]
+def learning_ms_per_step(name: str, after: int | None = None) -> float | None:
+    """Median ms per agent step over the run's logging windows that updated (evaluations excluded), from agent
+    step `after` on; by default from 5k steps past the warm-up, once learning runs at full pace."""
+    if after is None:
+        after = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"] + 5_000
+    sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r["updates"] > 0
+           and r["env_step"] > after]
     return 1000 / float(np.median(sps)) if sps else None
 
 
@@ -371,11 +374,10 @@ def training_returns(name: str, every: int) -> list[tuple[int, float, int]]:
 
 def returns_text(name: str, every: int, after: int) -> str:
     """What `study.py returns` prints: the training-return averages and the learning speed after `after`."""
-    sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r.get("updates", 0) > 0
-           and r["env_step"] > after]
     lines = [f"{name}: training returns (episode scores, as trained) per {every:,} agent steps"]
     lines += [f"  {start:>9,}  {mean:6.1f}  ({n} episodes)" for start, mean, n in training_returns(name, every)]
-    speed = f"{1000 / float(np.median(sps)):.1f}" if sps else "-"
+    ms = learning_ms_per_step(name, after)
+    speed = "-" if ms is None else f"{ms:.1f}"
     lines.append(f"  ms per agent step (median over learning windows after {after:,}): {speed}")
     return "\n".join(lines)
 
