@@ -17,9 +17,8 @@ import argparse
 import numpy as np
 from ale_py.vector_env import AtariVectorEnv
 
-from jax_ddqn.config import NATIVE_HEIGHT
+from jax_ddqn.config import NATIVE_HEIGHT, NATIVE_WIDTH
 
-NATIVE_WIDTH = 160  # ALE screen columns
 BAND_ROWS = (100, 185)  # native rows below the bricks and above the paddle
 NOOP, FIRE = 0, 1
 

@@ -23,6 +23,7 @@ EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
 TARGET_RULES: tuple[str, ...] = get_args(TargetRule)
 NATIVE_HEIGHT = 210  # ALE screen rows
+NATIVE_WIDTH = 160  # ALE screen columns
 MIN_KEPT_ROWS = 50
 
 # Native rows (top, bottom) a game's default crop drops; a game not listed keeps the whole frame. Pong's score bar

@@ -15,7 +15,7 @@ import numpy as np
 from ale_py import roms
 from ale_py.vector_env import AtariVectorEnv
 
-from jax_ddqn.config import NATIVE_HEIGHT, Config, game_id
+from jax_ddqn.config import NATIVE_HEIGHT, NATIVE_WIDTH, Config, game_id
 from jax_ddqn.replay import StepRow
 
 
@@ -103,8 +103,8 @@ def crop_frames(c: Config, obs):
 def make_vector_env(c: Config, num_envs: int, *, sticky_action_prob: float | None = None,
                     noop_max: int | None = None, rgb_native: bool = False) -> AtariVectorEnv:
     """ALE's vector env; its grayscale frames are `crop_plan(c)[0]` rows high (`screen_size` without a crop)."""
-    screen = dict(img_height=210, img_width=160, grayscale=False, stack_num=1) if rgb_native else dict(
-        img_height=crop_plan(c)[0], img_width=c.screen_size, grayscale=True, stack_num=c.frame_stack)
+    screen = (dict(img_height=NATIVE_HEIGHT, img_width=NATIVE_WIDTH, grayscale=False, stack_num=1) if rgb_native
+              else dict(img_height=crop_plan(c)[0], img_width=c.screen_size, grayscale=True, stack_num=c.frame_stack))
     return AtariVectorEnv(
         check_game(c.game), num_envs,
         num_threads=min(c.num_env_threads, num_envs),
