@@ -21,6 +21,7 @@ from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, resume_config, train
+from jax_ddqn.run_lock import RunDirInUseError
 
 
 def parse(argv: list[str]) -> tuple[Config, bool]:
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         argv = start_processes(sys.argv[1:] if argv is None else argv)
         config, resume = parse(argv)
         train(config, resume=resume)
-    except (ConfigError, UnknownGameError, RunDirError, CheckpointError, NonFiniteError) as e:
+    except (ConfigError, UnknownGameError, RunDirError, RunDirInUseError, CheckpointError, NonFiniteError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -4,7 +4,8 @@ around a stepper (jax_ddqn/stepping.py) that acts, steps the envs, adds to repla
 `train` reads as its named steps over one explicit `Run`: set up (or resume), then per pass
 advance the stepper (one env step on the host loop, a chunk on the compiled one) and log the
 episodes that ended, then log, evaluate and checkpoint when each is due, until the step budget
-is spent, a signal asks to stop or the learner goes non-finite; then finish.
+is spent, a signal asks to stop or the learner goes non-finite; then finish. One process trains in a run
+directory at a time (jax_ddqn/run_lock.py).
 
 Several processes (`parallel.initialize`) run `train` side by side over one mesh of all their devices, taking every
 decision alike (their learner metrics are the same, and a stop signal to one is agreed by all); process 0 logs the
@@ -38,6 +39,7 @@ from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
 from jax_ddqn.learner import Learner, LearnerState, make_learner
 from jax_ddqn.machine import machine_info
+from jax_ddqn.run_lock import holding_run_dirs, lock_run_dir
 from jax_ddqn.run_log import RunLogger, truncate_metrics
 from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iterations, lane_seeds, stack
 
@@ -77,6 +79,7 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
             raise RunDirError(
                 f"run directory {run_dir} already holds a run ({'settings differ: ' + ', '.join(differing) if differing else 'it has checkpoints'}); "
                 f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it")
+    lock_run_dir(run_dir)  # before anything is written or removed there
     if c.overwrite and not resume and run_dir.exists():
         for old_output in checkpoint.list_checkpoints(run_dir) + [run_dir / "tb", run_dir / checkpoint.BEST]:
             shutil.rmtree(old_output, ignore_errors=True)
@@ -204,8 +207,12 @@ class Run:
 
 def train(c: Config, *, resume: bool = False) -> dict:
     """Train per `c`; with `resume`, continue from the run directory's latest checkpoint."""
-    if c.num_seeds > 1:
-        return train_seeds(c, resume)
+    with holding_run_dirs():
+        return train_seeds(c, resume) if c.num_seeds > 1 else train_one(c, resume)
+
+
+def train_one(c: Config, resume: bool) -> dict:
+    """One seed's run, as the module docstring lists its steps."""
     run = set_up(c, resume)
     bar = _progress_bar(c, run.counters.env_steps)
     stop_reason = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from jax_ddqn import checkpoint
+from jax_ddqn import checkpoint, run_lock
 from jax_ddqn.config import Config, preset
 from jax_ddqn.evaluate import load_agent
 from jax_ddqn.learner import make_learner
@@ -105,6 +106,24 @@ def test_resume_refuses_a_setting_it_cannot_change(trained_run):
     proc = run("train.py", "--resume", str(trained_run), "--preset", "cleanrl", check=False, timeout=60)
     assert proc.returncode == 2 and "preset='cleanrl' cannot apply (the run has preset='tiny')" in proc.stderr, proc.stderr
     assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000  # nothing ran
+
+
+def test_resume_refuses_a_run_directory_another_process_is_training_in(trained_run):
+    """Two processes in one run directory would interleave its metrics and checkpoints: the second stops at once,
+    naming the holder, and the first's files are as they were. A lock left by a run that exited does not count:
+    trained_run's own .lock is free, and the resume test above resumes a copy of it."""
+    before = (trained_run / "metrics.jsonl").read_text()
+    with open(trained_run / run_lock.LOCK_FILE, "a+") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a live training process holds it
+        held.truncate(0)
+        held.write("pid 4242 on trainer-host\n")
+        held.flush()
+        proc = run("train.py", "--resume", str(trained_run), "--total-steps", "3000", check=False, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert (f"run directory {trained_run} is in use by another training process (pid 4242 on trainer-host)"
+            in proc.stderr), proc.stderr
+    assert (trained_run / "metrics.jsonl").read_text() == before
+    assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000
 
 
 def test_evaluate_cli_and_video(trained_run, tmp_path):
