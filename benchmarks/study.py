@@ -154,7 +154,15 @@ RUN_NOTES = {
     "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
               "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
               "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
-              "returns dqn-s0 --after 10000`). Its carry (the 201k learner and best/, no replay) is committed.",
+              "returns dqn-s0 --after 10000`). Resumed 2026-12-18 17:19 UTC at commit 8853c49 (the same "
+              "learner) with the replay restored, alone on the machine (about 2 minutes of single test runs "
+              "aside), and done at 300k at 17:37 UTC, at 10.1 ms per agent step on that leg (`study.py returns "
+              "dqn-s0 --after 201000`). Before that leg, three resumes started by mistake trained in the same "
+              "run directory at once for up to 5 minutes (nothing then stopped a second process there; "
+              "jax_ddqn/run_lock.py does now). They were killed before any evaluation, and the directory was "
+              "rolled back to the 201k checkpoint (metrics cut back to it, their 204k checkpoint removed; the "
+              "201k checkpoint and best/ were untouched). The TensorBoard events of the first leg went with "
+              "theirs; metrics.jsonl, which the pages read, kept every record.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -220,14 +228,17 @@ FINDINGS = {
                    "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
                    "which costs more per update (not measured).",
     # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
-    "overestimation": "one seed of each (ddqn-s0 done at 300k, dqn-s0 at 201k): not yet a result. Both "
-                      "predicted more than they realised at every evaluation. From 25k to 75k the gaps were alike "
-                      "(DQN +1.87, +1.20, +1.10; Double DQN +2.28, +1.39, +0.99). From 100k to 200k DQN's gap was "
+    "overestimation": "one seed of each (ddqn-s0 and dqn-s0, both done at 300k): not yet a result. Both "
+                      "predicted more than they realised at every evaluation, and DQN predicted more than Double "
+                      "DQN at every one (1.93 against 1.34 at 300k). From 25k to 75k the gaps were alike (DQN "
+                      "+1.87, +1.20, +1.10; Double DQN +2.28, +1.39, +0.99). From 100k to 200k DQN's gap was "
                       "+1.40 to +2.46 against Double DQN's +0.67 to +1.19, 1.6 to 2.7 times as large at each "
                       "step, and DQN predicted more (Q 0.91 to 1.51 against 0.64 to 0.99) while it played worse "
                       "(-19.7 to 4.0 against -5.8 to 8.7) and realised less: the shape van Hasselt et al. report. "
-                      "Double DQN's gap shrank to +0.39 at 300k (17.7 there). Two more seeds of each, and dqn-s0 "
-                      "to 300k, decide it.",
+                      "From 225k to 300k the gaps came together (DQN +1.38, +0.83, +0.82, +0.79; Double DQN "
+                      "+1.11, +0.62, +0.85, +0.39: 0.96 to 2.0 times) as DQN learned the game: on this seed DQN "
+                      "reached 18 first (18.2 at 250k, 20.0 at 300k; Double DQN's best was 17.7, at 300k), so the "
+                      "smaller gap did not come with faster learning here. Two more seeds of each decide it.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
