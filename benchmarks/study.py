@@ -676,6 +676,15 @@ the same metrics.
 """
 
 
+def across_seeds(tables: list[dict[str, np.ndarray]], keys) -> tuple[list[int], dict[str, list[np.ndarray]]]:
+    """Every evaluation step any seed has, and per key the values at each step of the seeds that reached it (the
+    overestimation table's seeds column): a seed still running never hides the finished seeds' later steps."""
+    steps = sorted(set().union(*(t["env_step"].tolist() for t in tables)))
+    at = {key: [np.array([t[key][t["env_step"].tolist().index(s)] for t in tables if s in t["env_step"].tolist()])
+                for s in steps] for key in keys}
+    return steps, at
+
+
 def report() -> None:
     """Overestimation page from whatever evaluations the DQN and Double DQN runs have so far."""
     import matplotlib
@@ -701,18 +710,19 @@ def report() -> None:
         seeds = {n: d for n, d in data.items() if n.startswith(f"{algo}-s")}
         if not seeds:
             continue
-        steps = sorted(set.intersection(*(set(d["env_step"].tolist()) for d in seeds.values())))
-        at = {key: np.array([[d[key][d["env_step"].tolist().index(s)] for s in steps] for d in seeds.values()])
-              for key in ("mean", "q_taken_mean", "return_mean", "overestimation")}
+        steps, at = across_seeds(list(seeds.values()), ("mean", "q_taken_mean", "return_mean", "overestimation"))
+        mean, low, high = ({key: np.array([reduce(v) for v in at[key]]) for key in at} for reduce in (np.mean, np.min, np.max))
         for key, style, what in (("q_taken_mean", "-", "predicted Q(s, a)"), ("return_mean", "--", "realised G")):
-            ax_q.plot(steps, at[key].mean(0), style, color=color, label=f"{label}: {what}")
-            ax_q.fill_between(steps, at[key].min(0), at[key].max(0), color=color, alpha=0.15, lw=0)
-        ax_score.plot(steps, at["mean"].mean(0), "-o", ms=3, color=color, label=f"{label} ({len(seeds)} seeds)")
-        ax_score.fill_between(steps, at["mean"].min(0), at["mean"].max(0), color=color, alpha=0.15, lw=0)
+            ax_q.plot(steps, mean[key], style, color=color, label=f"{label}: {what}")
+            ax_q.fill_between(steps, low[key], high[key], color=color, alpha=0.15, lw=0)
+        fewest, most = min(len(v) for v in at["mean"]), max(len(v) for v in at["mean"])
+        seeds_shown = f"{most} seed{'s' if most > 1 else ''}" if fewest == most else f"{fewest}-{most} seeds"
+        ax_score.plot(steps, mean["mean"], "-o", ms=3, color=color, label=f"{label} ({seeds_shown})")
+        ax_score.fill_between(steps, low["mean"], high["mean"], color=color, alpha=0.15, lw=0)
         for i, s in enumerate(steps):
-            rows.append((label, int(s), len(seeds), at["q_taken_mean"][:, i].mean(), at["return_mean"][:, i].mean(),
-                         at["overestimation"][:, i].mean(), at["overestimation"][:, i].min(),
-                         at["overestimation"][:, i].max(), at["mean"][:, i].mean()))
+            rows.append((label, int(s), len(at["mean"][i]), mean["q_taken_mean"][i], mean["return_mean"][i],
+                         mean["overestimation"][i], low["overestimation"][i], high["overestimation"][i],
+                         mean["mean"][i]))
     ax_q.set(xlabel="agent steps", ylabel="value (clipped rewards, gamma 0.99)",
              title="predicted Q vs realised return, greedy evaluation episodes")
     ax_score.set(xlabel="agent steps", ylabel="evaluation mean score", title="score (band: min-max over seeds)")

@@ -114,6 +114,16 @@ def load_study():
     return study
 
 
+def test_overestimation_rows_average_the_seeds_that_reached_each_step():
+    """A seed still running must not cut the finished seeds' curves short (it did: steps were intersected)."""
+    study = load_study()
+    done = {"env_step": np.array([25_000, 50_000, 75_000]), "gap": np.array([1.0, 2.0, 3.0])}
+    running = {"env_step": np.array([25_000]), "gap": np.array([5.0])}
+    steps, at = study.across_seeds([done, running], ("gap",))
+    assert steps == [25_000, 50_000, 75_000]
+    assert [v.tolist() for v in at["gap"]] == [[1.0, 5.0], [2.0], [3.0]]
+
+
 def test_fast_preset_is_the_config_the_study_measured():
     """Its figures (config.py, README) come from the study runs fast-s0..2, which ran the default preset with
     study.FAST_FLAGS: the preset must be that config, or the figures beside it describe another one."""
