@@ -151,6 +151,9 @@ RUN_NOTES = {
     "ddqn-s0": "started 2026-12-18 15:23 UTC at commit 0286cf0 on an AMD EPYC 25/1, alone on the machine (page "
                "edits and a 16-second test run aside), and done at 300k at 16:16 UTC, at 10.0 ms per agent step "
                "(`study.py returns ddqn-s0 --after 10000`).",
+    "ddqn-s1": "started 2026-12-18 17:35 UTC at commit a151748 on an AMD EPYC 25/1, alone on the machine but for "
+               "a 3-minute run of two test files (test_seeds, test_reliability) at 17:38 and page edits, and done "
+               "at 300k at 18:32 UTC, at 10.6 ms per agent step (`study.py returns ddqn-s1 --after 10000`).",
     "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
               "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
               "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
