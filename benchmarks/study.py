@@ -192,12 +192,14 @@ FINDINGS = {
                "reached 18 at 275k), then 17.1, 13.7, 11.0, 19.5 at 200k, 2.1 at 225k (games of -19 beside 21), "
                "17.4, 11.4 and 19.0 at 300k, never 20. Three seeds reached 18 at 100k, 150k and 225k: a median of "
                "150k in 72 minutes, which meets the 150k-step target; none reached 20 by 300k, which misses that "
-               "target. Whether 72 minutes is half the default's wall-clock here waits for the default on this "
-               "machine (runs ddqn-s0..2). Until then, an estimate from figures measured elsewhere: both "
-               "presets make one update per agent step, n-step 3 cost 0.97x plain Double DQN's update "
-               "(docs/extensions-cost.md, interleaved in one run), and the default's median to 18 is 275k "
-               "agent steps (tuneJ-s0..2), so the fast preset's wall-clock to 18 would be about 150/275 x 0.97 "
-               "= 0.53 of the default's: just over half, a miss by that estimate.",
+               "target. Whether those 72 minutes (on an AMD EPYC 23/1) are half the default's on the same machine is "
+               "not measured: the default's seeds at this code (ddqn-s0..2) ran on a 25/1. An estimate from agent "
+               "steps instead: both presets make one update per agent step and n-step 3 cost 0.97x plain Double "
+               "DQN's update (docs/extensions-cost.md, interleaved in one run), so the ratio of wall-clocks is "
+               "about 0.97 x 150k over the default's median agent steps to 18. Against tuneJ-s0..2's 275k "
+               "(commits 4a882a5 to fc068e4) that is 0.53, a miss; against ddqn-s0..2 at this code, of which 2 "
+               "of 3 seeds had not reached 18 by 300k (17.7 and 13.3 there), it is under 0.49, a pass. The "
+               "estimate straddles the target; fast's seeds on the 25/1 would settle it.",
     "sticky-s0": "under its own protocol (eps 0.05, sticky actions) it rose from -20.4 at 25k to 1.4 at 150k and "
                  "then held between -1.8 and 1.4 to 300k (1.3 +- 5.6 there, best game 12); its training episodes "
                  "(sticky, eps 0.01) averaged 4 to 10 per 25k from 175k on. Under the easy protocol (eps 0.01, no "
@@ -309,6 +311,13 @@ def eval_table(name: str) -> dict[str, np.ndarray]:
     evals = [r for r in records(name) if r["kind"] == "eval" and "q_taken_mean" in r]
     return {key: np.array([e[key] for e in evals], float)
             for key in ("env_step", "mean", "q_taken_mean", "return_mean", "overestimation", "wall_s")}
+
+
+def seeds_machines(names: list[str], where: dict[str, tuple[str, int]]) -> str:
+    """The CPU model(s) the started runs of `names` ran on, for a line that says whether their minutes compare."""
+    machines = sorted({describe(json.loads((run_files(name) / "config.json").read_text()).get("machine", {}))
+                       for name in names if where.get(name, progress(name))[0] != "not started"})
+    return " and ".join(machines) or "no machine yet"
 
 
 def run_machine(name: str) -> str:
@@ -463,13 +472,18 @@ def extensions_report() -> None:
     no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
     fast, default = [f"fast-s{s}" for s in range(3)], [f"ddqn-s{s}" for s in range(3)]
     fast_done = sum(where[name][0] == "done" for name in fast)
-    default_here = ("not yet measured on this machine (runs ddqn-s0..2 are the `default` preset)"
-                    if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
+    default_18 = ("not yet measured (a seed has not started)"
+                  if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
+    fast_on, default_on = seeds_machines(fast, where), seeds_machines(default, where)
+    same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
+                    "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
+                    "presets' runs on one machine")
     page = EXTENSIONS_PAGE.format(fast_done=fast_done, rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
                                   findings=findings or "- no run has finished yet",
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
                                   fast_18=seed_median(fast, 18), fast_20=seed_median(fast, 20),
-                                  default_18=default_here,
+                                  default_18=default_18, fast_on=fast_on, default_on=default_on,
+                                  same_machine=same_machine,
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
@@ -519,7 +533,9 @@ The `fast` preset (seeds 0-2 of the first candidate) against the targets, median
 | --- | --- | --- |
 | first eval >= 18: agent steps, minutes | {fast_18} | 150k; half of `default`'s minutes on the same machine |
 | first eval >= 20 | {fast_20} | 300k |
-| `default` here, first eval >= 18 | {default_18} | - |
+| `default` (ddqn-s0..2), first eval >= 18 | {default_18} | - |
+
+The `fast` seeds ran on {fast_on}; the `default` seeds on {default_on}: {same_machine}.
 
 ## How each run ran
 
