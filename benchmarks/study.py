@@ -154,6 +154,10 @@ RUN_NOTES = {
     "ddqn-s1": "started 2026-12-18 17:35 UTC at commit a151748 on an AMD EPYC 25/1, alone on the machine but for "
                "a 3-minute run of two test files (test_seeds, test_reliability) at 17:38 and page edits, and done "
                "at 300k at 18:32 UTC, at 10.6 ms per agent step (`study.py returns ddqn-s1 --after 10000`).",
+    "ddqn-s2": "started 2026-12-18 19:18 UTC at commit e876c2c on an AMD EPYC 25/1, alone on the machine (page "
+               "edits aside), and stopped by SIGTERM at 151k at 19:42 UTC, after its 150k evaluation, for the "
+               "session's end; 8.9 ms per agent step (`study.py returns ddqn-s2 --after 10000`). Its carry (the "
+               "151k learner and best/, no replay) is committed.",
     "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
               "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
               "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
@@ -166,6 +170,9 @@ RUN_NOTES = {
               "rolled back to the 201k checkpoint (metrics cut back to it, their 204k checkpoint removed; the "
               "201k checkpoint and best/ were untouched). The TensorBoard events of the first leg went with "
               "theirs; metrics.jsonl, which the pages read, kept every record.",
+    "dqn-s1": "started 2026-12-18 18:32 UTC at commit 73658e7 on an AMD EPYC 25/1, alone on the machine (page "
+              "edits aside), and done at 300k at 19:18 UTC, at 8.6 ms per agent step (`study.py returns dqn-s1 "
+              "--after 10000`).",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -233,17 +240,18 @@ FINDINGS = {
                    "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
                    "which costs more per update (not measured).",
     # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
-    "overestimation": "one seed of each (ddqn-s0 and dqn-s0, both done at 300k): not yet a result. Both "
-                      "predicted more than they realised at every evaluation, and DQN predicted more than Double "
-                      "DQN at every one (1.93 against 1.34 at 300k). From 25k to 75k the gaps were alike (DQN "
-                      "+1.87, +1.20, +1.10; Double DQN +2.28, +1.39, +0.99). From 100k to 200k DQN's gap was "
-                      "+1.40 to +2.46 against Double DQN's +0.67 to +1.19, 1.6 to 2.7 times as large at each "
-                      "step, and DQN predicted more (Q 0.91 to 1.51 against 0.64 to 0.99) while it played worse "
-                      "(-19.7 to 4.0 against -5.8 to 8.7) and realised less: the shape van Hasselt et al. report. "
-                      "From 225k to 300k the gaps came together (DQN +1.38, +0.83, +0.82, +0.79; Double DQN "
-                      "+1.11, +0.62, +0.85, +0.39: 0.96 to 2.0 times) as DQN learned the game: on this seed DQN "
-                      "reached 18 first (18.2 at 250k, 20.0 at 300k; Double DQN's best was 17.7, at 300k), so the "
-                      "smaller gap did not come with faster learning here. Two more seeds of each decide it.",
+    "overestimation": "two seeds of DQN (dqn-s0, s1, done at 300k) against two of Double DQN done at 300k "
+                      "(ddqn-s0, s1) and a third stopped at 151k (ddqn-s2; the table's seeds column says which "
+                      "steps hold it): not yet a result. Both predicted more than they realised at every "
+                      "evaluation, and DQN predicted more than Double DQN at every one (Q 1.99 against 1.28 at "
+                      "300k). At 25k the gaps were alike (+2.15 and +2.13); from 50k on DQN's mean gap was the "
+                      "larger at every evaluation, 1.1 to 3.3 times Double DQN's, and from 100k to 300k every DQN "
+                      "seed's gap was above every Double DQN seed's but at 275k (+0.82 to +1.10 against +0.63 to "
+                      "+0.85): the overestimation van Hasselt et al. report, and Double DQN's smaller one. It did "
+                      "not come with a better score here: both DQN seeds reached a first evaluation >= 18 by 300k "
+                      "(dqn-s0 at 250k, dqn-s1 at 175k) and neither finished Double DQN seed did (17.7 and 13.3 at "
+                      "300k, their best), though DQN's evaluations swung too (dqn-s1: 18.3 at 175k, -15.2 at 200k, "
+                      "6.4 at 300k). ddqn-s2 and dqn-s2 to 300k complete the three seeds.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
