@@ -155,9 +155,13 @@ RUN_NOTES = {
                "a 3-minute run of two test files (test_seeds, test_reliability) at 17:38 and page edits, and done "
                "at 300k at 18:32 UTC, at 10.6 ms per agent step (`study.py returns ddqn-s1 --after 10000`).",
     "ddqn-s2": "started 2026-12-18 19:18 UTC at commit e876c2c on an AMD EPYC 25/1, alone on the machine (page "
-               "edits aside), and stopped by SIGTERM at 151k at 19:42 UTC, after its 150k evaluation, for the "
-               "session's end; 8.9 ms per agent step (`study.py returns ddqn-s2 --after 10000`). Its carry (the "
-               "151k learner and best/, no replay) is committed.",
+               "edits aside), and stopped by SIGTERM at 151k at 19:42 UTC, after its 150k evaluation, to leave the "
+               "CPU to a CI run; 8.9 ms per agent step on that leg. Its carry (the "
+               "151k learner and best/, no replay) was committed. Resumed 19:51 UTC at commit b9ec5c7 (the same "
+               "learner) with the replay restored, alone on the machine, and stopped by SIGTERM at 201k at 20:00 "
+               "UTC, after its 200k evaluation, for the session's end, at 9.7 ms per agent step on that leg (`study.py "
+               "returns ddqn-s2 --after 151000`). Its carry (the 201k learner and best/) is "
+               "committed.",
     "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
               "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
               "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
@@ -241,13 +245,13 @@ FINDINGS = {
                    "which costs more per update (not measured).",
     # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
     "overestimation": "two seeds of DQN (dqn-s0, s1, done at 300k) against two of Double DQN done at 300k "
-                      "(ddqn-s0, s1) and a third stopped at 151k (ddqn-s2; the table's seeds column says which "
+                      "(ddqn-s0, s1) and a third stopped at 201k (ddqn-s2; the table's seeds column says which "
                       "steps hold it): not yet a result. Both predicted more than they realised at every "
                       "evaluation, and DQN predicted more than Double DQN at every one (Q 1.99 against 1.28 at "
                       "300k). At 25k the gaps were alike (+2.15 and +2.13); from 50k on DQN's mean gap was the "
-                      "larger at every evaluation, 1.1 to 3.3 times Double DQN's, and from 100k to 300k every DQN "
-                      "seed's gap was above every Double DQN seed's but at 275k (+0.82 to +1.10 against +0.63 to "
-                      "+0.85): the overestimation van Hasselt et al. report, and Double DQN's smaller one. It did "
+                      "larger at every evaluation, 1.1 to 2.7 times Double DQN's, and from 100k to 300k every DQN "
+                      "seed's gap was above every Double DQN seed's but at 175k and 275k, where the ranges "
+                      "overlap: the overestimation van Hasselt et al. report, and Double DQN's smaller one. It did "
                       "not come with a better score here: both DQN seeds reached a first evaluation >= 18 by 300k "
                       "(dqn-s0 at 250k, dqn-s1 at 175k) and neither finished Double DQN seed did (17.7 and 13.3 at "
                       "300k, their best), though DQN's evaluations swung too (dqn-s1: 18.3 at 175k, -15.2 at 200k, "
