@@ -325,15 +325,20 @@ def eval_table(name: str) -> dict[str, np.ndarray]:
             for key in ("env_step", "mean", "q_taken_mean", "return_mean", "overestimation", "wall_s")}
 
 
-def seeds_machines(names: list[str], where: dict[str, tuple[str, int]]) -> str:
+def saved_config(name: str) -> dict:
+    """The run's config.json: its config, commit and machine."""
+    return json.loads((run_files(name) / "config.json").read_text())
+
+
+def seeds_machines(names: list[str]) -> str:
     """The CPU model(s) the started runs of `names` ran on, for a line that says whether their minutes compare."""
-    machines = sorted({describe(json.loads((run_files(name) / "config.json").read_text()).get("machine", {}))
-                       for name in names if where.get(name, progress(name))[0] != "not started"})
+    machines = sorted({describe(saved_config(name).get("machine", {}))
+                       for name in names if progress(name)[0] != "not started"})
     return " and ".join(machines) or "no machine yet"
 
 
 def run_machine(name: str) -> str:
-    info = json.loads((run_files(name) / "config.json").read_text())
+    info = saved_config(name)
     return f"{describe(info.get('machine', {}))}, commit {(info.get('git_commit') or '?')[:7]}"
 
 
@@ -391,7 +396,7 @@ def learning_ms_per_step(name: str, after: int | None = None) -> float | None:
     """Median ms per agent step over the run's logging windows that updated (evaluations excluded), from agent
     step `after` on; by default from 5k steps past the warm-up, once learning runs at full pace."""
     if after is None:
-        after = json.loads((run_files(name) / "config.json").read_text())["config"]["warmup_env_steps"] + 5_000
+        after = saved_config(name)["config"]["warmup_env_steps"] + 5_000
     sps = [r["steps_per_s"] for r in records(name) if r["kind"] == "train" and r["updates"] > 0
            and r["env_step"] > after]
     return 1000 / float(np.median(sps)) if sps else None
@@ -486,7 +491,7 @@ def extensions_report() -> None:
     fast_done = sum(where[name][0] == "done" for name in fast)
     default_18 = ("not yet measured (a seed has not started)"
                   if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
-    fast_on, default_on = seeds_machines(fast, where), seeds_machines(default, where)
+    fast_on, default_on = seeds_machines(fast), seeds_machines(default)
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
                     "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
                     "presets' runs on one machine")
