@@ -1,0 +1,117 @@
+"""Does the same seed give the same run? Compare runs' logged trajectories record by record.
+
+    python benchmarks/trajectory_match.py REFERENCE RUN [RUN ...] [--upto 20000]
+
+Each argument is a run directory (or its committed copy) holding config.json and metrics.jsonl. Every run is
+compared with the first: its episode records (agent step, score, length) and learner records (loss, Q of the
+taken actions, |TD|) up to agent step `--upto`, exactly, since a replay of one program on one kind of float
+arithmetic is bit for bit. Writes docs/reproducibility.md: which runs match, and where the first that does not
+departs. The probes it was written for are two commits x two machines of the default preset's seed 0 (the
+commands are on the page).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs/reproducibility.md"
+COMPARED = {"episode": ("env_step", "score", "length"), "train": ("env_step", "loss", "q_taken", "td_abs")}
+
+
+def trajectory(run: Path, upto: int) -> list[tuple]:
+    """The run's compared records up to agent step `upto`, in log order, as (kind, values...)."""
+    rows = []
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if r["kind"] in COMPARED and r["env_step"] <= upto and (r["kind"] != "train" or "loss" in r):
+            rows.append((r["kind"], *(r[k] for k in COMPARED[r["kind"]])))
+    return rows
+
+
+def first_difference(reference: list[tuple], other: list[tuple]) -> tuple[int, tuple | None, tuple | None] | None:
+    """(index, reference record, other record) of the first record that differs, or None if every record the
+    shorter trajectory has equals the other's."""
+    for i, (a, b) in enumerate(zip(reference, other)):
+        if a != b:
+            return i, a, b
+    return None
+
+
+def label(run: Path) -> str:
+    """The run's path from the repo root where it is inside it."""
+    run = run.resolve()
+    return str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run)
+
+
+def describe_run(run: Path) -> str:
+    saved = json.loads((run / "config.json").read_text())
+    m = saved.get("machine") or {}
+    cpu = m.get("cpu_model", "") + (f" {m['cpu_family_model']}" if m.get("cpu_family_model") else "")
+    return f"commit {saved.get('git_commit', '?')[:7]}, {cpu or 'machine not recorded (code before e5e1e3a)'}"
+
+
+def page(runs: list[Path], upto: int) -> str:
+    reference = trajectory(runs[0], upto)
+    lines = [f"| run | code, machine | records to {upto // 1000}k | same as {label(runs[0])} |", "| --- | --- | --- | --- |"]
+    for run in runs:
+        own = trajectory(run, upto)
+        diff = first_difference(reference, own)
+        if run == runs[0]:
+            verdict = "(the reference)"
+        elif diff is None and len(own) == len(reference):
+            verdict = "yes, every record"
+        elif diff is None:
+            verdict = f"yes, on the {min(len(own), len(reference))} records both have"
+        else:
+            i, a, b = diff
+            verdict = (f"no: record {i + 1} ({a[0]} at agent step {a[1]:,}) differs: "
+                       f"{', '.join(f'{k} {x} vs {y}' for k, x, y in zip(COMPARED[a[0]], a[1:], b[1:]) if x != y)}")
+        lines.append(f"| {label(run)} | {describe_run(run)} | {len(own)} | {verdict} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--upto", type=int, default=20_000)
+    args = ap.parse_args()
+    table = page(args.runs, args.upto)
+    command = "python benchmarks/trajectory_match.py " + " ".join(label(r) for r in args.runs)
+    PAGE.write_text(PAGE_TEXT.format(table=table, command=f"{command} --upto {args.upto}"))
+    print(table)
+    print(f"wrote {PAGE}")
+
+
+PAGE_TEXT = """# Same seed, same run?
+
+`{command}`: every run of the `default` preset, seed 0, compared record by record with the first, through its
+episodes (agent step, score, length) and its learner logs (loss, Q of the taken actions, |TD|).
+
+{table}
+
+The probes (`probe-*`, 20k agent steps, committed under docs/results/trajectory/) were made with
+
+```bash
+git worktree add /tmp/wt COMMIT && cd /tmp/wt && python train.py --seed 0 --total-steps 20000 --eval-every 25000 \\
+    --no-progress --run-dir PROBE   # at 4a882a5 also --learning-rate 0.00025 (its default was 1e-4 then)
+```
+
+Both probes ran on one AMD EPYC 23/49 (Zen 2) on 2026-12-18 at 20:57-21:10 UTC; the 4a882a5 code predates the CPU fields
+in config.json. What it shows: the learner and loop of 4a882a5, the commit of the `default` rows' tuning runs,
+replay bit for bit on the later code (4b028e0, and 0286cf0, which ran the overestimation study's ddqn-s0), and on
+two AMD EPYC generations (Zen 2 and Zen 3). So the changes in between (the extensions with every switch off, the
+loop rewrite, the multi-seed and multi-device paths) left the default's trajectory untouched. The tuning run itself
+(`pretrained/pong` is its seed 0, tuneJ-s0: the same commit, config and seed) departs 4.6k agent steps after
+learning starts at 10k, while epsilon is still near 1. It ran on another machine, which its config.json records
+only as x86_64 with 2 cores (a Sapphire Rapids, with AVX-512 and AMX, by the issue tracker): XLA compiles other
+kernels there, whose float sums round differently, and from the first greedy action that flips, the two runs are
+different samples of the same algorithm. A seed names a run only together with the kind of CPU it ran on, and the
+`default` rows' seeds and the study's ddqn seeds are six such samples of one program.
+"""
+
+
+if __name__ == "__main__":
+    main()
