@@ -160,8 +160,13 @@ RUN_NOTES = {
                "151k learner and best/, no replay) was committed. Resumed 19:51 UTC at commit b9ec5c7 (the same "
                "learner) with the replay restored, alone on the machine, and stopped by SIGTERM at 201k at 20:00 "
                "UTC, after its 200k evaluation, for the session's end, at 9.7 ms per agent step on that leg (`study.py "
-               "returns ddqn-s2 --after 151000`). Its carry (the 201k learner and best/) is "
-               "committed.",
+               "returns ddqn-s2 --after 151000`). Resumed 2026-12-18 20:48 UTC at commit 4b028e0 on an AMD "
+               "EPYC 23/49 (Zen 2), rebuilt from its carry (that machine had lost runs/): the carry holds no "
+               "replay, so the run refilled its 10k-transition buffer from empty, acting at its epsilon of 0.01 "
+               "and making no updates for 10k agent steps (201k to 211k), which an unbroken run would not have "
+               "done. From 20:57 to 21:08 UTC two 20k-step probe runs (docs/reproducibility.md) shared the CPU. "
+               "Done at 300k at 21:13 UTC, at 14.7 ms per agent step on that leg (`study.py returns ddqn-s2 "
+               "--after 211000`).",
     "dqn-s0": "started 2026-12-18 16:16 UTC at commit 2bd98e4 (with uncommitted edits to study.py's page code "
               "only) on an AMD EPYC 25/1, alone on the machine (page edits aside), and stopped by SIGTERM at 201k "
               "at 16:45 UTC, after its 200k evaluation, for the session's end; 8.8 ms per agent step (`study.py "
@@ -208,9 +213,12 @@ FINDINGS = {
                "steps instead: both presets make one update per agent step and n-step 3 cost 0.97x plain Double "
                "DQN's update (docs/extensions-cost.md, interleaved in one run), so the ratio of wall-clocks is "
                "about 0.97 x 150k over the default's median agent steps to 18. Against tuneJ-s0..2's 275k "
-               "(commits 4a882a5 to fc068e4) that is 0.53, a miss; against ddqn-s0..2 at this code, of which 2 "
-               "of 3 seeds had not reached 18 by 300k (17.7 and 13.3 there), it is under 0.49, a pass. The "
-               "estimate straddles the target; fast's seeds on the 25/1 would settle it.",
+               "(commits 4a882a5 to fc068e4) that is 0.53, a miss; against ddqn-s0..2 at this code, none of "
+               "whose 3 seeds reached 18 by 300k (17.7, 13.3 and 17.0 there), it is under 0.49, a pass. Both "
+               "sets are samples of one program (seed 0 of 4a882a5 replays ddqn-s0 bit for bit on an AMD EPYC; "
+               "docs/reproducibility.md), so the six seeds pool: 225k, 275k and 300k, and three not by 300k, "
+               "a median of at least 300k and a ratio of at most 0.49, a pass on agent steps. The minutes "
+               "themselves still wait for both presets' runs on one machine.",
     "sticky-s0": "under its own protocol (eps 0.05, sticky actions) it rose from -20.4 at 25k to 1.4 at 150k and "
                  "then held between -1.8 and 1.4 to 300k (1.3 +- 5.6 there, best game 12); its training episodes "
                  "(sticky, eps 0.01) averaged 4 to 10 per 25k from 175k on. Under the easy protocol (eps 0.01, no "
@@ -244,18 +252,17 @@ FINDINGS = {
                    "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
                    "which costs more per update (not measured).",
     # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
-    "overestimation": "two seeds of DQN (dqn-s0, s1, done at 300k) against two of Double DQN done at 300k "
-                      "(ddqn-s0, s1) and a third stopped at 201k (ddqn-s2; the table's seeds column says which "
-                      "steps hold it): not yet a result. Both predicted more than they realised at every "
-                      "evaluation, and DQN predicted more than Double DQN at every one (Q 1.99 against 1.28 at "
-                      "300k). At 25k the gaps were alike (+2.15 and +2.13); from 50k on DQN's mean gap was the "
-                      "larger at every evaluation, 1.1 to 2.7 times Double DQN's, and from 100k to 300k every DQN "
-                      "seed's gap was above every Double DQN seed's but at 175k and 275k, where the ranges "
-                      "overlap: the overestimation van Hasselt et al. report, and Double DQN's smaller one. It did "
-                      "not come with a better score here: both DQN seeds reached a first evaluation >= 18 by 300k "
-                      "(dqn-s0 at 250k, dqn-s1 at 175k) and neither finished Double DQN seed did (17.7 and 13.3 at "
-                      "300k, their best), though DQN's evaluations swung too (dqn-s1: 18.3 at 175k, -15.2 at 200k, "
-                      "6.4 at 300k). ddqn-s2 and dqn-s2 to 300k complete the three seeds.",
+    "overestimation": "three seeds of Double DQN (ddqn-s0..2, done at 300k) against two of DQN (dqn-s0, s1, "
+                      "done at 300k; dqn-s2 is running): not yet a result. Both predicted more than they realised "
+                      "at every evaluation, and DQN predicted more than Double DQN at every one (Q 1.99 against "
+                      "1.26 at 300k). At 25k the gaps were alike (+2.15 and +2.13); from 50k on DQN's mean gap was "
+                      "the larger at every evaluation, 1.1 to 2.9 times Double DQN's. Each run whole (its mean gap "
+                      "over 50k-300k): DQN +1.44 and +1.75, Double DQN +0.91, +0.99 and +1.03, every DQN seed "
+                      "above every Double DQN seed: the overestimation van Hasselt et al. report, and Double DQN's "
+                      "smaller one. It did not come with a better score here: both DQN seeds reached a first "
+                      "evaluation >= 18 by 300k (dqn-s0 at 250k, dqn-s1 at 175k) and no Double DQN seed did (17.7, "
+                      "13.3 and 17.0 at 300k, their best), though DQN's evaluations swung too (dqn-s1: 18.3 at "
+                      "175k, -15.2 at 200k, 6.4 at 300k). dqn-s2 to 300k completes the three seeds.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -721,6 +728,27 @@ def across_seeds(tables: list[dict[str, np.ndarray]], keys) -> tuple[list[int], 
     return steps, at
 
 
+GAP_FROM = 50_000  # the per-run gap averages start here: at 25k both algorithms still play at random
+
+
+def per_run_gap_rows(data: dict[str, dict[str, np.ndarray]]) -> list[str]:
+    """A row per run for the overestimation page: its mean predicted Q and mean gap over its evaluations from
+    GAP_FROM on, where a single number per seed lets seeds be compared whole, then its score milestones."""
+    rows = ["| run | evaluations averaged | mean predicted Q(s,a) | mean gap | first eval >= 18 | last eval (at) |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for name, d in data.items():
+        kept = d["env_step"] >= GAP_FROM
+        if not kept.any():
+            continue
+        evals = [r for r in records(name) if r["kind"] == "eval"]
+        hit = first_at(evals, BARS[0])
+        first = "not reached" if hit is None else f"{hit['env_step'] // 1000}k"
+        rows.append(f"| {name} | {int(kept.sum())} ({GAP_FROM // 1000}k-{int(d['env_step'][kept].max()) // 1000}k) | "
+                    f"{d['q_taken_mean'][kept].mean():.3f} | {d['overestimation'][kept].mean():+.3f} | {first} | "
+                    f"{d['mean'][-1]:.1f} ({int(d['env_step'][-1]) // 1000}k) |")
+    return rows
+
+
 def report() -> None:
     """Overestimation page from whatever evaluations the DQN and Double DQN runs have so far."""
     import matplotlib
@@ -782,7 +810,8 @@ def report() -> None:
     done = sum(state == "done" for state, _ in where.values())
     state = ("" if done == len(where) else f"**In progress: {done} of {len(where)} planned runs done. The table "
              "holds what the evaluations so far say; it is not yet a result.**\n\n")
-    results = OVERESTIMATION_RESULTS.format(table="\n".join(table), runs="\n".join(runs),
+    results = OVERESTIMATION_RESULTS.format(table="\n".join(table), per_run="\n".join(per_run_gap_rows(data)),
+                                            gap_from=GAP_FROM // 1000, runs="\n".join(runs),
                                             so_far=" so far" if state else "",
                                             findings=FINDINGS.get("overestimation", "nothing yet"),
                                             notes="\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in data
@@ -811,6 +840,10 @@ of the predicted Q(s_t, a_t) for the action played, and the realised discounted 
 OVERESTIMATION_RESULTS = """![predicted vs realised](overestimation.png)
 
 {table}
+
+Each run whole: its mean over its evaluations from {gap_from}k on (at 25k both algorithms still play at random).
+
+{per_run}
 
 What it says{so_far}: {findings}
 

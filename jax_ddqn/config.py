@@ -206,7 +206,7 @@ class Config:
     """Checkpoint every this many agent steps (and always at the end)."""
     checkpoint_buffer: bool = True
     """Also save the replay buffer (capacity x about 1.8 kB at 42x42, 7 kB at 84x84), so a resumed run goes on
-    learning at once instead of refilling warmup_env_steps with random actions and no updates."""
+    learning at once instead of refilling warmup_env_steps with no updates (acting at the run's epsilon then)."""
     stop_on_nonfinite: bool = True
     """Stop with the last good checkpoint kept when the loss or Q turns NaN/inf (else skip and go on)."""
     progress: bool = True

@@ -124,6 +124,19 @@ def test_overestimation_rows_average_the_seeds_that_reached_each_step():
     assert [v.tolist() for v in at["gap"]] == [[1.0, 5.0], [2.0], [3.0]]
 
 
+def test_overestimation_per_run_row_averages_from_gap_from_and_names_its_span(monkeypatch):
+    """Each run's single gap figure leaves out the random-play evaluations before GAP_FROM and says which it
+    averaged, so a run still running is not read as covering the whole span."""
+    study = load_study()
+    steps = np.array([25_000, 50_000, 75_000, 100_000])
+    d = {"env_step": steps, "q_taken_mean": np.array([9.0, 1.0, 2.0, 3.0]),
+         "overestimation": np.array([9.0, 0.5, 1.0, 1.5]), "mean": np.array([-21.0, -5.0, 18.5, 12.0])}
+    evals = [{"kind": "eval", "env_step": int(s), "mean": float(m)} for s, m in zip(steps, d["mean"])]
+    monkeypatch.setattr(study, "records", lambda name: evals)
+    header, rule, row = study.per_run_gap_rows({"dqn-s0": d})
+    assert row == "| dqn-s0 | 3 (50k-100k) | 2.000 | +1.000 | 75k | 12.0 (100k) |"
+
+
 def test_fast_preset_is_the_config_the_study_measured():
     """Its figures (config.py, README) come from the study runs fast-s0..2, which ran the default preset with
     study.FAST_FLAGS: the preset must be that config, or the figures beside it describe another one."""
