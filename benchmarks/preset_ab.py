@@ -1,0 +1,67 @@
+"""Two presets' cost per agent step, side by side on one machine: the `fast` preset against `default`.
+
+    python benchmarks/preset_ab.py [--presets default fast --steps 15000 --rounds 2 --out benchmarks/results/preset-ab.json]
+
+The wall-clock target of #20 (half of `default`'s minutes to a first evaluation >= 18, on the same machine) is
+agent steps times the cost of each. The study's runs give the agent steps (a seed replays bit for bit on the
+AMD EPYCs compared, docs/reproducibility.md) but ran on different CPUs; this gives the cost of each, measured in
+one run. Each leg is a fresh `train.py --preset P` run: its warm-up (`warmup_env_steps`, no learning), then
+`--steps` agent steps of learning, no evaluation; the figure per leg is the median of its learning train
+records' steps/s, the first (which holds the compilation) dropped. Presets alternate leg by leg, so drift in the
+machine's speed hits both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from jax_ddqn.config import preset
+from jax_ddqn.loop import run_info
+from jax_ddqn.run_log import read_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def leg(name: str, steps: int) -> dict:
+    """A fresh run of preset `name`: its warm-up, then `steps` agent steps of learning."""
+    learn_from = preset(name).warmup_env_steps
+    total = learn_from + steps
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / name
+        subprocess.run([sys.executable, "train.py", "--preset", name, "--total-steps", str(total),
+                        "--eval-every", str(total + 1), "--checkpoint-every", str(total + 1), "--no-progress",
+                        "--run-dir", str(run)], cwd=ROOT, check=True, capture_output=True)
+        sps = [r["steps_per_s"] for r in read_metrics(run) if r["kind"] == "train" and r["env_step"] > learn_from]
+    return dict(preset=name, learning_steps=steps, steps_per_s=statistics.median(sps[1:]), records=sps)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--presets", nargs=2, default=["default", "fast"])
+    ap.add_argument("--steps", type=int, default=15_000)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/preset-ab.json")
+    args = ap.parse_args()
+    base, other = args.presets
+    legs = []
+    for r in range(args.rounds):
+        for name in (base, other) if r % 2 == 0 else (other, base):
+            legs.append(leg(name, args.steps) | {"round": r})
+            print(f"round {r} {name}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
+    ms = {name: statistics.median(1000 / g["steps_per_s"] for g in legs if g["preset"] == name) for name in (base, other)}
+    result = dict(command=" ".join(["python", "benchmarks/preset_ab.py", *sys.argv[1:]]),
+                  date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), ms_per_agent_step=ms,
+                  ratio=ms[other] / ms[base], legs=legs, **run_info())  # run_info names the commit and machine
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"{other} / {base} per agent step: {result['ratio']:.3f}  (wrote {args.out})")
+
+
+if __name__ == "__main__":
+    main()
