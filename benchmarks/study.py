@@ -88,6 +88,9 @@ CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
+# The default's seeds 0-2 at the tuning commits: the same program as ddqn-s0..2 (docs/reproducibility.md).
+TUNING_SEEDS = [RESULTS / f"{name}-summary.json" for name in ("tuneJ", "tuneJ-s1", "tuneJ-s2")]
+PRESET_AB = ROOT / "benchmarks/results/preset-ab.json"  # benchmarks/preset_ab.py: cost per agent step, one run
 # #23's sticky-action runs (docs/results/sticky.md), each beside the same seed of the fast preset without them.
 STICKY = {"sticky-s0": "fast-s0", "sticky-r100k-s0": "fast-s0"}
 # Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
@@ -474,6 +477,45 @@ def seed_median(names: list[str], bar: float) -> str:
     return f"{steps / 1000:.0f}k, {minutes:.0f} min"
 
 
+def first_steps_to(name: str, bar: float) -> float:
+    """Agent steps to the run's first evaluation >= bar; inf if it never got there."""
+    hit = first_at([r for r in records(name) if r["kind"] == "eval"], bar)
+    return np.inf if hit is None else hit["env_step"]
+
+
+def wall_clock_estimate() -> str:
+    """The extensions page's paragraph on the half-the-minutes target: the presets' cost per agent step measured
+    side by side in one run, times their agent steps to a first evaluation >= 18 (which do not depend on the
+    machine's speed). The default's six seeds (ddqn-s0..2 and the tuning
+    runs') pool; with three that never got there by 300k only their lower median is known, a lower bound."""
+    if not PRESET_AB.exists():
+        return ("Their cost per agent step side by side on one machine: not measured yet "
+                "(`python benchmarks/preset_ab.py`).")
+    ab = json.loads(PRESET_AB.read_text())
+    ms_default, ms_fast = ab["ms_per_agent_step"]["default"], ab["ms_per_agent_step"]["fast"]
+    fast = sorted(first_steps_to(f"fast-s{s}", BARS[0]) for s in range(3))[1]
+    if not np.isfinite(fast):
+        return "`fast`'s median seed did not reach 18 by 300k, so it has no minutes to 18 to compare."
+    tuning = [(json.loads(f.read_text()).get("first_eval_ge_18") or {}).get("env_step", np.inf) for f in TUNING_SEEDS]
+    default = sorted([first_steps_to(f"ddqn-s{s}", BARS[0]) for s in range(3)] + tuning)
+    lower = default[len(default) // 2 - 1]
+    ratio = fast * ms_fast / (lower * ms_default)
+    reached = ", ".join(f"{d / 1000:.0f}k" for d in default if np.isfinite(d))
+    return (f"Their cost per agent step, measured side by side in one run (`{ab['command']}`, "
+            f"{ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}), learning and no "
+            f"evaluation: `default` {ms_default:.2f} ms, `fast` {ms_fast:.2f} ms ({ab['ratio']:.2f}x). Agent steps "
+            f"to a first evaluation >= 18 do not depend on a machine's speed (a seed replays bit for bit on the AMD "
+            f"EPYCs compared, and on another kind of CPU is another sample of the same program: "
+            f"docs/reproducibility.md): `fast`'s median is {fast / 1000:.0f}k; the default's six seeds (ddqn-s0..2 "
+            f"and the tuning runs tuneJ-s0..2, one program) reached it at {reached} and "
+            f"{sum(not np.isfinite(d) for d in default)} not by 300k, a median of at least {lower / 1000:.0f}k. "
+            f"So `fast`'s learning minutes to 18 are at most {ratio:.2f} of the default's on one machine "
+            f"({fast / 1000:.0f}k x {ms_fast:.2f} ms against {lower / 1000:.0f}k x {ms_default:.2f} ms), "
+            f"{'within' if ratio <= 0.5 else 'over'} the target of half. Evaluations add to both and are not counted "
+            f"here ({fast // EVAL_EVERY:.0f} by {fast / 1000:.0f}k against at least {lower // EVAL_EVERY:.0f}). An "
+            f"estimate from measured parts, not the two presets' full runs on one machine.")
+
+
 def extensions_report() -> None:
     """docs/results/extensions.md: each extension alone, and the preset candidates, against the default preset,
     from whatever has run."""
@@ -507,7 +549,7 @@ def extensions_report() -> None:
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
                                   fast_18=seed_median(fast, 18), fast_20=seed_median(fast, 20),
                                   default_18=default_18, fast_on=fast_on, default_on=default_on,
-                                  same_machine=same_machine,
+                                  same_machine=same_machine, wall_clock=wall_clock_estimate(),
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if started else "(no run has started yet)")
     (RESULTS / "extensions.md").write_text(page)
@@ -560,6 +602,8 @@ The `fast` preset (seeds 0-2 of the first candidate) against the targets, median
 | `default` (ddqn-s0..2), first eval >= 18 | {default_18} | - |
 
 The `fast` seeds ran on {fast_on}; the `default` seeds on {default_on}: {same_machine}.
+
+{wall_clock}
 
 ## How each run ran
 
