@@ -182,6 +182,10 @@ RUN_NOTES = {
               "rolled back to the 201k checkpoint (metrics cut back to it, their 204k checkpoint removed; the "
               "201k checkpoint and best/ were untouched). The TensorBoard events of the first leg went with "
               "theirs; metrics.jsonl, which the pages read, kept every record.",
+    "dqn-s2": "started 2026-12-18 21:13 UTC at commit 4b028e0 on an AMD EPYC 23/49 (Zen 2), and done at 300k at "
+              "22:21 UTC, at 12.2 ms per agent step over the run (`study.py returns dqn-s2 --after 10000`). Not "
+              "alone: a 2-minute smoke test of preset_ab.py (21:18-21:20 UTC) and a fresh-clone CI run (21:51-22:07 "
+              "UTC, 198 tests) shared the CPU, so its minutes are an upper bound.",
     "dqn-s1": "started 2026-12-18 18:32 UTC at commit 73658e7 on an AMD EPYC 25/1, alone on the machine (page "
               "edits aside), and done at 300k at 19:18 UTC, at 8.6 ms per agent step (`study.py returns dqn-s1 "
               "--after 10000`).",
@@ -255,17 +259,22 @@ FINDINGS = {
                    "tested; the next run to try is Breakout at 84x84 (or 64x64) as its per-game screen default, "
                    "which costs more per update (not measured).",
     # The overestimation page's summary (not a run): what the DQN and Double DQN runs say so far.
-    "overestimation": "three seeds of Double DQN (ddqn-s0..2, done at 300k) against two of DQN (dqn-s0, s1, "
-                      "done at 300k; dqn-s2 is running): not yet a result. Both predicted more than they realised "
-                      "at every evaluation, and DQN predicted more than Double DQN at every one (Q 1.99 against "
-                      "1.26 at 300k). At 25k the gaps were alike (+2.15 and +2.13); from 50k on DQN's mean gap was "
-                      "the larger at every evaluation, 1.1 to 2.9 times Double DQN's. Each run whole (its mean gap "
-                      "over 50k-300k): DQN +1.44 and +1.75, Double DQN +0.91, +0.99 and +1.03, every DQN seed "
-                      "above every Double DQN seed: the overestimation van Hasselt et al. report, and Double DQN's "
-                      "smaller one. It did not come with a better score here: both DQN seeds reached a first "
-                      "evaluation >= 18 by 300k (dqn-s0 at 250k, dqn-s1 at 175k) and no Double DQN seed did (17.7, "
-                      "13.3 and 17.0 at 300k, their best), though DQN's evaluations swung too (dqn-s1: 18.3 at "
-                      "175k, -15.2 at 200k, 6.4 at 300k). dqn-s2 to 300k completes the three seeds.",
+    "overestimation": "three seeds each, to 300k. Every seed of both predicted more than it realised at every "
+                      "evaluation (the gap's min over seeds was above 0 throughout), and DQN's mean predicted Q "
+                      "was above Double DQN's at every one (1.93 against 1.26 at 300k). At 25k, still at random "
+                      "play, the gaps were alike (+2.18 and +2.13); from 50k on DQN's mean gap was the larger at "
+                      "every evaluation, 1.1 to 3.1 times Double DQN's, and every DQN seed's gap was above every "
+                      "Double DQN seed's at 6 of the 9 evaluations from 100k to 300k (not at 175k, 250k and 275k, where "
+                      "the ranges overlap). Each run whole, its mean gap over 50k-300k: DQN +1.44, +1.75 and "
+                      "+1.60, Double DQN +0.91, +0.99 and +1.03, every DQN seed above every Double DQN seed (with "
+                      "three seeds each, a one-sided permutation test gives p = 1/20 = 0.05, the least three "
+                      "seeds each can give). That is the overestimation van Hasselt et al. report, and Double "
+                      "DQN's smaller one, measured on Pong. It did not buy a better score by 300k: all three DQN "
+                      "seeds reached a first evaluation >= 18 (250k, 175k and 250k) and no Double DQN seed did "
+                      "(17.7, 13.3 and 17.0 at 300k, their best). But DQN's evaluations fell back (20.0, 6.4 and "
+                      "5.0 at 300k; dqn-s2: 19.0 at 250k, 4.0 at 275k), while Double DQN's were at their best at "
+                      "300k, a mean of 16.0 against DQN's 10.5 there: which scores better over a longer run these "
+                      "three seeds do not settle.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
