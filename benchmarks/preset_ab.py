@@ -1,6 +1,6 @@
 """Two presets' cost per agent step, side by side on one machine: the `fast` preset against `default`.
 
-    python benchmarks/preset_ab.py [--presets default fast --steps 15000 --rounds 2 --out benchmarks/results/preset-ab.json]
+    python benchmarks/preset_ab.py [--presets default fast --steps 10000 --rounds 2 --out benchmarks/results/preset-ab.json]
 
 The wall-clock target of #20 (half of `default`'s minutes to a first evaluation >= 18, on the same machine) is
 agent steps times the cost of each. The study's runs give the agent steps (a seed replays bit for bit on the
@@ -27,6 +27,7 @@ from jax_ddqn.loop import run_info
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
+LOG_EVERY = 1_000  # agent steps per timed window: a 10k-step leg gives 9 windows past the compiling one
 
 
 def leg(name: str, steps: int) -> dict:
@@ -35,8 +36,8 @@ def leg(name: str, steps: int) -> dict:
     total = learn_from + steps
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / name
-        subprocess.run([sys.executable, "train.py", "--preset", name, "--total-steps", str(total),
-                        "--eval-every", str(total + 1), "--checkpoint-every", str(total + 1), "--no-progress",
+        subprocess.run([sys.executable, "train.py", "--preset", name, "--total-steps", str(total), "--eval-every", "0",
+                        "--checkpoint-every", "0", "--log-every-env-steps", str(LOG_EVERY), "--no-progress",
                         "--run-dir", str(run)], cwd=ROOT, check=True, capture_output=True)
         sps = [r["steps_per_s"] for r in read_metrics(run) if r["kind"] == "train" and r["env_step"] > learn_from]
     return dict(preset=name, learning_steps=steps, steps_per_s=statistics.median(sps[1:]), records=sps)
@@ -45,7 +46,7 @@ def leg(name: str, steps: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs=2, default=["default", "fast"])
-    ap.add_argument("--steps", type=int, default=15_000)
+    ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/preset-ab.json")
     args = ap.parse_args()
