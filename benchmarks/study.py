@@ -216,16 +216,9 @@ FINDINGS = {
                "17.4, 11.4 and 19.0 at 300k, never 20. Three seeds reached 18 at 100k, 150k and 225k: a median of "
                "150k in 72 minutes, which meets the 150k-step target; none reached 20 by 300k, which misses that "
                "target. Whether those 72 minutes (on an AMD EPYC 23/1) are half the default's on the same machine is "
-               "not measured: the default's seeds at this code (ddqn-s0..2) ran on a 25/1. An estimate from agent "
-               "steps instead: both presets make one update per agent step and n-step 3 cost 0.97x plain Double "
-               "DQN's update (docs/extensions-cost.md, interleaved in one run), so the ratio of wall-clocks is "
-               "about 0.97 x 150k over the default's median agent steps to 18. Against tuneJ-s0..2's 275k "
-               "(commits 4a882a5 to fc068e4) that is 0.53, a miss; against ddqn-s0..2 at this code, none of "
-               "whose 3 seeds reached 18 by 300k (17.7, 13.3 and 17.0 there), it is under 0.49, a pass. Both "
-               "sets are samples of one program (seed 0 of 4a882a5 replays ddqn-s0 bit for bit on an AMD EPYC; "
-               "docs/reproducibility.md), so the six seeds pool: 225k, 275k and 300k, and three not by 300k, "
-               "a median of at least 300k and a ratio of at most 0.49, a pass on agent steps. The minutes "
-               "themselves still wait for both presets' runs on one machine.",
+               "not measured: the default's seeds at this code (ddqn-s0..2) ran on a 25/1. The estimate below "
+               "the candidates' table (the two presets' cost per agent step measured side by side, times their "
+               "agent steps to 18) puts them at most 0.46 of the default's (0.44-0.50 round by round).",
     "sticky-s0": "under its own protocol (eps 0.05, sticky actions) it rose from -20.4 at 25k to 1.4 at 150k and "
                  "then held between -1.8 and 1.4 to 300k (1.3 +- 5.6 there, best game 12); its training episodes "
                  "(sticky, eps 0.01) averaged 4 to 10 per 25k from 175k on. Under the easy protocol (eps 0.01, no "
@@ -502,6 +495,8 @@ def wall_clock_estimate() -> str:
                 "(`python benchmarks/preset_ab.py`).")
     ab = json.loads(PRESET_AB.read_text())
     ms_default, ms_fast = ab["ms_per_agent_step"]["default"], ab["ms_per_agent_step"]["fast"]
+    ms_of = {(g["round"], g["preset"]): 1000 / g["steps_per_s"] for g in ab["legs"]}
+    per_round = sorted(ms_of[r, "fast"] / ms_of[r, "default"] for r in {g["round"] for g in ab["legs"]})
     fast = sorted(first_steps_to(f"fast-s{s}", BARS[0]) for s in range(3))[1]
     if not np.isfinite(fast):
         return "`fast`'s median seed did not reach 18 by 300k, so it has no minutes to 18 to compare."
@@ -511,15 +506,17 @@ def wall_clock_estimate() -> str:
     ratio = fast * ms_fast / (lower * ms_default)
     reached = ", ".join(f"{d / 1000:.0f}k" for d in default if np.isfinite(d))
     return (f"Their cost per agent step, measured side by side in one run (`{ab['command']}`, "
-            f"{ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}), learning and no "
-            f"evaluation: `default` {ms_default:.2f} ms, `fast` {ms_fast:.2f} ms ({ab['ratio']:.2f}x). Agent steps "
+            f"{ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}), over each fresh run's first "
+            f"{ab['legs'][0]['learning_steps'] // 1000}k learning steps, no evaluation: `default` {ms_default:.2f} ms, `fast` {ms_fast:.2f} ms ({ab['ratio']:.2f}x; "
+            f"{per_round[0]:.2f}-{per_round[-1]:.2f}x round by round). Agent steps "
             f"to a first evaluation >= 18 do not depend on a machine's speed (a seed replays bit for bit on the AMD "
             f"EPYCs compared, and on another kind of CPU is another sample of the same program: "
             f"docs/reproducibility.md): `fast`'s median is {fast / 1000:.0f}k; the default's six seeds (ddqn-s0..2 "
             f"and the tuning runs tuneJ-s0..2, one program) reached it at {reached} and "
             f"{sum(not np.isfinite(d) for d in default)} not by 300k, a median of at least {lower / 1000:.0f}k. "
             f"So `fast`'s learning minutes to 18 are at most {ratio:.2f} of the default's on one machine "
-            f"({fast / 1000:.0f}k x {ms_fast:.2f} ms against {lower / 1000:.0f}k x {ms_default:.2f} ms), "
+            f"({fast / 1000:.0f}k x {ms_fast:.2f} ms against {lower / 1000:.0f}k x {ms_default:.2f} ms; "
+            f"{fast * per_round[0] / lower:.2f}-{fast * per_round[-1] / lower:.2f} round by round), "
             f"{'within' if ratio <= 0.5 else 'over'} the target of half. Evaluations add to both and are not counted "
             f"here ({fast // EVAL_EVERY:.0f} by {fast / 1000:.0f}k against at least {lower // EVAL_EVERY:.0f}). An "
             f"estimate from measured parts, not the two presets' full runs on one machine.")

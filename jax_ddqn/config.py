@@ -340,8 +340,9 @@ PRESETS: dict[str, dict] = {
     # default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a 2-core
     # AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0-2: first >= 18 at 150k,
     # 225k and 100k agent steps (the default's same seeds: 225k, 300k, 275k), a median of 150k in 72 minutes
-    # (the target: 150k); none reached 20 by 300k (the target: 300k). The default's minutes on that machine are
-    # not measured yet, so the target of half of them is open.
+    # (the target: 150k); none reached 20 by 300k (the target: 300k). Half the default's minutes on one machine:
+    # not measured as full runs; estimated at most 0.46 of them (0.44-0.50 round by round) from the two presets'
+    # cost per agent step side by side (benchmarks/preset_ab.py) times their agent steps to 18.
     "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
