@@ -790,9 +790,8 @@ def per_run_gap_rows(data: dict[str, dict[str, np.ndarray]]) -> list[str]:
         kept = d["env_step"] >= GAP_FROM
         if not kept.any():
             continue
-        evals = [r for r in records(name) if r["kind"] == "eval"]
-        hit = first_at(evals, BARS[0])
-        first = "not reached" if hit is None else f"{hit['env_step'] // 1000}k"
+        hit = first_steps_to(name, BARS[0])
+        first = f"{hit // 1000:.0f}k" if np.isfinite(hit) else "not reached"
         rows.append(f"| {name} | {int(kept.sum())} ({GAP_FROM // 1000}k-{int(d['env_step'][kept].max()) // 1000}k) | "
                     f"{d['q_taken_mean'][kept].mean():.3f} | {d['overestimation'][kept].mean():+.3f} | {first} | "
                     f"{d['mean'][-1]:.1f} ({int(d['env_step'][-1]) // 1000}k) |")

@@ -16,6 +16,9 @@ import argparse
 import json
 from pathlib import Path
 
+from jax_ddqn.machine import describe
+from jax_ddqn.run_log import read_metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs/reproducibility.md"
 COMPARED = {"episode": ("env_step", "score", "length"), "train": ("env_step", "loss", "q_taken", "td_abs")}
@@ -23,12 +26,8 @@ COMPARED = {"episode": ("env_step", "score", "length"), "train": ("env_step", "l
 
 def trajectory(run: Path, upto: int) -> list[tuple]:
     """The run's compared records up to agent step `upto`, in log order, as (kind, values...)."""
-    rows = []
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        if r["kind"] in COMPARED and r["env_step"] <= upto and (r["kind"] != "train" or "loss" in r):
-            rows.append((r["kind"], *(r[k] for k in COMPARED[r["kind"]])))
-    return rows
+    return [(r["kind"], *(r[k] for k in COMPARED[r["kind"]])) for r in read_metrics(run)
+            if r["kind"] in COMPARED and r["env_step"] <= upto and (r["kind"] != "train" or "loss" in r)]
 
 
 def first_difference(reference: list[tuple], other: list[tuple]) -> tuple[int, tuple | None, tuple | None] | None:
@@ -48,9 +47,8 @@ def label(run: Path) -> str:
 
 def describe_run(run: Path) -> str:
     saved = json.loads((run / "config.json").read_text())
-    m = saved.get("machine") or {}
-    cpu = m.get("cpu_model", "") + (f" {m['cpu_family_model']}" if m.get("cpu_family_model") else "")
-    return f"commit {saved.get('git_commit', '?')[:7]}, {cpu or 'machine not recorded (code before e5e1e3a)'}"
+    machine = describe(saved["machine"]) if saved.get("machine") else "machine not recorded (code before e5e1e3a)"
+    return f"commit {saved.get('git_commit', '?')[:7]}, {machine}"
 
 
 def page(runs: list[Path], upto: int) -> str:
