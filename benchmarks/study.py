@@ -189,6 +189,9 @@ RUN_NOTES = {
     "dqn-s1": "started 2026-12-18 18:32 UTC at commit 73658e7 on an AMD EPYC 25/1, alone on the machine (page "
               "edits aside), and done at 300k at 19:18 UTC, at 8.6 ms per agent step (`study.py returns dqn-s1 "
               "--after 10000`).",
+    "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
+              "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 01:00 UTC on 2026-12-19. "
+              "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
@@ -268,6 +271,14 @@ FINDINGS = {
                       "5.0 at 300k; dqn-s2: 19.0 at 250k, 4.0 at 275k), while Double DQN's were at their best at "
                       "300k, a mean of 16.0 against DQN's 10.5 there: which scores better over a longer run these "
                       "three seeds do not settle.",
+    "per-s0": "prioritized replay (alpha 0.6, beta 0.4 to 1) was behind the default's seed 0 (ddqn-s0, the current "
+              "code) until 175k (-14.9 at 100k against -5.8, -5.6 at 175k against -3.1), then reached a first "
+              "evaluation >= 18 at 225k (18.2 +- 1.7), as the tuning run's seed 0 did and where ddqn-s0 was at "
+              "-4.6 (it was still short at 300k, 17.7). After that 17.0, 15.2 (one game of -14) and 17.0 at 300k, "
+              "never 20. Within the default's six seeds' spread to 18 (225k, 275k, 300k, 3 not by 300k): one seed "
+              "does not say that prioritized replay helps here. Its cost per update is 1.03x the default's "
+              "(docs/extensions-cost.md); the 19.2 ms per agent step of this run and the default's on other runs "
+              "do not compare, as the same CPU model has run the default at 12 to 19 ms.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
