@@ -81,6 +81,7 @@ PLANNED: dict[str, list[str]] = {
     "breakout-s0": ["--preset", "fast", "--game", "breakout", "--replay-capacity", "100000", "--seed", "0"],
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
+DEFAULT_NOW = "ddqn-s0"  # the default preset's seed 0 at the current code: the extensions' curve to beat
 EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prioritized (alpha 0.6)",
               "noisy-s0": "noisy nets (eps 0)"}
 CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in range(3)},
@@ -542,14 +543,19 @@ def extensions_report() -> None:
     base_evals = [e for e in base["evals"] if e["env_step"] <= STEPS]
     baseline = extension_row("none (`default`, run tuneJ)", "--seed 0", "done (600k)", base_evals, None,
                              f"{describe(base['machine'], base.get('cpus'))}, commit {base['git_commit'][:7]}")
-    if started:
-        from jax_ddqn.plot import plot_runs
+    # The default's seed 0 at the current code, from the overestimation study: the same program as tuneJ, another
+    # sample of it (docs/reproducibility.md), and a run whose curve and minutes are on record.
+    current = extension_rows({DEFAULT_NOW: "none (`default`, run ddqn-s0)"}, {DEFAULT_NOW: progress(DEFAULT_NOW)})
+    singles = [name for name in EXTENSIONS if name in started]
+    candidates = [name for name in CANDIDATES if name in started]
+    reference = [("default (tuneJ)", [e["env_step"] for e in base_evals], [e["mean"] for e in base_evals])]
+    from jax_ddqn.plot import plot_runs
 
-        plot_runs([run_files(name) for name in started], RESULTS / "extensions.png", hlines=BARS,
-                  references=[("default (tuneJ)", [e["env_step"] for e in base_evals],
-                               [e["mean"] for e in base_evals])],
-                  title="Pong from the default preset: each extension alone, and the preset candidates "
-                        "(seed in each name)")
+    for names, picture, title in ((singles, "extensions.png", "each extension alone"),
+                                  (candidates, "candidates.png", "the preset candidates")):
+        if names:
+            plot_runs([run_files(name) for name in [DEFAULT_NOW, *names]], RESULTS / picture, hlines=BARS,
+                      references=reference, title=f"Pong from the default preset: {title} (seed in each name)")
     notes = "\n".join(f"- `{name}`: {RUN_NOTES[name]}" for name in started if name in RUN_NOTES)
     findings = "\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS)
     no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
@@ -561,16 +567,18 @@ def extensions_report() -> None:
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
                     "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
                     "presets' runs on one machine")
-    page = EXTENSIONS_PAGE.format(fast_done=fast_done, rows="\n".join([baseline, *extension_rows(EXTENSIONS, where)]),
+    page = EXTENSIONS_PAGE.format(fast_done=fast_done,
+                                  rows="\n".join([baseline, *current, *extension_rows(EXTENSIONS, where)]),
                                   findings=findings or "- no run has finished yet",
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
                                   fast_18=seed_median(fast, 18), fast_20=seed_median(fast, 20),
                                   default_18=default_18, fast_on=fast_on, default_on=default_on,
                                   same_machine=same_machine, wall_clock=wall_clock_estimate(),
                                   status=status(where), notes=notes or "- none",
-                                  picture="![curves](extensions.png)" if started else "(no run has started yet)")
+                                  picture="![curves](extensions.png)" if singles else "(no run has started yet)",
+                                  candidate_picture="![curves](candidates.png)" if candidates else "")
     (RESULTS / "extensions.md").write_text(page)
-    print(f"wrote {RESULTS / 'extensions.md'}" + (" and extensions.png" if started else ""))
+    print(f"wrote {RESULTS / 'extensions.md'}" + (" and its pictures" if started else ""))
 
 
 EXTENSIONS_PAGE = """# What each extension buys on Pong, alone
@@ -593,8 +601,10 @@ metrics (docs/results/study/NAME/).
 
 {picture}
 
-The `default` row is seed 0 of the tuning study (run tuneJ, evaluated every 25k steps as here), shown to 300k
-steps; its minutes came from another machine.
+The two `default` rows are its seed 0 twice: run tuneJ of the tuning study (evaluated every 25k steps as here,
+shown to 300k steps, its minutes from another machine; black crosses), and ddqn-s0 of the overestimation study at
+the current code (its run note is on [that page](overestimation.md)). One program, two samples of it: their
+trajectories part at 14.6k agent steps on different CPUs ([docs/reproducibility.md](../reproducibility.md)).
 
 What the runs say so far:
 
@@ -609,6 +619,8 @@ candidate that misses on seed 0 gets no more seeds. Same protocol and columns as
 | candidate | flags beyond `default` | state | first eval >= 18: agent steps (minutes) | first >= 20 | best eval (at) | ms per agent step | machine, commit |
 | --- | --- | --- | --- | --- | --- | --- | --- |
 {candidate_rows}
+
+{candidate_picture}
 
 The `fast` preset (seeds 0-2 of the first candidate) against the targets, medians of the seeds' own figures:
 

@@ -16,7 +16,7 @@ import tyro
 
 from jax_ddqn.run_log import METRICS_FILE, read_metrics
 
-FIGSIZE = (11.0, 4.0)  # inches: two panels side by side
+FIGSIZE = (11.0, 5.0)  # inches: two panels side by side, the legend below them
 DPI = 90
 
 
@@ -84,27 +84,27 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.ticker
+    from matplotlib.lines import Line2D
 
     if window < 1:
         raise PlotError(f"invalid window={window}: must be >= 1 episode")
     run_dirs = [Path(p) for p in run_dirs]
     data = [curves(p, window) for p in run_dirs]
     fig, axes = plt.subplots(1, 2, figsize=FIGSIZE)
-    for color, label, d in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"] * len(data), _labels(run_dirs), data):
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"] * len(data)
+    for color, d in zip(colors, data):
         for ax, unit in ((axes[0], "steps"), (axes[1], "minutes")):
             if len(d["eval_mean"]):
                 x = d[f"eval_{unit}"]
-                ax.plot(x, d["eval_mean"], marker="o", ms=3, color=color, label=f"{label}: eval mean +- std")
+                ax.plot(x, d["eval_mean"], marker="o", ms=3, color=color)
                 ax.fill_between(x, d["eval_mean"] - d["eval_std"], d["eval_mean"] + d["eval_std"], color=color,
                                 alpha=0.2, lw=0)
             if len(d["eval2_mean"]):
-                ax.plot(d[f"eval2_{unit}"], d["eval2_mean"], marker="s", ms=3, ls="-.", color=color,
-                        label=f"{label}: eval mean, {d['eval2_protocol']}")
+                ax.plot(d[f"eval2_{unit}"], d["eval2_mean"], marker="s", ms=3, ls="-.", color=color)
             if len(d["episode_rolling"]):
-                ax.plot(d[f"episode_{unit}"], d["episode_rolling"], color=color, lw=0.8, alpha=0.6, ls="--",
-                        label=f"{label}: training, rolling {window}-episode mean")
-    for label, steps, means in references:
-        axes[0].plot(steps, means, marker="x", ms=4, color="black", lw=1, label=f"{label}: eval mean")
+                ax.plot(d[f"episode_{unit}"], d["episode_rolling"], color=color, lw=0.8, alpha=0.6, ls="--")
+    for _, steps, means in references:
+        axes[0].plot(steps, means, marker="x", ms=4, color="black", lw=1)
     for ax, xlabel in ((axes[0], "agent steps"), (axes[1], "training wall-clock (minutes)")):
         for y in hlines:
             ax.axhline(y, ls=":", c="gray", lw=1)
@@ -112,9 +112,20 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
         ax.set_xlabel(xlabel)
         ax.set_ylabel("score")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=7)
+    # One legend entry per run (its colour) and one per line style, below both panels: with a dozen runs a
+    # legend of every line covered the curves it named.
+    key = [Line2D([], [], color=c, lw=2, label=label) for c, label in zip(colors, _labels(run_dirs))]
+    key += [Line2D([], [], color="black", marker="x", ms=4, lw=1, label=f"{label} (agent steps only)")
+            for label, _, _ in references]
+    key.append(Line2D([], [], color="gray", marker="o", ms=3, label="evaluation mean (band: +- std)"))
+    protocols = sorted({d["eval2_protocol"] for d in data if len(d["eval2_mean"])})
+    key += [Line2D([], [], color="gray", marker="s", ms=3, ls="-.", label=f"evaluation mean, {p}") for p in protocols]
+    key.append(Line2D([], [], color="gray", lw=0.8, ls="--", label=f"training, rolling {window}-episode mean"))
+    columns = min(len(key), 4)
+    rows = -(-len(key) // columns)
+    fig.legend(handles=key, loc="lower center", ncol=columns, fontsize=7, frameon=False)
     fig.suptitle(title if title is not None else ", ".join(_labels(run_dirs)))
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, min(0.045 * rows + 0.02, 0.4), 1, 1))  # room for the legend rows
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=DPI)
