@@ -190,8 +190,12 @@ RUN_NOTES = {
     "dqn-s1": "started 2026-12-18 18:32 UTC at commit 73658e7 on an AMD EPYC 25/1, alone on the machine (page "
               "edits aside), and done at 300k at 19:18 UTC, at 8.6 ms per agent step (`study.py returns dqn-s1 "
               "--after 10000`).",
+    "dueling-s0": "started 2026-12-19 00:58 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), chained after "
+                  "per-s0, alone on the machine (page builds and one 11-second test run aside); stopped by SIGTERM at "
+                  "151k at 01:42 UTC (the session's end), its checkpoint kept (and its learner in the carry). A "
+                  "session discarded an earlier start at 52k.",
     "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
-              "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 01:00 UTC on 2026-12-19. "
+              "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 00:58 UTC on 2026-12-19. "
               "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
