@@ -192,8 +192,11 @@ RUN_NOTES = {
               "--after 10000`).",
     "dueling-s0": "started 2026-12-19 00:58 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), chained after "
                   "per-s0, alone on the machine (page builds and one 11-second test run aside); stopped by SIGTERM at "
-                  "151k at 01:42 UTC (the session's end), its checkpoint kept (and its learner in the carry). A "
-                  "session discarded an earlier start at 52k.",
+                  "151k at 01:42 UTC to leave the CPU to a CI run; resumed at 01:55 UTC (commit d277417, the same "
+                  "learner) with its replay restored, alone on the machine, and stopped by SIGTERM again at 189k at "
+                  "02:09 UTC (the session's end), its checkpoint kept (and its learner in the carry). Its minutes "
+                  "include both legs' training, not the 13 minutes between them. A session discarded an earlier "
+                  "start at 52k.",
     "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
               "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 00:58 UTC on 2026-12-19. "
               "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
