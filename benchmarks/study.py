@@ -568,17 +568,29 @@ def extensions_report() -> None:
     no_candidate = "| none started" + " | -" * 7 + " |"  # the table's eight columns
     fast, default = [f"fast-s{s}" for s in range(3)], [f"ddqn-s{s}" for s in range(3)]
     fast_done = sum(where[name][0] == "done" for name in fast)
+    fast_18, fast_20 = seed_median(fast, 18), seed_median(fast, 20)
     default_18 = ("not yet measured (a seed has not started)"
                   if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
     fast_on, default_on = seeds_machines(fast), seeds_machines(default)
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
                     "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
                     "presets' runs on one machine")
-    page = EXTENSIONS_PAGE.format(fast_done=fast_done,
+    if all(state == "done" for state, _ in where.values()):
+        headline = (f"**Done: each extension alone on seed 0 and every preset candidate, to 300k agent steps. One "
+                    f"seed per extension is a lead, not a verdict. The preset is `fast` in `config.py` (n-step 3, "
+                    f"epsilon over 50k), 3 seeds; against the targets, medians of 3 seeds: a first evaluation >= 18 "
+                    f"at {fast_18} (target 150k), >= 20 {fast_20} (target 300k), and half the default's minutes "
+                    f"estimated, not measured as full runs on one machine (below the candidates' table).**")
+    else:
+        headline = (f"**In progress: one seed per extension is the plan, and not every run has finished (status "
+                    f"below). Not yet a result. The lead candidate, n-step 3 with epsilon over 50k, is the `fast` "
+                    f"preset in `config.py`; {fast_done} of its 3 seeds have run to 300k (its medians against the "
+                    f"targets are below the candidates' table).**")
+    page = EXTENSIONS_PAGE.format(headline=headline,
                                   rows="\n".join([baseline, *current, *extension_rows(EXTENSIONS, where)]),
                                   findings=findings or "- no run has finished yet",
                                   candidate_rows="\n".join(extension_rows(CANDIDATES, where)) or no_candidate,
-                                  fast_18=seed_median(fast, 18), fast_20=seed_median(fast, 20),
+                                  fast_18=fast_18, fast_20=fast_20,
                                   default_18=default_18, fast_on=fast_on, default_on=default_on,
                                   same_machine=same_machine, wall_clock=wall_clock_estimate(),
                                   status=status(where), notes=notes or "- none",
@@ -590,9 +602,7 @@ def extensions_report() -> None:
 
 EXTENSIONS_PAGE = """# What each extension buys on Pong, alone
 
-**In progress: one seed per extension is the plan, and not every run has finished (status below). Not yet a
-result. The lead candidate, n-step 3 with epsilon over 50k, is the `fast` preset in `config.py`; {fast_done} of its 3
-seeds have run to 300k (its medians against the targets are below the candidates' table).**
+{headline}
 
 Each run is the `default` preset (Double DQN, 42x42, a3c42, replay 10k, one update per agent step) with one
 switch, seed 0, to 300k agent steps. Evaluation every 25k agent steps: 10 episodes, eps 0.01, no sticky actions,
@@ -657,10 +667,11 @@ def sticky_report() -> None:
     """docs/results/sticky.md: the sticky-action runs under both their protocols, from whatever has run."""
     where = {name: progress(name) for name in STICKY}
     started = [name for name, (state, _) in where.items() if state != "not started"]
-    rows, evals = [], []
+    rows, evals, bests = [], [], []
     for name in started:
         rs = records(name)
         main, easy = ([r for r in rs if r["kind"] == kind] for kind in ("eval", "eval2"))
+        bests.append(f"{name} {max(e['mean'] for e in main):.1f} by {where[name][1] // 1000}k")
         plain = [r for r in records(STICKY[name]) if r["kind"] == "eval"]
         ms = learning_ms_per_step(name)
         rows.append(f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {first_at_text(main, 18)} | "
@@ -675,7 +686,7 @@ def sticky_report() -> None:
                   title="Pong, fast preset trained with sticky actions (p = 0.25): evaluation at eps 0.05 with "
                         "sticky actions, and at eps 0.01 without")
     page = STICKY_PAGE.format(
-        rows="\n".join(rows) or "| none started" + " | -" * 6 + " |",
+        rows="\n".join(rows) or "| none started" + " | -" * 6 + " |", bests=", ".join(bests) or "none started",
         evals="\n".join(evals) or "| - | - | - | - | - |",
         picture="![curves](sticky.png)" if started else "(no run has started yet)",
         findings="\n".join(f"- `{name}`: {FINDINGS[name]}" for name in started if name in FINDINGS) or "- none yet",
@@ -687,7 +698,10 @@ def sticky_report() -> None:
 
 STICKY_PAGE = """# Pong with sticky actions (issue #23)
 
-**In progress: not every run has finished (status below). Not yet a result, and no agent is shipped from it.**
+**Stopped short of the bar: neither run reached a first evaluation >= 18 at eps 0.05 with sticky actions (their best:
+{bests}), and no agent is shipped from them. Issue #23 is blocked: Dopamine's Rainbow needs about
+4.5M agent steps for 18 under sticky actions, 12-24 hours of one seed at these machines' 10-19 ms per agent step,
+against 3-hour sessions on machines that change. The runs are not being continued; their status is below.**
 
 | run | state | first eval >= 18, eps 0.05, sticky p = 0.25: agent steps (minutes) | first >= 18, eps 0.01, no sticky actions | the same seed without sticky actions in training: first >= 18, eps 0.01, no sticky | ms per agent step | machine, commit |
 | --- | --- | --- | --- | --- | --- | --- |
