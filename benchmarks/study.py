@@ -196,13 +196,25 @@ RUN_NOTES = {
                   "learner) with its replay restored, alone on the machine, and stopped by SIGTERM again at 189k at "
                   "02:09 UTC (the session's end), its checkpoint kept (and its learner in the carry). Its minutes "
                   "include both legs' training, not the 13 minutes between them. A session discarded an earlier "
-                  "start at 52k.",
+                  "start at 52k. A third leg (resumed 02:26 UTC at commit 6332474 on the same 23/49, its replay "
+                  "restored) reached about 225k and was lost with its machine before anything of it was committed, "
+                  "so no page holds it. Resumed 2026-12-19 07:54 UTC at commit e1d12b8 on an AMD EPYC 26/2 (Zen 5, "
+                  "AVX-512), rebuilt from its 189k carry: the carry holds no replay, so the run refilled its "
+                  "10k-transition buffer from empty, acting at its epsilon of 0.01 and making no updates for 10k "
+                  "agent steps (189k to 199k), which an unbroken run would not have done. Alone on the machine "
+                  "(page reads aside), done at 300k at 08:08 UTC, at 8.3 ms per agent step on that leg (`study.py "
+                  "returns dueling-s0 --after 199000`) against 18.8 on the 23/49. So its minutes add up legs on two "
+                  "CPU models (not the lost leg's) and compare with no other row's; config.json records the last "
+                  "leg's machine and commit.",
     "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
               "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 00:58 UTC on 2026-12-19. "
               "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
     "lean-s0": "started 2026-12-17 21:02 UTC at commit c62430a (its study.py entry was committed just after, in "
                "bb065e7), alone on the machine from start to end (300k at 22:13).",
 }
+# Runs whose legs ran on more than one CPU model: config.json records only the last, so the tables name the others.
+EARLIER_LEGS = {"ddqn-s2": "to 201k: AMD EPYC (family/model 25/1), commits e876c2c, b9ec5c7",
+                "dueling-s0": "to 189k: AMD EPYC (family/model 23/49), commits f434d63, d277417"}
 BARS = (18, 20)
 # What the finished runs say so far, read off their evaluations (one seed each: a lead, not a verdict).
 FINDINGS = {
@@ -287,6 +299,15 @@ FINDINGS = {
               "does not say that prioritized replay helps here. Its cost per update is 1.03x the default's "
               "(docs/extensions-cost.md); the 19.2 ms per agent step of this run and the default's on other runs "
               "do not compare, as the same CPU model has run the default at 12 to 19 ms.",
+    "dueling-s0": "the dueling head was behind the default's seed 0 at the current code (ddqn-s0) to 125k (-16.1 "
+                  "at 100k against -5.8, -14.5 at 125k against -12.1), then ahead from 150k: 8.5 and 14.7 at 150k "
+                  "and 175k against -5.8 and -3.1, 4.3 at 200k (just after the resume that refilled its replay "
+                  "with no updates, its run note) and a first evaluation >= 18 at 225k (18.7 +- 2.8), where "
+                  "ddqn-s0 was at -4.6 and which ddqn-s0 did not reach by 300k. The tuning run's seed 0 (tuneJ) and "
+                  "per-s0 also first reached 18 at 225k. After that 17.2, 19.7 +- 0.5 at 275k (tuneJ: 19.7 there "
+                  "too) and 16.1 at 300k (one game of 2), never 20. Within the default's six seeds' spread to 18 "
+                  "(225k, 275k, 300k, 3 not by 300k): one seed does not say that the dueling head helps here. Its "
+                  "cost per update at 42x42 is 1.00x the default's (docs/extensions-cost.md).",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -369,8 +390,10 @@ def seeds_machines(names: list[str]) -> str:
 
 
 def run_machine(name: str) -> str:
+    """The machine and commit of the run's last leg (its config.json), after any earlier legs on another CPU."""
     info = saved_config(name)
-    return f"{describe(info.get('machine', {}))}, commit {(info.get('git_commit') or '?')[:7]}"
+    last = f"{describe(info.get('machine', {}))}, commit {(info.get('git_commit') or '?')[:7]}"
+    return f"{EARLIER_LEGS[name]}; then {last}" if name in EARLIER_LEGS else last
 
 
 def archive() -> None:
