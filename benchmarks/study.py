@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from jax_ddqn import checkpoint
-from jax_ddqn.machine import describe
+from jax_ddqn.machine import describe, machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs/study"
@@ -79,6 +79,8 @@ PLANNED: dict[str, list[str]] = {
     # have measured, the 10k buffer held at 1.4 by 300k where 100k reached 6.4 (sticky-s0 against sticky-r100k-s0),
     # and a run of 1M steps would otherwise learn from its last 1% only.
     "breakout-s0": ["--preset", "fast", "--game", "breakout", "--replay-capacity", "100000", "--seed", "0"],
+    # The fast seeds again, on the CPU model that ran the default's (SAME_CPU_RERUNS below).
+    **{f"fast-s{s}-25-1": [*FAST_FLAGS, "--seed", str(s)] for s in range(3)},
 }
 ALGORITHMS = {"dqn": "DQN (max target)", "ddqn": "Double DQN"}
 DEFAULT_NOW = "ddqn-s0"  # the default preset's seed 0 at the current code: the extensions' curve to beat
@@ -86,6 +88,14 @@ EXTENSIONS = {"nstep3-s0": "n-step 3", "dueling-s0": "dueling", "per-s0": "prior
               "noisy-s0": "noisy nets (eps 0)"}
 CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in range(3)},
               "lean-s0": "n-step 3, epsilon over 50k, an update every 2nd agent step (seed 0)"}
+# The wall-clock target compares minutes on one machine. The fast seeds first ran on an AMD EPYC 23/1 and the
+# default's seeds at this code (ddqn-s0..2) on a 25/1, so each fast seed runs again on a 25/1, to the agent step of
+# its first evaluation >= 18 (TOTAL_STEPS): a seed replays bit for bit on these AMD EPYCs (docs/reproducibility.md),
+# which the page checks evaluation by evaluation against the first run.
+SAME_CPU = "25/1"  # the cpu_family_model of machine.machine_info()
+SAME_CPU_RERUNS = {f"fast-s{s}-25-1": f"fast-s{s}" for s in range(3)}
+# Agent steps each default seed ran on a 25/1, none reaching 18 there (ddqn-s2 then moved to a 23/49: EARLIER_LEGS).
+DEFAULT_ON_SAME_CPU = {"ddqn-s0": 300_000, "ddqn-s1": 300_000, "ddqn-s2": 201_000}
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
 # compare with these runs' (same config, evaluation every 25k); its minutes do not (another machine and commit).
 BASELINE = RESULTS / "tuneJ-summary.json"
@@ -96,7 +106,9 @@ PRESET_AB = ROOT / "benchmarks/results/preset-ab.json"  # benchmarks/preset_ab.p
 STICKY = {"sticky-s0": "fast-s0", "sticky-r100k-s0": "fast-s0"}
 # Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
 # which neither sticky run reached by 300k (their best: 1.4 and 6.4).
-TOTAL_STEPS = {"sticky-s0": 600_000, "sticky-r100k-s0": 600_000, "breakout-s0": 1_000_000}
+TOTAL_STEPS = {"sticky-s0": 600_000, "sticky-r100k-s0": 600_000, "breakout-s0": 1_000_000,
+               # to each fast seed's first evaluation >= 18 (fast-s0, s1, s2: 150k, 225k, 100k)
+               "fast-s0-25-1": 150_000, "fast-s1-25-1": 225_000, "fast-s2-25-1": 100_000}
 RUN_EVAL_EVERY = {"breakout-s0": 50_000}
 # What a run's metrics cannot say about how it ran: stops, resumes, pauses and what shared the machine.
 RUN_NOTES = {
@@ -517,7 +529,7 @@ def seed_median(names: list[str], bar: float) -> str:
         return f"pending ({len(soonest)} seed(s) still running)"
     steps, minutes = latest
     if not np.isfinite(steps):
-        return f"not reached by {STEPS // 1000}k on {sum(not np.isfinite(k[0]) for k in known)} of {len(names)} seeds"
+        return f"not reached by {max(map(total_steps, names)) // 1000}k on {sum(not np.isfinite(k[0]) for k in known)} of {len(names)} seeds"
     return f"{steps / 1000:.0f}k, {minutes:.0f} min"
 
 
@@ -564,10 +576,70 @@ def wall_clock_estimate() -> str:
             f"estimate from measured parts, not the two presets' full runs on one machine.")
 
 
+def evaluations_match(name: str, first: str) -> str:
+    """A table cell: whether the rerun's evaluations equal the first run's, to the last bit, where both have one."""
+    def evals(run):
+        return [(r["env_step"], r["mean"], r.get("q_taken_mean")) for r in records(run) if r["kind"] == "eval"]
+
+    own, theirs = evals(name), evals(first)
+    differs = next((i for i, (a, b) in enumerate(zip(own, theirs)) if a != b), None)
+    if differs is None:
+        return f"yes, all {len(own)}" if own else "-"
+    return (f"no: at {own[differs][0] / 1000:.0f}k {own[differs][1]:.1f} against {theirs[differs][1]:.1f}, so it "
+            f"is another sample of the preset")
+
+
+def minutes_to(name: str, steps: int) -> float:
+    """The run's training wall-clock (evaluations included) at its last record at or before agent step `steps`."""
+    return max(r["wall_s"] for r in records(name) if "wall_s" in r and r["env_step"] <= steps) / 60
+
+
+def same_cpu_wall_clock() -> str:
+    """The extensions page's section on the half-the-minutes target measured on one CPU model: the fast seeds rerun
+    on the default's seeds' CPU, against the default's minutes there. The default never reached 18 by 300k at this
+    code, so its minutes to 18 are bounded below by the minutes each seed ran there without reaching it."""
+    rows = []
+    for name, first in SAME_CPU_RERUNS.items():
+        state, steps = progress(name)
+        evals = [r for r in records(name) if r["kind"] == "eval"]
+        machine = describe(saved_config(name)["machine"]) if state != "not started" else "-"
+        rows.append(f"| {first[-1]} | {first_at_text([r for r in records(first) if r['kind'] == 'eval'], 18)} | "
+                    f"{state} ({steps:,} steps) | {first_at_text(evals, 18)} | {evaluations_match(name, first)} | "
+                    f"{machine} |")
+    bounds = {name: minutes_to(name, steps) for name, steps in DEFAULT_ON_SAME_CPU.items()}
+    lower = sorted(bounds.values())[len(bounds) // 2]
+    fast = seed_median(list(SAME_CPU_RERUNS), 18)
+    if fast.endswith(" min"):
+        minutes = float(fast.split(", ")[1].removesuffix(" min"))
+        verdict = (f"{minutes / lower:.2f} of the default's lower bound: "
+                   f"{'within' if minutes <= lower / 2 else 'over'} the target of half" +
+                   (", measured on one CPU model." if minutes <= lower / 2 else
+                    " as far as this bound can tell (the default's true minutes to 18 are longer)."))
+    else:
+        verdict = "not known yet."
+    spent = ", ".join(f"{name} {bounds[name]:.1f} min to {steps / 1000:.0f}k" for name, steps in DEFAULT_ON_SAME_CPU.items())
+    first_on = seeds_machines(list(SAME_CPU_RERUNS.values()))
+    return f"""### The wall-clock target on one CPU model
+
+The `fast` seeds again, on an AMD EPYC {SAME_CPU} (Zen 3), the CPU model that ran the default's seeds at this code,
+each to the agent step of its first evaluation >= 18 (`python benchmarks/study.py run fast-sN-25-1`; `run` refuses
+another CPU model). Same protocol and minutes as above.
+
+| seed | first run (fast-sN, on {first_on}): first eval >= 18 | again on a {SAME_CPU} (fast-sN-{SAME_CPU.replace('/', '-')}) | its first eval >= 18 there | its evaluations the same as the first run's | machine |
+| --- | --- | --- | --- | --- | --- |
+{chr(10).join(rows)}
+
+`fast` on the {SAME_CPU}, median of 3 seeds: {fast}. The default's seeds there reached no evaluation >= 18 in the
+agent steps each ran on that CPU model ({spent}; evaluations included), so each one's minutes to 18 there are
+more than that, and their median more than {lower:.1f} min: half of it is more than {lower / 2:.1f} min. `fast`'s
+median is {verdict} The same CPU model is not the same VM: on one model the default has run at 12 to 19 ms per
+agent step (per-s0's finding above)."""
+
+
 def extensions_report() -> None:
     """docs/results/extensions.md: each extension alone, and the preset candidates, against the default preset,
     from whatever has run."""
-    where = {name: progress(name) for name in {**EXTENSIONS, **CANDIDATES}}
+    where = {name: progress(name) for name in {**EXTENSIONS, **CANDIDATES, **SAME_CPU_RERUNS}}
     started = [name for name, (state, _) in where.items() if state != "not started"]
     base = json.loads(BASELINE.read_text())
     base_evals = [e for e in base["evals"] if e["env_step"] <= STEPS]
@@ -598,7 +670,7 @@ def extensions_report() -> None:
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
                     "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
                     "presets' runs on one machine")
-    if all(state == "done" for state, _ in where.values()):
+    if all(where[name][0] == "done" for name in {**EXTENSIONS, **CANDIDATES}):
         headline = (f"**Done: each extension alone on seed 0 and every preset candidate, to 300k agent steps. One "
                     f"seed per extension is a lead, not a verdict. The preset is `fast` in `config.py` (n-step 3, "
                     f"epsilon over 50k), 3 seeds; against the targets, medians of 3 seeds: a first evaluation >= 18 "
@@ -616,6 +688,7 @@ def extensions_report() -> None:
                                   fast_18=fast_18, fast_20=fast_20,
                                   default_18=default_18, fast_on=fast_on, default_on=default_on,
                                   same_machine=same_machine, wall_clock=wall_clock_estimate(),
+                                  same_cpu=same_cpu_wall_clock(),
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if singles else "(no run has started yet)",
                                   candidate_picture="![curves](candidates.png)" if candidates else "")
@@ -673,6 +746,8 @@ The `fast` preset (seeds 0-2 of the first candidate) against the targets, median
 The `fast` seeds ran on {fast_on}; the `default` seeds on {default_on}: {same_machine}.
 
 {wall_clock}
+
+{same_cpu}
 
 ## How each run ran
 
@@ -997,6 +1072,10 @@ def main() -> None:
         # Replaced by train.py, not its parent: the PID that `nohup ... &` prints is the training run's, so a
         # SIGTERM sent to it checkpoints and stops the run (a parent would die and leave train.py running).
         os.chdir(ROOT)
+        here = machine_info()
+        if args.name in SAME_CPU_RERUNS and here["cpu_family_model"] != SAME_CPU:
+            sys.exit(f"{args.name} times the fast preset on an AMD EPYC {SAME_CPU}, the CPU model of the default's "
+                     f"seeds; this machine is {describe(here)}. Run it on a {SAME_CPU}, or leave it.")
         if restore_from_carry(args.name):
             print(f"{args.name}: runs/study/{args.name} rebuilt from {ARCHIVE / args.name / CARRY} (no replay)")
         cmd = command(args.name)
