@@ -218,6 +218,15 @@ RUN_NOTES = {
                   "returns dueling-s0 --after 199000`) against 18.8 on the 23/49. So its minutes add up legs on two "
                   "CPU models (not the lost leg's) and compare with no other row's; config.json records the last "
                   "leg's machine and commit.",
+    "noisy-s0": "a first start (2026-12-19 08:08 UTC, commit e1d12b8, on an AMD EPYC 26/2, Zen 5) reached about "
+                "25k and was lost with its machine; its partial archive (22,888 agent steps, committed in 8d08f47) "
+                "was replaced by this run's. Its episodes part from this run's at the ninth (agent step 12.7k, "
+                "just after learning starts at 10k): another CPU, another sample. Started again from scratch "
+                "2026-12-21 03:11 UTC at commit 8d08f47 on an AMD EPYC 25/1 (Zen 3), the CPU model of ddqn-s0, "
+                "alone on the machine but for a 21-second test file (03:14 UTC), page builds and a fresh-clone CI "
+                "run (03:44-04:02 UTC, 198 tests), which slowed it from about 6.5 to 18 minutes per 25k agent "
+                "steps around 150k, so its minutes are an upper bound. Done at 300k at 04:44 UTC, at 15.1 ms per "
+                "agent step from 160k on, alone (`study.py returns noisy-s0 --after 160000`).",
     "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
               "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 00:58 UTC on 2026-12-19. "
               "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
@@ -320,6 +329,17 @@ FINDINGS = {
                   "too) and 16.1 at 300k (one game of 2), never 20. Within the default's six seeds' spread to 18 "
                   "(225k, 275k, 300k, 3 not by 300k): one seed does not say that the dueling head helps here. Its "
                   "cost per update at 42x42 is 1.00x the default's (docs/extensions-cost.md).",
+    "noisy-s0": "noisy nets (factorised, sigma0 0.5; epsilon 0 after the random warm-up, the noise its only "
+                "exploration) were ahead of the default's seed 0 at the current code on the same CPU model "
+                "(ddqn-s0) at 10 of the 12 evaluations: -14.5 at 50k against -19.6, 5.7 at 150k against -5.8, "
+                "16.3 +- 3.0 at 225k (its best) against -4.6; behind at 100k (-14.5 against -5.8) and at 300k, "
+                "where it fell to 8.7 +- 10.5 (games of -13 and -9 beside 19) and ddqn-s0 reached 17.7. It never "
+                "reached 18 by 300k, the one extension that did not (dueling-s0 and per-s0 at 225k, nstep3-s0 at "
+                "275k; ddqn-s0 did not either). Its training episodes averaged 14.7 to 16.9 per 25k from 200k on "
+                "(`study.py returns noisy-s0`). It cost 15.1 ms per agent step from 160k on, alone (the table's "
+                "16.0 counts the CI run's minutes), against ddqn-s0's 9.9 on the same CPU model (1.5x), where its update alone measured 1.05x the default's (docs/extensions-cost.md): "
+                "the rest, not broken down, is elsewhere (fresh noise at every acting step is one candidate). One "
+                "seed, the slowest per step and short of 18: no case for it here.",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -594,10 +614,11 @@ def minutes_to(name: str, steps: int) -> float:
     return max(r["wall_s"] for r in records(name) if "wall_s" in r and r["env_step"] <= steps) / 60
 
 
-def same_cpu_wall_clock() -> str:
+def same_cpu_wall_clock() -> tuple[str, str]:
     """The extensions page's section on the half-the-minutes target measured on one CPU model: the fast seeds rerun
     on the default's seeds' CPU, against the default's minutes there. The default never reached 18 by 300k at this
-    code, so its minutes to 18 are bounded below by the minutes each seed ran there without reaching it."""
+    code, so its minutes to 18 are bounded below by the minutes each seed ran there without reaching it. Returns the
+    section and the headline's clause."""
     rows = []
     for name, first in SAME_CPU_RERUNS.items():
         state, steps = progress(name)
@@ -611,12 +632,16 @@ def same_cpu_wall_clock() -> str:
     fast = seed_median(list(SAME_CPU_RERUNS), 18)
     if fast.endswith(" min"):
         minutes = float(fast.split(", ")[1].removesuffix(" min"))
-        verdict = (f"{minutes / lower:.2f} of the default's lower bound: "
-                   f"{'within' if minutes <= lower / 2 else 'over'} the target of half" +
-                   (", measured on one CPU model." if minutes <= lower / 2 else
-                    " as far as this bound can tell (the default's true minutes to 18 are longer)."))
+        within = minutes <= lower / 2
+        verdict = (f"{minutes / lower:.2f} of the default's lower bound: {'within' if within else 'over'} the "
+                   f"target of half" + (", measured on one CPU model." if within else
+                                        " as far as this bound can tell (the default's true minutes to 18 are longer)."))
+        headline = (f"half the default's minutes {'met' if within else 'not shown'} on one CPU model ({minutes:.0f} "
+                    f"min against the default's more than {lower:.0f}, which never reached 18 by 300k there)")
     else:
         verdict = "not known yet."
+        headline = ("half the default's minutes estimated, not yet measured on one machine (below the candidates' "
+                    "table)")
     spent = ", ".join(f"{name} {bounds[name]:.1f} min to {steps / 1000:.0f}k" for name, steps in DEFAULT_ON_SAME_CPU.items())
     first_on = seeds_machines(list(SAME_CPU_RERUNS.values()))
     return f"""### The wall-clock target on one CPU model
@@ -633,7 +658,7 @@ another CPU model). Same protocol and minutes as above.
 agent steps each ran on that CPU model ({spent}; evaluations included), so each one's minutes to 18 there are
 more than that, and their median more than {lower:.1f} min: half of it is more than {lower / 2:.1f} min. `fast`'s
 median is {verdict} The same CPU model is not the same VM: on one model the default has run at 12 to 19 ms per
-agent step (per-s0's finding above)."""
+agent step (per-s0's finding above).""", headline
 
 
 def extensions_report() -> None:
@@ -670,12 +695,12 @@ def extensions_report() -> None:
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
                     "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
                     "presets' runs on one machine")
+    same_cpu, same_cpu_headline = same_cpu_wall_clock()
     if all(where[name][0] == "done" for name in {**EXTENSIONS, **CANDIDATES}):
         headline = (f"**Done: each extension alone on seed 0 and every preset candidate, to 300k agent steps. One "
                     f"seed per extension is a lead, not a verdict. The preset is `fast` in `config.py` (n-step 3, "
                     f"epsilon over 50k), 3 seeds; against the targets, medians of 3 seeds: a first evaluation >= 18 "
-                    f"at {fast_18} (target 150k), >= 20 {fast_20} (target 300k), and half the default's minutes "
-                    f"estimated, not measured as full runs on one machine (below the candidates' table).**")
+                    f"at {fast_18} (target 150k), >= 20 {fast_20} (target 300k), and {same_cpu_headline}.**")
     else:
         headline = (f"**In progress: one seed per extension is the plan, and not every run has finished (status "
                     f"below). Not yet a result. The lead candidate, n-step 3 with epsilon over 50k, is the `fast` "
@@ -688,7 +713,7 @@ def extensions_report() -> None:
                                   fast_18=fast_18, fast_20=fast_20,
                                   default_18=default_18, fast_on=fast_on, default_on=default_on,
                                   same_machine=same_machine, wall_clock=wall_clock_estimate(),
-                                  same_cpu=same_cpu_wall_clock(),
+                                  same_cpu=same_cpu,
                                   status=status(where), notes=notes or "- none",
                                   picture="![curves](extensions.png)" if singles else "(no run has started yet)",
                                   candidate_picture="![curves](candidates.png)" if candidates else "")
