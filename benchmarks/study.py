@@ -94,6 +94,7 @@ CANDIDATES = {**{f"fast-s{s}": f"n-step 3, epsilon over 50k (seed {s})" for s in
 # which the page checks evaluation by evaluation against the first run.
 SAME_CPU = "25/1"  # the cpu_family_model of machine.machine_info()
 SAME_CPU_RERUNS = {f"fast-s{s}-25-1": f"fast-s{s}" for s in range(3)}
+MEDIAN_RERUN = "fast-s0-25-1"  # fast-s0's 150k is the median of the three seeds' agent steps to 18 (100k-225k)
 # Agent steps each default seed ran on a 25/1, none reaching 18 there (ddqn-s2 then moved to a 23/49: EARLIER_LEGS).
 DEFAULT_ON_SAME_CPU = {"ddqn-s0": 300_000, "ddqn-s1": 300_000, "ddqn-s2": 201_000}
 # The default preset on seed 0 as the tuning study ran it (docs/results/pong-tuning.md, run tuneJ): its agent steps
@@ -101,7 +102,9 @@ DEFAULT_ON_SAME_CPU = {"ddqn-s0": 300_000, "ddqn-s1": 300_000, "ddqn-s2": 201_00
 BASELINE = RESULTS / "tuneJ-summary.json"
 # The default's seeds 0-2 at the tuning commits: the same program as ddqn-s0..2 (docs/reproducibility.md).
 TUNING_SEEDS = [RESULTS / f"{name}-summary.json" for name in ("tuneJ", "tuneJ-s1", "tuneJ-s2")]
-PRESET_AB = ROOT / "benchmarks/results/preset-ab.json"  # benchmarks/preset_ab.py: cost per agent step, one run
+# benchmarks/preset_ab.py: the two presets' cost per agent step, side by side in one run, on each machine measured
+# (an AMD EPYC 23/49, then the 25/1 that reran fast-s0, with --out benchmarks/results/preset-ab-25-1.json).
+PRESET_AB = [ROOT / "benchmarks/results/preset-ab.json", ROOT / "benchmarks/results/preset-ab-25-1.json"]
 # #23's sticky-action runs (docs/results/sticky.md), each beside the same seed of the fast preset without them.
 STICKY = {"sticky-s0": "fast-s0", "sticky-r100k-s0": "fast-s0"}
 # Runs that go on past the study's STEPS: #23's bar is a first evaluation >= 18 under sticky actions at eps 0.05,
@@ -227,6 +230,13 @@ RUN_NOTES = {
                 "run (03:44-04:02 UTC, 198 tests), which slowed it from about 6.5 to 18 minutes per 25k agent "
                 "steps around 150k, so its minutes are an upper bound. Done at 300k at 04:44 UTC, at 15.1 ms per "
                 "agent step from 160k on, alone (`study.py returns noisy-s0 --after 160000`).",
+    "fast-s0-25-1": "started 2026-12-21 04:44 UTC at commit 3b7c798 (the learner of fast-s0's commits) on the "
+                    "AMD EPYC 25/1 VM that ran noisy-s0 just before, chained after it; alone on the machine but for "
+                    "an archive and two page builds (about 04:45 and 04:52 UTC; the second slowed its 30k-35k window "
+                    "from about 55 to 26 agent steps/s) and commits; done at 150k (its total: fast-s0's first "
+                    "evaluation >= 18) at 05:30 UTC, in 45.1 minutes, evaluations included. Then `python "
+                    "benchmarks/preset_ab.py --steps 10000 --rounds 2 --out benchmarks/results/preset-ab-25-1.json` "
+                    "ran on the same VM, alone (05:30-05:45 UTC).",
     "per-s0": "started 2026-12-18 23:21 UTC at commit f434d63 on an AMD EPYC 23/49 (Zen 2), alone on the machine "
               "(a 20-second `duplicates` scan and page reads aside), and done at 300k at 00:58 UTC on 2026-12-19. "
               "An earlier start the session before was killed at 10k, before its first checkpoint, and removed.",
@@ -340,6 +350,14 @@ FINDINGS = {
                 "16.0 counts the CI run's minutes), against ddqn-s0's 9.9 on the same CPU model (1.5x), where its update alone measured 1.05x the default's (docs/extensions-cost.md): "
                 "the rest, not broken down, is elsewhere (fresh noise at every acting step is one candidate). One "
                 "seed, the slowest per step and short of 18: no case for it here.",
+    "fast-s0-25-1": "the median seed replayed bit for bit on the default's CPU model: its 83 episodes, 6 "
+                    "evaluations and every learner record both runs logged to 150k equal fast-s0's on the 23/1 "
+                    "(19.4 +- 0.9 at 150k), so `fast`'s agent steps to 18 hold on both. Its 45.1 minutes there are "
+                    "0.85 of the 52.7 that the default's seeds on 25/1 VMs spent at the least without reaching 18: "
+                    "not shown to be half. VMs of one model differ, though: over its run it went at about 18 ms per "
+                    "agent step, where side by side on the same VM (preset-ab-25-1.json) the first 10k learning "
+                    "steps cost `fast` 12.5 ms and `default` 14.2 (0.88x; 0.71-1.11x round by round), and ddqn-s0 "
+                    "averaged 9.9 over its run on another VM. Seeds 1 and 2 were not rerun (the session's time).",
     "lean-s0": "half the updates ran at about twice fast-s0's agent steps per second, but needed twice the agent "
                "steps: its first evaluation >= 18 came at 300k (18.7), in about as many minutes as fast-s0's at "
                "150k. On the way its evaluations were bimodal (-4.9 +- 18.4 at 75k, -0.2 +- 17.4 at 175k, -4.1 at "
@@ -559,39 +577,51 @@ def first_steps_to(name: str, bar: float) -> float:
     return np.inf if hit is None else hit["env_step"]
 
 
-def wall_clock_estimate() -> str:
-    """The extensions page's paragraph on the half-the-minutes target: the presets' cost per agent step measured
-    side by side in one run, times their agent steps to a first evaluation >= 18 (which do not depend on the
-    machine's speed). The default's six seeds (ddqn-s0..2 and the tuning
-    runs') pool; with three that never got there by 300k only their lower median is known, a lower bound."""
-    if not PRESET_AB.exists():
-        return ("Their cost per agent step side by side on one machine: not measured yet "
-                "(`python benchmarks/preset_ab.py`).")
-    ab = json.loads(PRESET_AB.read_text())
-    ms_default, ms_fast = ab["ms_per_agent_step"]["default"], ab["ms_per_agent_step"]["fast"]
+def preset_costs(ab: dict) -> tuple[float, float, list[float]]:
+    """(default's ms per agent step, fast's, fast/default round by round) of one preset_ab.py run."""
     ms_of = {(g["round"], g["preset"]): 1000 / g["steps_per_s"] for g in ab["legs"]}
     per_round = sorted(ms_of[r, "fast"] / ms_of[r, "default"] for r in {g["round"] for g in ab["legs"]})
+    return ab["ms_per_agent_step"]["default"], ab["ms_per_agent_step"]["fast"], per_round
+
+
+def wall_clock_estimate() -> str:
+    """The extensions page's paragraph on the half-the-minutes target: the presets' cost per agent step measured
+    side by side in one run on each machine measured, times their agent steps to a first evaluation >= 18 (which do
+    not depend on the machine's speed). The default's six seeds (ddqn-s0..2 and the tuning
+    runs') pool; with three that never got there by 300k only their lower median is known, a lower bound."""
+    measured = [json.loads(path.read_text()) for path in PRESET_AB if path.exists()]
+    if not measured:
+        return ("Their cost per agent step side by side on one machine: not measured yet "
+                "(`python benchmarks/preset_ab.py`).")
     fast = sorted(first_steps_to(f"fast-s{s}", BARS[0]) for s in range(3))[1]
     if not np.isfinite(fast):
         return "`fast`'s median seed did not reach 18 by 300k, so it has no minutes to 18 to compare."
     tuning = [(json.loads(f.read_text()).get("first_eval_ge_18") or {}).get("env_step", np.inf) for f in TUNING_SEEDS]
     default = sorted([first_steps_to(f"ddqn-s{s}", BARS[0]) for s in range(3)] + tuning)
     lower = default[len(default) // 2 - 1]
-    ratio = fast * ms_fast / (lower * ms_default)
     reached = ", ".join(f"{d / 1000:.0f}k" for d in default if np.isfinite(d))
-    return (f"Their cost per agent step, measured side by side in one run (`{ab['command']}`, "
-            f"{ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}), over each fresh run's first "
-            f"{ab['legs'][0]['learning_steps'] // 1000}k learning steps, no evaluation: `default` {ms_default:.2f} ms, `fast` {ms_fast:.2f} ms ({ab['ratio']:.2f}x; "
-            f"{per_round[0]:.2f}-{per_round[-1]:.2f}x round by round). Agent steps "
+    costs, bounds = [], []
+    for ab in measured:
+        ms_default, ms_fast, per_round = preset_costs(ab)
+        ratio = fast * ms_fast / (lower * ms_default)
+        bounds.append(ratio)
+        costs.append(f"`{ab['command']}`, {ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}: "
+                     f"`default` {ms_default:.2f} ms, `fast` {ms_fast:.2f} ms ({ab['ratio']:.2f}x; "
+                     f"{per_round[0]:.2f}-{per_round[-1]:.2f}x round by round), so `fast`'s learning minutes to 18 "
+                     f"are at most {ratio:.2f} of the default's there ({fast / 1000:.0f}k x {ms_fast:.2f} ms against "
+                     f"{lower / 1000:.0f}k x {ms_default:.2f} ms; {fast * per_round[0] / lower:.2f}-"
+                     f"{fast * per_round[-1] / lower:.2f} round by round)")
+    verdict = "within" if max(bounds) <= 0.5 else "over"
+    return (f"Their cost per agent step, measured side by side in one run on each machine, over each fresh run's "
+            f"first {measured[0]['legs'][0]['learning_steps'] // 1000}k learning steps, no evaluation: "
+            + "; and ".join(costs) + ". Agent steps "
             f"to a first evaluation >= 18 do not depend on a machine's speed (a seed replays bit for bit on the AMD "
             f"EPYCs compared, and on another kind of CPU is another sample of the same program: "
             f"docs/reproducibility.md): `fast`'s median is {fast / 1000:.0f}k; the default's six seeds (ddqn-s0..2 "
             f"and the tuning runs tuneJ-s0..2, one program) reached it at {reached} and "
             f"{sum(not np.isfinite(d) for d in default)} not by 300k, a median of at least {lower / 1000:.0f}k. "
-            f"So `fast`'s learning minutes to 18 are at most {ratio:.2f} of the default's on one machine "
-            f"({fast / 1000:.0f}k x {ms_fast:.2f} ms against {lower / 1000:.0f}k x {ms_default:.2f} ms; "
-            f"{fast * per_round[0] / lower:.2f}-{fast * per_round[-1] / lower:.2f} round by round), "
-            f"{'within' if ratio <= 0.5 else 'over'} the target of half. Evaluations add to both and are not counted "
+            f"So on every machine measured `fast`'s learning minutes to 18 are at most {max(bounds):.2f} of the "
+            f"default's, {verdict} the target of half. Evaluations add to both and are not counted "
             f"here ({fast // EVAL_EVERY:.0f} by {fast / 1000:.0f}k against at least {lower // EVAL_EVERY:.0f}). An "
             f"estimate from measured parts, not the two presets' full runs on one machine.")
 
@@ -630,18 +660,29 @@ def same_cpu_wall_clock() -> tuple[str, str]:
     bounds = {name: minutes_to(name, steps) for name, steps in DEFAULT_ON_SAME_CPU.items()}
     lower = sorted(bounds.values())[len(bounds) // 2]
     fast = seed_median(list(SAME_CPU_RERUNS), 18)
+    median_seed = first_at([r for r in records(MEDIAN_RERUN) if r["kind"] == "eval"], 18)
     if fast.endswith(" min"):
-        minutes = float(fast.split(", ")[1].removesuffix(" min"))
+        minutes, which = float(fast.split(", ")[1].removesuffix(" min")), "median"
+    elif median_seed is not None:
+        minutes, which = median_seed["wall_s"] / 60, "median seed's"
+    else:
+        minutes, which = None, ""
+    if minutes is None:
+        verdict = "not known yet."
+        headline = ("half the default's minutes estimated, not yet measured on one machine (below the candidates' "
+                    "table)")
+    else:
         within = minutes <= lower / 2
         verdict = (f"{minutes / lower:.2f} of the default's lower bound: {'within' if within else 'over'} the "
                    f"target of half" + (", measured on one CPU model." if within else
                                         " as far as this bound can tell (the default's true minutes to 18 are longer)."))
-        headline = (f"half the default's minutes {'met' if within else 'not shown'} on one CPU model ({minutes:.0f} "
-                    f"min against the default's more than {lower:.0f}, which never reached 18 by 300k there)")
-    else:
-        verdict = "not known yet."
-        headline = ("half the default's minutes estimated, not yet measured on one machine (below the candidates' "
-                    "table)")
+        headline = (f"half the default's minutes {'met' if within else 'not shown'} on one CPU model: the {which} "
+                    f"{minutes:.0f} min against the default's more than {lower:.0f} there (below the candidates' "
+                    f"table)")
+    if not fast.endswith(" min") and median_seed is not None:
+        fast = (f"not measured (seeds {', '.join(n[6] for n in SAME_CPU_RERUNS if n != MEDIAN_RERUN)} not rerun "
+                f"to their first evaluation >= 18); seed {MEDIAN_RERUN[6]}, the median seed of the three in agent "
+                f"steps, took {minutes:.1f} min to its own there")
     spent = ", ".join(f"{name} {bounds[name]:.1f} min to {steps / 1000:.0f}k" for name, steps in DEFAULT_ON_SAME_CPU.items())
     first_on = seeds_machines(list(SAME_CPU_RERUNS.values()))
     return f"""### The wall-clock target on one CPU model
@@ -657,8 +698,9 @@ another CPU model). Same protocol and minutes as above.
 `fast` on the {SAME_CPU}, median of 3 seeds: {fast}. The default's seeds there reached no evaluation >= 18 in the
 agent steps each ran on that CPU model ({spent}; evaluations included), so each one's minutes to 18 there are
 more than that, and their median more than {lower:.1f} min: half of it is more than {lower / 2:.1f} min. `fast`'s
-median is {verdict} The same CPU model is not the same VM: on one model the default has run at 12 to 19 ms per
-agent step (per-s0's finding above).""", headline
+{which or 'median'} minutes are {verdict} The same CPU model is not the same VM: on one model the default has run
+at 12 to 19 ms per agent step (per-s0's finding above); the two presets' costs side by side on the rerun's VM are
+in the paragraph above.""", headline
 
 
 def extensions_report() -> None:
@@ -693,8 +735,8 @@ def extensions_report() -> None:
                   if any(progress(name)[0] == "not started" for name in default) else seed_median(default, 18))
     fast_on, default_on = seeds_machines(fast), seeds_machines(default)
     same_machine = ("the same CPU model, so the minutes compare" if fast_on == default_on else
-                    "different CPU models, so their minutes do not compare: the wall-clock target waits for both "
-                    "presets' runs on one machine")
+                    "different CPU models, so their minutes do not compare. Below: an estimate from the two "
+                    "presets' costs measured side by side, and the median seed run again on the default's CPU model")
     same_cpu, same_cpu_headline = same_cpu_wall_clock()
     if all(where[name][0] == "done" for name in {**EXTENSIONS, **CANDIDATES}):
         headline = (f"**Done: each extension alone on seed 0 and every preset candidate, to 300k agent steps. One "
