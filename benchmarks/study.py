@@ -413,6 +413,8 @@ def status(where: dict[str, tuple[str, int]]) -> str:
     for name, (state, steps) in where.items():
         if state == "done":
             cmd = ""
+        elif name in SAME_CPU_RERUNS:  # `run` checks the CPU model, which a bare train.py command would not
+            cmd = f"python benchmarks/study.py run {name}   (on an AMD EPYC {SAME_CPU} only)"
         elif rebuildable(name):
             cmd = f"python benchmarks/study.py run {name}   (rebuilds runs/study/{name} from its carry, then resumes)"
         else:
