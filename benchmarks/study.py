@@ -347,7 +347,8 @@ FINDINGS = {
                 "reached 18 by 300k, the one extension that did not (dueling-s0 and per-s0 at 225k, nstep3-s0 at "
                 "275k; ddqn-s0 did not either). Its training episodes averaged 14.7 to 16.9 per 25k from 200k on "
                 "(`study.py returns noisy-s0`). It cost 15.1 ms per agent step from 160k on, alone (the table's "
-                "16.0 counts the CI run's minutes), against ddqn-s0's 9.9 on the same CPU model (1.5x), where its update alone measured 1.05x the default's (docs/extensions-cost.md): "
+                "16.0 counts the CI run's minutes), against ddqn-s0's 9.9 on the same CPU model (1.5x), where its "
+                "update alone measured 1.05x the default's (docs/extensions-cost.md): "
                 "the rest, not broken down, is elsewhere (fresh noise at every acting step is one candidate). One "
                 "seed, the slowest per step and short of 18: no case for it here.",
     "fast-s0-25-1": "the median seed replayed bit for bit on the default's CPU model: its 83 episodes, 6 "
@@ -395,6 +396,10 @@ def run_files(name: str) -> Path:
 def records(name: str) -> list[dict]:
     path = run_files(name) / "metrics.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def evaluations(name: str) -> list[dict]:
+    return [r for r in records(name) if r["kind"] == "eval"]
 
 
 def progress(name: str) -> tuple[str, int]:
@@ -542,15 +547,16 @@ def extension_row(label: str, flags: str, state: str, evals: list[dict], ms: flo
 def extension_rows(labels: dict[str, str], where: dict[str, tuple[str, int]]) -> list[str]:
     """A table row for each started run of `labels` (name -> label)."""
     return [extension_row(label, " ".join(PLANNED[name]), f"{where[name][0]} ({where[name][1]:,} steps)",
-                          [r for r in records(name) if r["kind"] == "eval"], learning_ms_per_step(name),
+                          evaluations(name), learning_ms_per_step(name),
                           run_machine(name))
             for name, label in labels.items() if where[name][0] != "not started"]
 
 
-def seed_median(names: list[str], bar: float) -> str:
-    """The median over seeds of the first evaluation >= bar, agent steps and minutes each a median of the seeds'
-    own figures. A seed that never got there counts as later than any that did; one still running that has not
-    got there yet can only get there later than where it is now, so the median is given once that cannot move it."""
+def seed_median_figures(names: list[str], bar: float) -> tuple[float, float] | None:
+    """(agent steps, minutes) of the median over seeds of the first evaluation >= bar, each a median of the seeds'
+    own figures; inf where the median seed never got there, None while a seed still running could move it. A seed
+    that never got there counts as later than any that did; one still running that has not got there yet can only
+    get there later than where it is now."""
     def median(firsts):
         return tuple(sorted(f[i] for f in firsts)[len(firsts) // 2] for i in (0, 1))
 
@@ -565,17 +571,25 @@ def seed_median(names: list[str], bar: float) -> str:
         else:
             soonest.append((steps_now, max((r.get("wall_s", 0) for r in rs), default=0) / 60))
     latest = median(known + [(np.inf, np.inf)] * len(soonest))
-    if soonest and median(known + soonest) != latest:
-        return f"pending ({len(soonest)} seed(s) still running)"
-    steps, minutes = latest
+    return None if soonest and median(known + soonest) != latest else latest
+
+
+def seed_median(names: list[str], bar: float) -> str:
+    """A table cell: `seed_median_figures`, or why there is none."""
+    figures = seed_median_figures(names, bar)
+    if figures is None:
+        running = sum(progress(name)[0] != "done" and first_at(evaluations(name), bar) is None for name in names)
+        return f"pending ({running} seed(s) still running)"
+    steps, minutes = figures
     if not np.isfinite(steps):
-        return f"not reached by {max(map(total_steps, names)) // 1000}k on {sum(not np.isfinite(k[0]) for k in known)} of {len(names)} seeds"
+        missed = sum(progress(name)[0] == "done" and first_at(evaluations(name), bar) is None for name in names)
+        return f"not reached by {max(map(total_steps, names)) // 1000}k on {missed} of {len(names)} seeds"
     return f"{steps / 1000:.0f}k, {minutes:.0f} min"
 
 
 def first_steps_to(name: str, bar: float) -> float:
     """Agent steps to the run's first evaluation >= bar; inf if it never got there."""
-    hit = first_at([r for r in records(name) if r["kind"] == "eval"], bar)
+    hit = first_at(evaluations(name), bar)
     return np.inf if hit is None else hit["env_step"]
 
 
@@ -631,7 +645,7 @@ def wall_clock_estimate() -> str:
 def evaluations_match(name: str, first: str) -> str:
     """A table cell: whether the rerun's evaluations equal the first run's, to the last bit, where both have one."""
     def evals(run):
-        return [(r["env_step"], r["mean"], r.get("q_taken_mean")) for r in records(run) if r["kind"] == "eval"]
+        return [(r["env_step"], r["mean"], r.get("q_taken_mean")) for r in evaluations(run)]
 
     own, theirs = evals(name), evals(first)
     differs = next((i for i, (a, b) in enumerate(zip(own, theirs)) if a != b), None)
@@ -654,17 +668,17 @@ def same_cpu_wall_clock() -> tuple[str, str]:
     rows = []
     for name, first in SAME_CPU_RERUNS.items():
         state, steps = progress(name)
-        evals = [r for r in records(name) if r["kind"] == "eval"]
         machine = describe(saved_config(name)["machine"]) if state != "not started" else "-"
-        rows.append(f"| {first[-1]} | {first_at_text([r for r in records(first) if r['kind'] == 'eval'], 18)} | "
-                    f"{state} ({steps:,} steps) | {first_at_text(evals, 18)} | {evaluations_match(name, first)} | "
-                    f"{machine} |")
+        rows.append(f"| {first.removeprefix('fast-s')} | {first_at_text(evaluations(first), 18)} | "
+                    f"{state} ({steps:,} steps) | {first_at_text(evaluations(name), 18)} | "
+                    f"{evaluations_match(name, first)} | {machine} |")
     bounds = {name: minutes_to(name, steps) for name, steps in DEFAULT_ON_SAME_CPU.items()}
     lower = sorted(bounds.values())[len(bounds) // 2]
     fast = seed_median(list(SAME_CPU_RERUNS), 18)
-    median_seed = first_at([r for r in records(MEDIAN_RERUN) if r["kind"] == "eval"], 18)
-    if fast.endswith(" min"):
-        minutes, which = float(fast.split(", ")[1].removesuffix(" min")), "median"
+    all_seeds = seed_median_figures(list(SAME_CPU_RERUNS), 18)
+    median_seed = first_at(evaluations(MEDIAN_RERUN), 18)
+    if all_seeds is not None and np.isfinite(all_seeds[1]):
+        minutes, which = all_seeds[1], "median"
     elif median_seed is not None:
         minutes, which = median_seed["wall_s"] / 60, "median seed's"
     else:
@@ -681,11 +695,13 @@ def same_cpu_wall_clock() -> tuple[str, str]:
         headline = (f"half the default's minutes {'met' if within else 'not shown'} on one CPU model: the {which} "
                     f"{minutes:.0f} min against the default's more than {lower:.0f} there (below the candidates' "
                     f"table)")
-    if not fast.endswith(" min") and median_seed is not None:
-        fast = (f"not measured (seeds {', '.join(n[6] for n in SAME_CPU_RERUNS if n != MEDIAN_RERUN)} not rerun "
-                f"to their first evaluation >= 18); seed {MEDIAN_RERUN[6]}, the median seed of the three in agent "
+    if which == "median seed's":
+        others = ", ".join(first.removeprefix("fast-s") for n, first in SAME_CPU_RERUNS.items() if n != MEDIAN_RERUN)
+        fast = (f"not measured (seeds {others} not rerun "
+                f"to their first evaluation >= 18); seed {SAME_CPU_RERUNS[MEDIAN_RERUN].removeprefix('fast-s')}, the median seed of the three in agent "
                 f"steps, took {minutes:.1f} min to its own there")
-    spent = ", ".join(f"{name} {bounds[name]:.1f} min to {steps / 1000:.0f}k" for name, steps in DEFAULT_ON_SAME_CPU.items())
+    spent = ", ".join(f"{name} {bounds[name]:.1f} min to {steps / 1000:.0f}k"
+                      for name, steps in DEFAULT_ON_SAME_CPU.items())
     first_on = seeds_machines(list(SAME_CPU_RERUNS.values()))
     return f"""### The wall-clock target on one CPU model
 
@@ -839,7 +855,7 @@ def sticky_report() -> None:
         rs = records(name)
         main, easy = ([r for r in rs if r["kind"] == kind] for kind in ("eval", "eval2"))
         bests.append(f"{name} {max(e['mean'] for e in main):.1f} by {where[name][1] // 1000}k")
-        plain = [r for r in records(STICKY[name]) if r["kind"] == "eval"]
+        plain = evaluations(STICKY[name])
         ms = learning_ms_per_step(name)
         rows.append(f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {first_at_text(main, 18)} | "
                     f"{first_at_text(easy, 18)} | {first_at_text(plain, 18)} ({STICKY[name]}) | {'-' if ms is None else f'{ms:.1f}'} | {run_machine(name)} |")
@@ -913,7 +929,7 @@ def breakout_report() -> None:
     """docs/results/breakout.md: the second game's run, from whatever has run."""
     name = "breakout-s0"
     state, steps = progress(name)
-    evals = [r for r in records(name) if r["kind"] == "eval"]
+    evals = evaluations(name)
     rows = [f"| {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- {e['std']:.1f} | "
             f"{e['min']:g} | {e['max']:g} |" for e in evals]
     if evals:
