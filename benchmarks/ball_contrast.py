@@ -25,8 +25,17 @@ NOOP, FIRE = 0, 1
 
 def ball_contrast(height: int, width: int, frames: int) -> float:
     """The median over frames that show the ball of its peak contrast (0-255) over the still background."""
-    env = AtariVectorEnv("breakout", 1, img_height=height, img_width=width, grayscale=True, stack_num=1,
-                         noop_max=0, repeat_action_probability=0.0, frameskip=4)
+    env = AtariVectorEnv(
+        "breakout",
+        1,
+        img_height=height,
+        img_width=width,
+        grayscale=True,
+        stack_num=1,
+        noop_max=0,
+        repeat_action_probability=0.0,
+        frameskip=4,
+    )
     env.reset(seed=0)
     screens = []
     for t in range(frames):

@@ -25,11 +25,17 @@ def diagnose(path: str, eps: float, seed: int) -> dict:
     qs = trace["q"]
     g = discounted_returns(trace["rewards"], trace["dones"], c.gamma, trace["tail_value"])
     ranked = np.sort(qs, axis=1)
-    return dict(checkpoint=str(ckpt), score=float(trace["rewards"].sum()), length=len(g), eps=eps,
-                corr_max_q_vs_return=float(np.corrcoef(qs.max(1), g)[0, 1]),
-                mean_max_q=float(qs.max(1).mean()), mean_return_to_go=float(g.mean()),
-                mean_action_gap=float((ranked[:, -1] - ranked[:, -2]).mean()),
-                mean_q_spread_across_actions=float(qs.std(1).mean()))
+    return dict(
+        checkpoint=str(ckpt),
+        score=float(trace["rewards"].sum()),
+        length=len(g),
+        eps=eps,
+        corr_max_q_vs_return=float(np.corrcoef(qs.max(1), g)[0, 1]),
+        mean_max_q=float(qs.max(1).mean()),
+        mean_return_to_go=float(g.mean()),
+        mean_action_gap=float((ranked[:, -1] - ranked[:, -2]).mean()),
+        mean_q_spread_across_actions=float(qs.std(1).mean()),
+    )
 
 
 def main() -> None:

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from throughput import ROOT, interleaved_ms
+from update_cases import case_config, run_cases_and_write
 
 from jax_ddqn import replay
 from jax_ddqn.config import updates_per_iteration
 from jax_ddqn.learner import make_learner
-from throughput import ROOT, interleaved_ms
-from update_cases import case_config, run_cases_and_write
 
 VARIANTS = {
     "plain Double DQN": {},
@@ -41,15 +41,24 @@ VARIANTS = {
 
 def filled_buffer(c, rows: int = 64):
     """`rows` env iterations of random frames through `replay.add` (priorities at the running max when PER is on)."""
-    buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
-                      prioritized=c.per_alpha > 0)
+    buf = replay.init(
+        c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
+    )
     rng = np.random.default_rng(0)
     add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
     n = c.num_envs
     for i in range(rows):
-        buf = add(buf, replay.StepRow(rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
-                                      rng.integers(0, 6, n), rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
-                                      rng.random(n) < 0.05, np.ones(n, bool), np.full(n, i == 0)))
+        buf = add(
+            buf,
+            replay.StepRow(
+                rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
+                rng.integers(0, 6, n),
+                rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
+                rng.random(n) < 0.05,
+                np.ones(n, bool),
+                np.full(n, i == 0),
+            ),
+        )
     return buf
 
 
@@ -72,20 +81,35 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
         jax.block_until_ready(compiled(start, buffer))  # a first call outside the timing
         programs[variant] = functools.partial(compiled, start, buffer)
         tree_bytes = 0 if buffer.priority is None else buffer.priority.nodes.nbytes + buffer.max_priority.nbytes
-        extra[variant] = dict(bytes_per_transition=replay.bytes_per_transition(buffer), sum_tree_bytes=tree_bytes,
-                              sum_tree_bytes_per_transition=tree_bytes / c.replay_capacity)
+        extra[variant] = dict(
+            bytes_per_transition=replay.bytes_per_transition(buffer),
+            sum_tree_bytes=tree_bytes,
+            sum_tree_bytes_per_transition=tree_bytes / c.replay_capacity,
+        )
     updates_per_call, _ = updates_per_iteration(base)
     per_call = interleaved_ms(programs, rounds, calls)
     plain = float(np.median(per_call["plain Double DQN"])) / updates_per_call
     rows = []
     for variant, ts in per_call.items():
         ms = [t / updates_per_call for t in ts]
-        rows.append(dict(case=name, variant=variant, switches=VARIANTS[variant], median_ms_per_update=float(np.median(ms)),
-                         best_ms_per_update=min(ms), over_plain=float(np.median(ms)) / plain,
-                         round_ratios=[t / p for t, p in zip(ts, per_call["plain Double DQN"])], **extra[variant]))
-        print(f"{name}: {variant:26s} median {np.median(ms):6.2f} ms/update  best {min(ms):6.2f}  "
-              f"x{rows[-1]['over_plain']:.2f} of plain  replay {extra[variant]['bytes_per_transition']:.0f} B/transition"
-              f" + sum tree {extra[variant]['sum_tree_bytes_per_transition']:.1f}", flush=True)
+        rows.append(
+            dict(
+                case=name,
+                variant=variant,
+                switches=VARIANTS[variant],
+                median_ms_per_update=float(np.median(ms)),
+                best_ms_per_update=min(ms),
+                over_plain=float(np.median(ms)) / plain,
+                round_ratios=[t / p for t, p in zip(ts, per_call["plain Double DQN"])],
+                **extra[variant],
+            )
+        )
+        print(
+            f"{name}: {variant:26s} median {np.median(ms):6.2f} ms/update  best {min(ms):6.2f}  "
+            f"x{rows[-1]['over_plain']:.2f} of plain  replay {extra[variant]['bytes_per_transition']:.0f} B/transition"
+            f" + sum tree {extra[variant]['sum_tree_bytes_per_transition']:.1f}",
+            flush=True,
+        )
     return rows
 
 
@@ -105,11 +129,17 @@ def write_markdown(result: dict, path: Path) -> None:
     ]
     for r in result["rows"]:
         lo, hi = min(r["round_ratios"]), max(r["round_ratios"])
-        lines.append(f"| {r['case']} | {r['variant']} | {r['median_ms_per_update']:.2f} | {r['best_ms_per_update']:.2f} "
-                     f"| {r['over_plain']:.2f} ({lo:.2f}-{hi:.2f}) | {r['bytes_per_transition']:.0f} "
-                     f"| {r['sum_tree_bytes_per_transition']:.1f} |")
-    lines += ["", "n-step windows are read at sample time, so no variant stores more per transition; prioritized "
-              "replay adds its sum tree (two float32 nodes per leaf, leaves rounded up to a power of two).", ""]
+        lines.append(
+            f"| {r['case']} | {r['variant']} | {r['median_ms_per_update']:.2f} | {r['best_ms_per_update']:.2f} "
+            f"| {r['over_plain']:.2f} ({lo:.2f}-{hi:.2f}) | {r['bytes_per_transition']:.0f} "
+            f"| {r['sum_tree_bytes_per_transition']:.1f} |"
+        )
+    lines += [
+        "",
+        "n-step windows are read at sample time, so no variant stores more per transition; prioritized "
+        "replay adds its sum tree (two float32 nodes per leaf, leaves rounded up to a power of two).",
+        "",
+    ]
     path.write_text("\n".join(lines))
 
 

@@ -39,11 +39,24 @@ def leg(run_dir: Path, loop: str, steps: int) -> dict:
             shutil.copy2(run_dir / name, copy / name)
         shutil.copytree(latest, copy / "checkpoints" / latest.name)
         learn_from = start + c.warmup_env_steps
-        subprocess.run([sys.executable, "train.py", "--resume", str(copy), "--loop", loop, "--no-progress",
-                        "--total-steps", str(learn_from + steps)], cwd=ROOT, check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "train.py",
+                "--resume",
+                str(copy),
+                "--loop",
+                loop,
+                "--no-progress",
+                "--total-steps",
+                str(learn_from + steps),
+            ],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+        )
         sps = [r["steps_per_s"] for r in read_metrics(copy) if r["kind"] == "train" and r["env_step"] > learn_from]
-    return dict(loop=loop, resumed_at=start, learning_steps=steps, steps_per_s=statistics.median(sps[1:]),
-                records=sps)
+    return dict(loop=loop, resumed_at=start, learning_steps=steps, steps_per_s=statistics.median(sps[1:]), records=sps)
 
 
 def main() -> None:
@@ -54,15 +67,24 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/loop-ab.json")
     args = ap.parse_args()
     legs = [leg(args.run_dir, loop, args.steps) for _ in range(args.rounds) for loop in ("host", "compiled")]
-    median = {loop: statistics.median(l["steps_per_s"] for l in legs if l["loop"] == loop) for loop in ("host", "compiled")}
-    result = dict(run_dir=str(args.run_dir), legs=legs, median_steps_per_s=median,
-                  compiled_over_host=median["compiled"] / median["host"], **run_info())  # run_info names the machine
+    median = {
+        loop: statistics.median(l["steps_per_s"] for l in legs if l["loop"] == loop) for loop in ("host", "compiled")
+    }
+    result = dict(
+        run_dir=str(args.run_dir),
+        legs=legs,
+        median_steps_per_s=median,
+        compiled_over_host=median["compiled"] / median["host"],
+        **run_info(),
+    )  # run_info names the machine
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print("| leg | loop | learning agent steps/s (median of records) |\n| --- | --- | --- |")
     for i, l in enumerate(legs):
         print(f"| {i + 1} | {l['loop']} | {l['steps_per_s']:.1f} |")
-    print(f"\ncompiled / host: {result['compiled_over_host']:.2f}x (medians {median['compiled']:.1f} vs {median['host']:.1f})")
+    print(
+        f"\ncompiled / host: {result['compiled_over_host']:.2f}x (medians {median['compiled']:.1f} vs {median['host']:.1f})"
+    )
 
 
 if __name__ == "__main__":

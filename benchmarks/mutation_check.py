@@ -42,165 +42,325 @@ class Mutation(NamedTuple):
 
 
 MUTATIONS = [
-    Mutation("online and target nets swapped in the double-Q target", "jax_ddqn/learner.py",
-             "q_next_online=q_t,\n                                      q_next_target=q_t_target",
-             "q_next_online=q_t_target,\n                                      q_next_target=q_t",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("q_t (the online selection) computed from obs_tm1", "jax_ddqn/learner.py",
-             "network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)",
-             "network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("the greedy action gathered instead of the action taken", "jax_ddqn/learner.py",
-             "jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)",
-             "jnp.take_along_axis(q_tm1, jnp.argmax(q_tm1, axis=-1)[:, None], axis=-1)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("MSE instead of Huber", "jax_ddqn/learner.py",
-             "loss = jnp.sum(weight * huber(td, c.huber_delta))", "loss = jnp.sum(weight * 0.5 * td**2)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("masked mean divided by B instead of the mask's sum", "jax_ddqn/learner.py",
-             "weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)", "weight = batch.mask / batch.mask.shape[0]",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("gradient clipping removed", "jax_ddqn/learner.py",
-             "optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(",
-             "optax.chain(optax.adam(",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("Adam at the base lr, the schedule ignored", "jax_ddqn/learner.py",
-             "optax.adam(lr_schedule(c), eps=c.adam_eps)", "optax.adam(c.learning_rate, eps=c.adam_eps)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("lr metric one update ahead of the step Adam applied", "jax_ddqn/learner.py",
-             "lr=schedule(state.update_count)", "lr=schedule(state.update_count + 1)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("Polyak step drops (1 - tau) * target", "jax_ddqn/learner.py",
-             "polyak = optax.incremental_update(online, target, c.target_tau)",
-             "polyak = jax.tree.map(lambda p: c.target_tau * p, online)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("target update counted before the increment (hard copy one update early)", "jax_ddqn/learner.py",
-             "target_params = update_target(params, state.target_params, update_count, c)",
-             "target_params = update_target(params, state.target_params, state.update_count, c)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("gamma dropped from the bootstrap", "jax_ddqn/learner.py",
-             "return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * next_value)",
-             "return (jnp.asarray(rewards, jnp.float32) + not_done * next_value)",
-             (REF + "test_update_matches_the_reference_over_several_steps",)),
-    Mutation("learn's K updates all draw one batch (rng not carried)", "jax_ddqn/learner.py",
-             "state = state._replace(rng=rng)", "state = state._replace(rng=state.rng)",
-             (REF + "test_learn_advances_the_rng_once_per_update",)),
-    Mutation("rewards clipped to [0, 1]", "jax_ddqn/envs.py",
-             "xp.clip(reward, -1.0, 1.0)", "xp.clip(reward, 0.0, 1.0)",
-             ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",)),
-    Mutation("done_t read one slot late (done[t+1])", "jax_ddqn/replay.py",
-             "done_t=state.done[(bootstrap - 1) % slots, lane]", "done_t=state.done[bootstrap % slots, lane]",
-             ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",)),
-    Mutation("action_tm1 taken from the next slot", "jax_ddqn/replay.py",
-             "action_tm1=state.action[t, lane]", "action_tm1=state.action[(t + 1) % slots, lane]",
-             ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",)),
-    Mutation("uniform sampler draws lane 0 only", "jax_ddqn/replay.py",
-             "lanes_drawn = jax.random.randint(k_lane, shape, 0, lanes)",
-             "lanes_drawn = jnp.zeros(shape, jnp.int32)",
-             ("tests/test_replay.py::test_uniform_sampling_is_uniform_over_valid_transitions",)),
-    Mutation("restore keeps the template's optimizer state", "jax_ddqn/checkpoint.py",
-             "return jax.tree.map(jax.numpy.asarray, restored)",
-             "return jax.tree.map(jax.numpy.asarray, restored._replace(opt_state=jax.device_get(template.opt_state)))",
-             ("tests/test_reliability.py::test_checkpoint_round_trip_returns_the_state_that_was_saved",)),
-    Mutation("restore keeps the template's target params and rng", "jax_ddqn/checkpoint.py",
-             "return jax.tree.map(jax.numpy.asarray, restored)",
-             "return jax.tree.map(jax.numpy.asarray, restored._replace(target_params=jax.device_get("
-             "template.target_params), rng=jax.device_get(template.rng)))",
-             ("tests/test_reliability.py::test_checkpoint_round_trip_returns_the_state_that_was_saved",)),
-    Mutation("replay loaded with allow_pickle=True", "jax_ddqn/checkpoint.py",
-             'np.load(ckpt / "replay.npz", allow_pickle=False)', 'np.load(ckpt / "replay.npz", allow_pickle=True)',
-             ("tests/test_reliability.py::test_loading_refuses_a_pickled_replay_and_never_runs_it",)),
-    Mutation("skip-and-continue keeps the non-finite learner", "jax_ddqn/loop.py",
-             "run.state = run.last_good_state  # skip-and-continue", "run.state = run.state  # skip-and-continue",
-             ("tests/test_reliability.py::test_nonfinite_without_stop_rolls_back_and_finishes",)),
-    Mutation("resume restarts the update count", "jax_ddqn/loop.py",
-             "state = checkpoint.restore_learner(ckpts[-1], state)",
-             "state = checkpoint.restore_learner(ckpts[-1], state)._replace(update_count=state.update_count)",
-             ("tests/test_compiled_loop.py::test_compiled_loop_matches_host_loop_across_a_resume[every-2nd-step]",)),
-    Mutation("evaluate records a lane's later episode", "jax_ddqn/evaluate.py",
-             "first_time = np.isnan(returns[finished.lanes])", "first_time = np.ones(len(finished.lanes), bool)",
-             ("tests/test_evaluate.py::test_evaluate_reports_each_lanes_first_episode",)),
-    Mutation("evaluate counts the actions of lanes already done", "jax_ddqn/evaluate.py",
-             "playing = np.isnan(returns) & ~envs.lanes.obs_is_final", "playing = ~envs.lanes.obs_is_final",
-             ("tests/test_evaluate.py::test_evaluate_reports_each_lanes_first_episode",)),
-    Mutation("q_trace bootstraps a tail value after a terminal", "jax_ddqn/evaluate.py",
-             "tail_value = 0.0 if dones[-1] else float(", "tail_value = 0.0 if False else float(",
-             ("tests/test_evaluate.py::test_q_trace_and_discounted_returns_on_a_terminal_and_a_truncated_episode",)),
-    Mutation("discounted returns run across terminals", "jax_ddqn/evaluate.py",
-             "g = rewards[t] + gamma * g * (1.0 - dones[t])", "g = rewards[t] + gamma * g",
-             ("tests/test_evaluate.py::test_discounted_returns_stop_at_each_terminal",)),
-    Mutation("target=max still computes the double-Q target", "jax_ddqn/learner.py",
-             'if c.target == "max":', 'if c.target == "never":',
-             (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",)),
-    Mutation("the learner bootstraps with the config's gamma, not the batch's gamma^k", "jax_ddqn/learner.py",
-             "q_next_target=q_t_target, gamma=batch.discount_t)", "q_next_target=q_t_target, gamma=c.gamma)",
-             (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",)),
-    Mutation("dueling without centring the advantage", "jax_ddqn/networks.py",
-             "return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)", "return value + advantage",
-             (EXT + "test_dueling_combines_value_and_mean_centred_advantage",)),
-    Mutation("dueling centred on max_a A instead of the mean", "jax_ddqn/networks.py",
-             "return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)",
-             "return value + advantage - jnp.max(advantage, axis=-1, keepdims=True)",
-             (EXT + "test_dueling_combines_value_and_mean_centred_advantage",)),
-    Mutation("noisy layer with independent (unfactorised) weight noise", "jax_ddqn/networks.py",
-             "w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out",
-             "w, b = w + sigma_w * jax.random.normal(k_in, w.shape), b + sigma_b * e_out",
-             (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",)),
-    Mutation("noisy layer without bias noise", "jax_ddqn/networks.py",
-             "w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out",
-             "w, b = w + sigma_w * jnp.outer(e_in, e_out), b",
-             (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",)),
-    Mutation("noisy f(x) = x instead of sign(x) sqrt|x|", "jax_ddqn/networks.py",
-             "f = lambda e: jnp.sign(e) * jnp.sqrt(jnp.abs(e))", "f = lambda e: e",
-             (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",)),
-    Mutation("noisy update with one fixed noise key", "jax_ddqn/learner.py",
-             "rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)",
-             "rng, noise_key = (state.rng, jax.random.PRNGKey(0)) if c.noisy else (state.rng, None)",
-             (EXT + "test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step",)),
-    Mutation("noisy acting with the mean network", "jax_ddqn/learner.py",
-             "            key, noise_key = jax.random.split(key)\n", "            pass\n",
-             (EXT + "test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step",)),
-    Mutation("the noise key split even with noisy off (moves every default run)", "jax_ddqn/learner.py",
-             "rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)",
-             "rng, noise_key = jax.random.split(state.rng) if True else (state.rng, None)",
-             (EXT + "test_with_switches_off_the_rng_is_left_for_sampling",
-              REF + "test_with_every_switch_off_the_update_is_the_recorded_one")),
-    Mutation("PER auto-reset steps given priority (valid ignored by add)", "jax_ddqn/replay.py",
-             "ok = _is_sampleable(state, t, lane, frame_stack)",
-             "ok = _is_sampleable(state._replace(valid=jnp.ones_like(state.valid)), t, lane, frame_stack)",
-             (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",)),
-    Mutation("PER newest row (successor unwritten) given priority", "jax_ddqn/replay.py",
-             "ok = _is_sampleable(state, t, lane, frame_stack)",
-             "ok = _is_sampleable(state, t, lane, frame_stack) | (t == w)",
-             (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",)),
-    Mutation("PER slot losing its full stack at the oldest end not zeroed", "jax_ddqn/replay.py",
-             "rows = jnp.stack([w, (w - 1) % slots, (oldest + frame_stack - 2) % slots])",
-             "rows = jnp.stack([w, (w - 1) % slots, (w - 1) % slots])",
-             (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",)),
-    Mutation("PER new rows at 1.0, not the running max priority", "jax_ddqn/replay.py",
-             "jnp.where(ok, state.max_priority, 0.0)", "jnp.where(ok, 1.0, 0.0)",
-             (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",)),
-    Mutation("PER leaf read as lane * T + t instead of t * N + lane", "jax_ddqn/replay.py",
-             "transitions_at(state, leaves // lanes, leaves % lanes,", "transitions_at(state, leaves % slots, leaves // slots,",
-             (PER + "test_sampling_draws_in_proportion_to_priority",)),
-    Mutation("PER priorities never updated after a learner update", "jax_ddqn/learner.py",
-             "priority=prioritized.update(buffer.priority, leaves, new_priority),", "priority=buffer.priority,",
-             (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",)),
-    Mutation("PER importance weights not applied to the loss", "jax_ddqn/learner.py",
-             "new_state, metrics, td = weighted_update(state, batch, is_weight)",
-             "new_state, metrics, td = weighted_update(state, batch, None)",
-             (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",)),
-    Mutation("PER beta not annealed (per_beta_start throughout)", "jax_ddqn/learner.py",
-             "return jnp.float32(c.per_beta_start) + (1.0 - c.per_beta_start) * progress",
-             "return jnp.float32(c.per_beta_start)",
-             (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",)),
-    Mutation("PER priorities from td before abs", "jax_ddqn/learner.py",
-             "(jnp.abs(td) + c.per_eps) ** c.per_alpha", "(td + c.per_eps) ** c.per_alpha",
-             (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",)),
-    Mutation("PER checkpoint restores the template's tree, not the saved one", "jax_ddqn/checkpoint.py",
-             'arrays["priority"] = SumTree(arrays.pop("priority_nodes"))',
-             'arrays.pop("priority_nodes")\n        arrays["priority"] = template.priority',
-             (PER + "test_prioritized_buffer_survives_a_checkpoint_and_an_old_uniform_one_still_loads",)),
+    Mutation(
+        "online and target nets swapped in the double-Q target",
+        "jax_ddqn/learner.py",
+        "q_next_online=q_t,\n                                      q_next_target=q_t_target",
+        "q_next_online=q_t_target,\n                                      q_next_target=q_t",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "q_t (the online selection) computed from obs_tm1",
+        "jax_ddqn/learner.py",
+        "network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)",
+        "network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "the greedy action gathered instead of the action taken",
+        "jax_ddqn/learner.py",
+        "jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)",
+        "jnp.take_along_axis(q_tm1, jnp.argmax(q_tm1, axis=-1)[:, None], axis=-1)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "MSE instead of Huber",
+        "jax_ddqn/learner.py",
+        "loss = jnp.sum(weight * huber(td, c.huber_delta))",
+        "loss = jnp.sum(weight * 0.5 * td**2)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "masked mean divided by B instead of the mask's sum",
+        "jax_ddqn/learner.py",
+        "weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)",
+        "weight = batch.mask / batch.mask.shape[0]",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "gradient clipping removed",
+        "jax_ddqn/learner.py",
+        "optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(",
+        "optax.chain(optax.adam(",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "Adam at the base lr, the schedule ignored",
+        "jax_ddqn/learner.py",
+        "optax.adam(lr_schedule(c), eps=c.adam_eps)",
+        "optax.adam(c.learning_rate, eps=c.adam_eps)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "lr metric one update ahead of the step Adam applied",
+        "jax_ddqn/learner.py",
+        "lr=schedule(state.update_count)",
+        "lr=schedule(state.update_count + 1)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "Polyak step drops (1 - tau) * target",
+        "jax_ddqn/learner.py",
+        "polyak = optax.incremental_update(online, target, c.target_tau)",
+        "polyak = jax.tree.map(lambda p: c.target_tau * p, online)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "target update counted before the increment (hard copy one update early)",
+        "jax_ddqn/learner.py",
+        "target_params = update_target(params, state.target_params, update_count, c)",
+        "target_params = update_target(params, state.target_params, state.update_count, c)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "gamma dropped from the bootstrap",
+        "jax_ddqn/learner.py",
+        "return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * next_value)",
+        "return (jnp.asarray(rewards, jnp.float32) + not_done * next_value)",
+        (REF + "test_update_matches_the_reference_over_several_steps",),
+    ),
+    Mutation(
+        "learn's K updates all draw one batch (rng not carried)",
+        "jax_ddqn/learner.py",
+        "state = state._replace(rng=rng)",
+        "state = state._replace(rng=state.rng)",
+        (REF + "test_learn_advances_the_rng_once_per_update",),
+    ),
+    Mutation(
+        "rewards clipped to [0, 1]",
+        "jax_ddqn/envs.py",
+        "xp.clip(reward, -1.0, 1.0)",
+        "xp.clip(reward, 0.0, 1.0)",
+        ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",),
+    ),
+    Mutation(
+        "done_t read one slot late (done[t+1])",
+        "jax_ddqn/replay.py",
+        "done_t=state.done[(bootstrap - 1) % slots, lane]",
+        "done_t=state.done[bootstrap % slots, lane]",
+        ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",),
+    ),
+    Mutation(
+        "action_tm1 taken from the next slot",
+        "jax_ddqn/replay.py",
+        "action_tm1=state.action[t, lane]",
+        "action_tm1=state.action[(t + 1) % slots, lane]",
+        ("tests/test_replay.py::test_sampled_actions_rewards_and_terminals_are_what_the_env_produced",),
+    ),
+    Mutation(
+        "uniform sampler draws lane 0 only",
+        "jax_ddqn/replay.py",
+        "lanes_drawn = jax.random.randint(k_lane, shape, 0, lanes)",
+        "lanes_drawn = jnp.zeros(shape, jnp.int32)",
+        ("tests/test_replay.py::test_uniform_sampling_is_uniform_over_valid_transitions",),
+    ),
+    Mutation(
+        "restore keeps the template's optimizer state",
+        "jax_ddqn/checkpoint.py",
+        "return jax.tree.map(jax.numpy.asarray, restored)",
+        "return jax.tree.map(jax.numpy.asarray, restored._replace(opt_state=jax.device_get(template.opt_state)))",
+        ("tests/test_reliability.py::test_checkpoint_round_trip_returns_the_state_that_was_saved",),
+    ),
+    Mutation(
+        "restore keeps the template's target params and rng",
+        "jax_ddqn/checkpoint.py",
+        "return jax.tree.map(jax.numpy.asarray, restored)",
+        "return jax.tree.map(jax.numpy.asarray, restored._replace(target_params=jax.device_get("
+        "template.target_params), rng=jax.device_get(template.rng)))",
+        ("tests/test_reliability.py::test_checkpoint_round_trip_returns_the_state_that_was_saved",),
+    ),
+    Mutation(
+        "replay loaded with allow_pickle=True",
+        "jax_ddqn/checkpoint.py",
+        'np.load(ckpt / "replay.npz", allow_pickle=False)',
+        'np.load(ckpt / "replay.npz", allow_pickle=True)',
+        ("tests/test_reliability.py::test_loading_refuses_a_pickled_replay_and_never_runs_it",),
+    ),
+    Mutation(
+        "skip-and-continue keeps the non-finite learner",
+        "jax_ddqn/loop.py",
+        "run.state = run.last_good_state  # skip-and-continue",
+        "run.state = run.state  # skip-and-continue",
+        ("tests/test_reliability.py::test_nonfinite_without_stop_rolls_back_and_finishes",),
+    ),
+    Mutation(
+        "resume restarts the update count",
+        "jax_ddqn/loop.py",
+        "state = checkpoint.restore_learner(ckpts[-1], state)",
+        "state = checkpoint.restore_learner(ckpts[-1], state)._replace(update_count=state.update_count)",
+        ("tests/test_compiled_loop.py::test_compiled_loop_matches_host_loop_across_a_resume[every-2nd-step]",),
+    ),
+    Mutation(
+        "evaluate records a lane's later episode",
+        "jax_ddqn/evaluate.py",
+        "first_time = np.isnan(returns[finished.lanes])",
+        "first_time = np.ones(len(finished.lanes), bool)",
+        ("tests/test_evaluate.py::test_evaluate_reports_each_lanes_first_episode",),
+    ),
+    Mutation(
+        "evaluate counts the actions of lanes already done",
+        "jax_ddqn/evaluate.py",
+        "playing = np.isnan(returns) & ~envs.lanes.obs_is_final",
+        "playing = ~envs.lanes.obs_is_final",
+        ("tests/test_evaluate.py::test_evaluate_reports_each_lanes_first_episode",),
+    ),
+    Mutation(
+        "q_trace bootstraps a tail value after a terminal",
+        "jax_ddqn/evaluate.py",
+        "tail_value = 0.0 if dones[-1] else float(",
+        "tail_value = 0.0 if False else float(",
+        ("tests/test_evaluate.py::test_q_trace_and_discounted_returns_on_a_terminal_and_a_truncated_episode",),
+    ),
+    Mutation(
+        "discounted returns run across terminals",
+        "jax_ddqn/evaluate.py",
+        "g = rewards[t] + gamma * g * (1.0 - dones[t])",
+        "g = rewards[t] + gamma * g",
+        ("tests/test_evaluate.py::test_discounted_returns_stop_at_each_terminal",),
+    ),
+    Mutation(
+        "target=max still computes the double-Q target",
+        "jax_ddqn/learner.py",
+        'if c.target == "max":',
+        'if c.target == "never":',
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
+        "the learner bootstraps with the config's gamma, not the batch's gamma^k",
+        "jax_ddqn/learner.py",
+        "q_next_target=q_t_target, gamma=batch.discount_t)",
+        "q_next_target=q_t_target, gamma=c.gamma)",
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
+        "dueling without centring the advantage",
+        "jax_ddqn/networks.py",
+        "return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)",
+        "return value + advantage",
+        (EXT + "test_dueling_combines_value_and_mean_centred_advantage",),
+    ),
+    Mutation(
+        "dueling centred on max_a A instead of the mean",
+        "jax_ddqn/networks.py",
+        "return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)",
+        "return value + advantage - jnp.max(advantage, axis=-1, keepdims=True)",
+        (EXT + "test_dueling_combines_value_and_mean_centred_advantage",),
+    ),
+    Mutation(
+        "noisy layer with independent (unfactorised) weight noise",
+        "jax_ddqn/networks.py",
+        "w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out",
+        "w, b = w + sigma_w * jax.random.normal(k_in, w.shape), b + sigma_b * e_out",
+        (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",),
+    ),
+    Mutation(
+        "noisy layer without bias noise",
+        "jax_ddqn/networks.py",
+        "w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out",
+        "w, b = w + sigma_w * jnp.outer(e_in, e_out), b",
+        (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",),
+    ),
+    Mutation(
+        "noisy f(x) = x instead of sign(x) sqrt|x|",
+        "jax_ddqn/networks.py",
+        "f = lambda e: jnp.sign(e) * jnp.sqrt(jnp.abs(e))",
+        "f = lambda e: e",
+        (EXT + "test_noisy_dense_is_factorised_and_mean_without_a_key",),
+    ),
+    Mutation(
+        "noisy update with one fixed noise key",
+        "jax_ddqn/learner.py",
+        "rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)",
+        "rng, noise_key = (state.rng, jax.random.PRNGKey(0)) if c.noisy else (state.rng, None)",
+        (EXT + "test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step",),
+    ),
+    Mutation(
+        "noisy acting with the mean network",
+        "jax_ddqn/learner.py",
+        "            key, noise_key = jax.random.split(key)\n",
+        "            pass\n",
+        (EXT + "test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step",),
+    ),
+    Mutation(
+        "the noise key split even with noisy off (moves every default run)",
+        "jax_ddqn/learner.py",
+        "rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)",
+        "rng, noise_key = jax.random.split(state.rng) if True else (state.rng, None)",
+        (
+            EXT + "test_with_switches_off_the_rng_is_left_for_sampling",
+            REF + "test_with_every_switch_off_the_update_is_the_recorded_one",
+        ),
+    ),
+    Mutation(
+        "PER auto-reset steps given priority (valid ignored by add)",
+        "jax_ddqn/replay.py",
+        "ok = _is_sampleable(state, t, lane, frame_stack)",
+        "ok = _is_sampleable(state._replace(valid=jnp.ones_like(state.valid)), t, lane, frame_stack)",
+        (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",),
+    ),
+    Mutation(
+        "PER newest row (successor unwritten) given priority",
+        "jax_ddqn/replay.py",
+        "ok = _is_sampleable(state, t, lane, frame_stack)",
+        "ok = _is_sampleable(state, t, lane, frame_stack) | (t == w)",
+        (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",),
+    ),
+    Mutation(
+        "PER slot losing its full stack at the oldest end not zeroed",
+        "jax_ddqn/replay.py",
+        "rows = jnp.stack([w, (w - 1) % slots, (oldest + frame_stack - 2) % slots])",
+        "rows = jnp.stack([w, (w - 1) % slots, (w - 1) % slots])",
+        (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",),
+    ),
+    Mutation(
+        "PER new rows at 1.0, not the running max priority",
+        "jax_ddqn/replay.py",
+        "jnp.where(ok, state.max_priority, 0.0)",
+        "jnp.where(ok, 1.0, 0.0)",
+        (PER + "test_after_every_add_leaves_are_positive_exactly_where_sampleable",),
+    ),
+    Mutation(
+        "PER leaf read as lane * T + t instead of t * N + lane",
+        "jax_ddqn/replay.py",
+        "transitions_at(state, leaves // lanes, leaves % lanes,",
+        "transitions_at(state, leaves % slots, leaves // slots,",
+        (PER + "test_sampling_draws_in_proportion_to_priority",),
+    ),
+    Mutation(
+        "PER priorities never updated after a learner update",
+        "jax_ddqn/learner.py",
+        "priority=prioritized.update(buffer.priority, leaves, new_priority),",
+        "priority=buffer.priority,",
+        (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",),
+    ),
+    Mutation(
+        "PER importance weights not applied to the loss",
+        "jax_ddqn/learner.py",
+        "new_state, metrics, td = weighted_update(state, batch, is_weight)",
+        "new_state, metrics, td = weighted_update(state, batch, None)",
+        (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",),
+    ),
+    Mutation(
+        "PER beta not annealed (per_beta_start throughout)",
+        "jax_ddqn/learner.py",
+        "return jnp.float32(c.per_beta_start) + (1.0 - c.per_beta_start) * progress",
+        "return jnp.float32(c.per_beta_start)",
+        (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",),
+    ),
+    Mutation(
+        "PER priorities from td before abs",
+        "jax_ddqn/learner.py",
+        "(jnp.abs(td) + c.per_eps) ** c.per_alpha",
+        "(td + c.per_eps) ** c.per_alpha",
+        (PER + "test_per_update_weights_the_loss_and_sets_priorities_from_abs_td",),
+    ),
+    Mutation(
+        "PER checkpoint restores the template's tree, not the saved one",
+        "jax_ddqn/checkpoint.py",
+        'arrays["priority"] = SumTree(arrays.pop("priority_nodes"))',
+        'arrays.pop("priority_nodes")\n        arrays["priority"] = template.priority',
+        (PER + "test_prioritized_buffer_survives_a_checkpoint_and_an_old_uniform_one_still_loads",),
+    ),
 ]
 
 
@@ -216,8 +376,9 @@ _settings.load_profile("mutants")
 
 
 def copy_tree(dest: Path) -> None:
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
-                           text=True, check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
     for name in files:
         src = ROOT / name
         if src.is_file():
@@ -229,8 +390,12 @@ def copy_tree(dest: Path) -> None:
 
 def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests], cwd=tree,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+        cwd=tree,
+        capture_output=True,
+        text=True,
+    )
     tail = [line for line in proc.stdout.splitlines() if line.strip()][-1:] or [proc.stderr[-200:]]
     return proc.returncode == 0, time.perf_counter() - start, tail[0]
 
@@ -241,10 +406,12 @@ def main() -> None:
     parser.add_argument("--out", default=DEFAULT_OUT, help="markdown page (its JSON goes beside it unless default)")
     args = parser.parse_args()
     chosen = [m for m in MUTATIONS if args.only in m.name]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                            text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     rows = []
     with tempfile.TemporaryDirectory(prefix="mutants-") as scratch:
         tree = Path(scratch)
@@ -272,7 +439,7 @@ def main() -> None:
         "",
         f"Each row is one plausible wrong implementation, applied alone to a copy of the tree, and the test that must "
         f"fail with it in. `python benchmarks/mutation_check.py` at commit `{commit}`{' (with local changes)' if dirty else ''}, "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, on {machine['cpu_model']} "
+        f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, on {machine['cpu_model']} "
         f"(family/model {machine['cpu_family_model']}, {machine['logical_cores']} cores). "
         f"Caught {sum(r['verdict'] == 'caught' for r in rows)} of {len(rows)}.",
         "",
@@ -282,10 +449,18 @@ def main() -> None:
     for r in rows:
         tests = "<br>".join(f"`{t.split('::', 1)[1]}`" for t in r["tests"])
         lines.append(f"| {r['name']} | `{r['path']}` | {tests} | {r['verdict']} |")
-    lines += ["", "The edits themselves (old and new text) are in `benchmarks/mutation_check.py`; its JSON output, "
-              "with each run's last pytest line, is `benchmarks/results/mutation-check.json`.", ""]
+    lines += [
+        "",
+        "The edits themselves (old and new text) are in `benchmarks/mutation_check.py`; its JSON output, "
+        "with each run's last pytest line, is `benchmarks/results/mutation-check.json`.",
+        "",
+    ]
     Path(args.out).write_text("\n".join(lines))
-    results = Path(args.out).with_suffix(".json") if args.out != DEFAULT_OUT else ROOT / "benchmarks" / "results" / "mutation-check.json"
+    results = (
+        Path(args.out).with_suffix(".json")
+        if args.out != DEFAULT_OUT
+        else ROOT / "benchmarks" / "results" / "mutation-check.json"
+    )
     results.write_text(json.dumps(dict(commit=commit, dirty=bool(dirty), machine=machine, rows=rows), indent=1))
     print(f"wrote {args.out} and {results}")
     if any(r["verdict"] != "caught" for r in rows):

@@ -36,9 +36,28 @@ def leg(name: str, steps: int) -> dict:
     total = learn_from + steps
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / name
-        subprocess.run([sys.executable, "train.py", "--preset", name, "--total-steps", str(total), "--eval-every", "0",
-                        "--checkpoint-every", "0", "--log-every-env-steps", str(LOG_EVERY), "--no-progress",
-                        "--run-dir", str(run)], cwd=ROOT, check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "train.py",
+                "--preset",
+                name,
+                "--total-steps",
+                str(total),
+                "--eval-every",
+                "0",
+                "--checkpoint-every",
+                "0",
+                "--log-every-env-steps",
+                str(LOG_EVERY),
+                "--no-progress",
+                "--run-dir",
+                str(run),
+            ],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+        )
         sps = [r["steps_per_s"] for r in read_metrics(run) if r["kind"] == "train" and r["env_step"] > learn_from]
     return dict(preset=name, learning_steps=steps, steps_per_s=statistics.median(sps[1:]), records=sps)
 
@@ -56,10 +75,17 @@ def main() -> None:
         for name in (base, other) if r % 2 == 0 else (other, base):
             legs.append(leg(name, args.steps) | {"round": r})
             print(f"round {r} {name}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
-    ms = {name: statistics.median(1000 / g["steps_per_s"] for g in legs if g["preset"] == name) for name in (base, other)}
-    result = dict(command=" ".join(["python", "benchmarks/preset_ab.py", *sys.argv[1:]]),
-                  date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), ms_per_agent_step=ms,
-                  ratio=ms[other] / ms[base], legs=legs, **run_info())  # run_info names the commit and machine
+    ms = {
+        name: statistics.median(1000 / g["steps_per_s"] for g in legs if g["preset"] == name) for name in (base, other)
+    }
+    result = dict(
+        command=" ".join(["python", "benchmarks/preset_ab.py", *sys.argv[1:]]),
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        ms_per_agent_step=ms,
+        ratio=ms[other] / ms[base],
+        legs=legs,
+        **run_info(),
+    )  # run_info names the commit and machine
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"{other} / {base} per agent step: {result['ratio']:.3f}  (wrote {args.out})")
 

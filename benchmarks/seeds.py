@@ -40,10 +40,30 @@ LOG_EVERY = 200
 
 
 def flags(args, seed: int, num_seeds: int, run_dir: Path) -> list[str]:
-    return [sys.executable, "train.py", "--preset", args.preset, "--seed", str(seed), "--num-seeds", str(num_seeds),
-            "--warmup-env-steps", str(args.warmup), "--total-steps", str(args.warmup + args.steps),
-            "--log-every-env-steps", str(LOG_EVERY), "--eval-every", "0", "--checkpoint-every", "0",
-            "--no-checkpoint-buffer", "--no-progress", "--run-dir", str(run_dir)]
+    return [
+        sys.executable,
+        "train.py",
+        "--preset",
+        args.preset,
+        "--seed",
+        str(seed),
+        "--num-seeds",
+        str(num_seeds),
+        "--warmup-env-steps",
+        str(args.warmup),
+        "--total-steps",
+        str(args.warmup + args.steps),
+        "--log-every-env-steps",
+        str(LOG_EVERY),
+        "--eval-every",
+        "0",
+        "--checkpoint-every",
+        "0",
+        "--no-checkpoint-buffer",
+        "--no-progress",
+        "--run-dir",
+        str(run_dir),
+    ]
 
 
 def learning_sps(run_dir: Path, warmup: int) -> float:
@@ -96,29 +116,45 @@ def leg(args, num_seeds: int, mode: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         if mode == "one program":
             # A one-seed "program" is a plain run: it writes to its own directory, not to s0/.
-            run_dirs = [Path(tmp) / "multi" / f"s{s}" for s in range(num_seeds)] if num_seeds > 1 else [Path(tmp) / "multi"]
+            run_dirs = (
+                [Path(tmp) / "multi" / f"s{s}" for s in range(num_seeds)] if num_seeds > 1 else [Path(tmp) / "multi"]
+            )
             commands = [flags(args, 0, num_seeds, Path(tmp) / "multi")]
         else:
             run_dirs = [Path(tmp) / f"s{s}" for s in range(num_seeds)]
             commands = [flags(args, s, 1, d) for s, d in enumerate(run_dirs)]
         logs = [open(Path(tmp) / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
-        procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)]
+        procs = [
+            subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)
+        ]
         seen = train_records_seen(procs, run_dirs)
         for proc, log in zip(procs, logs):
             log.seek(0)
             if proc.returncode:
                 raise RuntimeError(f"{mode} S={num_seeds} failed:\n{log.read()[-2000:]}")
             log.close()
-        medians = ([learning_sps(run_dirs[0], args.warmup) * num_seeds] if mode == "one program"
-                   else [learning_sps(d, args.warmup) for d in run_dirs])
+        medians = (
+            [learning_sps(run_dirs[0], args.warmup) * num_seeds]
+            if mode == "one program"
+            else [learning_sps(d, args.warmup) for d in run_dirs]
+        )
     overlap, overlap_s = overlap_sps(seen, args.warmup)
     if overlap is None:
         raise RuntimeError(f"{mode} S={num_seeds}: the runs' learning windows did not overlap; raise --steps")
-    measured = dict(num_seeds=num_seeds, mode=mode, overlap_s=overlap_s, overlap_steps_per_s=overlap,
-                    sum_of_medians=sum(medians), steps_per_s=overlap)
+    measured = dict(
+        num_seeds=num_seeds,
+        mode=mode,
+        overlap_s=overlap_s,
+        overlap_steps_per_s=overlap,
+        sum_of_medians=sum(medians),
+        steps_per_s=overlap,
+    )
     total = figure(measured)
-    print(f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
-          f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {measured['sum_of_medians']:.1f})", flush=True)
+    print(
+        f"S={num_seeds:<2} {mode:<20} {total:7.1f} agent steps/s in all, {total / num_seeds:6.1f} per seed "
+        f"({overlap_s:.0f} s of overlap; the sum of the runs' own medians: {measured['sum_of_medians']:.1f})",
+        flush=True,
+    )
     # The 1-minute load average before the leg: above about 0 it says other work shared the machine.
     return {**measured, "steps_per_s": total, "per_seed": total / num_seeds, "load_before": load_before}
 
@@ -140,8 +176,10 @@ is the noise of that run's measurement.
 {runs}
 """
 
-TABLE_HEAD = ("| seeds S | run | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds "
-              "| per seed | one program / processes |\n| --- | --- | --- | --- | --- | --- | --- |")
+TABLE_HEAD = (
+    "| seeds S | run | one program: agent steps/s, all seeds | per seed | S processes at once: all seeds "
+    "| per seed | one program / processes |\n| --- | --- | --- | --- | --- | --- | --- |"
+)
 
 
 def runs_of(result: dict) -> list[dict]:
@@ -154,39 +192,54 @@ def table(result: dict) -> tuple[str, str]:
     rows, ratios = [TABLE_HEAD], {}
     for i, run in enumerate(runs_of(result), 1):
         for s in run["seeds"]:
-            one, many = (statistics.median(figure(leg) for leg in run["legs"]
-                                           if leg["num_seeds"] == s and leg["mode"] == mode)
-                         for mode in ("one program", "processes"))
+            one, many = (
+                statistics.median(figure(leg) for leg in run["legs"] if leg["num_seeds"] == s and leg["mode"] == mode)
+                for mode in ("one program", "processes")
+            )
             ratios[(s, i)] = one / many
             rows.append(f"| {s} | {i} | {one:.1f} | {one / s:.1f} | {many:.1f} | {many / s:.1f} | {one / many:.2f} |")
     several = {k: r for k, r in ratios.items() if k[0] > 1}
     best, worst = max(several, key=several.get), min(several, key=several.get)
-    verdict = (f"Of S > 1, one program did best against separate processes at S = {best[0]} ({several[best]:.2f}x "
-               f"their aggregate) and worst at S = {worst[0]} ({several[worst]:.2f}x); a ratio below 1 means separate "
-               "processes were faster.")
+    verdict = (
+        f"Of S > 1, one program did best against separate processes at S = {best[0]} ({several[best]:.2f}x "
+        f"their aggregate) and worst at S = {worst[0]} ({several[worst]:.2f}x); a ratio below 1 means separate "
+        "processes were faster."
+    )
     if max(several.values()) < 1:
-        verdict += (" So on this machine one program did not pay at any S measured: each agent step of the preset is a "
-                    "gradient update, the learner's arithmetic already fills the cores, and a vmapped program does S "
-                    "times that work on the same cores, while separate processes also overlap one's env stepping and "
-                    "Python with another's learning. What one program saves, one dispatch and one env call per step for "
-                    "all seeds, pays where per-call overhead dominates, an accelerator, which these runs did not have.")
+        verdict += (
+            " So on this machine one program did not pay at any S measured: each agent step of the preset is a "
+            "gradient update, the learner's arithmetic already fills the cores, and a vmapped program does S "
+            "times that work on the same cores, while separate processes also overlap one's env stepping and "
+            "Python with another's learning. What one program saves, one dispatch and one env call per step for "
+            "all seeds, pays where per-call overhead dominates, an accelerator, which these runs did not have."
+        )
     return "\n".join(rows), verdict
 
 
 def run_line(i: int, run: dict) -> str:
     loads = ", ".join(f"S={leg['num_seeds']} {leg['mode']}: {leg['load_before']:.1f}" for leg in run["legs"])
     a = run["args"]
-    return (f"Run {i}: `python benchmarks/seeds.py {a['argv']}` at commit `{(run['git_commit'] or '?')[:7]}`"
-            f"{', ' + run['date'] if run.get('date') else ''}, on {describe(run['machine'])}: {a['warmup']:,} warm-up "
-            f"and {a['steps']:,} learning agent steps per seed, {a['rounds']} round(s). The 1-minute load average "
-            f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}. "
-            + (("For S processes, the seconds in which all were learning, and what summing each one's own median "
-                "would have given instead: " + ", ".join(f"S={leg['num_seeds']}: {leg['overlap_s']:.0f} s, "
-                                                         f"{leg['sum_of_medians']:.1f}" for leg in run["legs"]
-                                                         if leg["mode"] == "processes") + ".")
-               if "overlap_s" in run["legs"][0] else
-               "Its figures sum each run's own median over its learning windows (the method before run 2), which "
-               "overstates a leg of several processes where their learning did not overlap."))
+    return (
+        f"Run {i}: `python benchmarks/seeds.py {a['argv']}` at commit `{(run['git_commit'] or '?')[:7]}`"
+        f"{', ' + run['date'] if run.get('date') else ''}, on {describe(run['machine'])}: {a['warmup']:,} warm-up "
+        f"and {a['steps']:,} learning agent steps per seed, {a['rounds']} round(s). The 1-minute load average "
+        f"before each leg (0 on an idle machine; a leg's own processes add to it only once they run): {loads}. "
+        + (
+            (
+                "For S processes, the seconds in which all were learning, and what summing each one's own median "
+                "would have given instead: "
+                + ", ".join(
+                    f"S={leg['num_seeds']}: {leg['overlap_s']:.0f} s, {leg['sum_of_medians']:.1f}"
+                    for leg in run["legs"]
+                    if leg["mode"] == "processes"
+                )
+                + "."
+            )
+            if "overlap_s" in run["legs"][0]
+            else "Its figures sum each run's own median over its learning windows (the method before run 2), which "
+            "overstates a leg of several processes where their learning did not overlap."
+        )
+    )
 
 
 def page(result: dict) -> str:
@@ -194,8 +247,13 @@ def page(result: dict) -> str:
     runs = runs_of(result)
     every = preset(runs[0]["args"]["preset"]).env_steps_per_update
     updates = "one gradient update per agent step" if every == 1 else f"one gradient update per {every} agent steps"
-    return PAGE.format(rows=rows, verdict=verdict, updates=updates, preset=runs[0]["args"]["preset"],
-                       runs="\n\n".join(run_line(i, r) for i, r in enumerate(runs, 1)))
+    return PAGE.format(
+        rows=rows,
+        verdict=verdict,
+        updates=updates,
+        preset=runs[0]["args"]["preset"],
+        runs="\n\n".join(run_line(i, r) for i, r in enumerate(runs, 1)),
+    )
 
 
 def added_to(path: Path, run: dict) -> dict:
@@ -204,9 +262,11 @@ def added_to(path: Path, run: dict) -> dict:
     runs = runs_of(json.loads(path.read_text())) if path.exists() else []
     for old in runs:
         if (old["machine"], old["args"]["preset"]) != (run["machine"], run["args"]["preset"]):
-            raise SystemExit(f"{path} holds a run on {describe(old['machine'])} with preset {old['args']['preset']}; "
-                             f"this one is on {describe(run['machine'])} with {run['args']['preset']}: write it to "
-                             "another --out (and --page), or without --add")
+            raise SystemExit(
+                f"{path} holds a run on {describe(old['machine'])} with preset {old['args']['preset']}; "
+                f"this one is on {describe(run['machine'])} with {run['args']['preset']}: write it to "
+                "another --out (and --page), or without --add"
+            )
     return {"runs": [*runs, run]}
 
 
@@ -227,9 +287,13 @@ def main() -> None:
         print(f"wrote {args.page}")
         return
     legs = [leg(args, s, mode) for _ in range(args.rounds) for s in args.seeds for mode in ("one program", "processes")]
-    run = dict(seeds=args.seeds, legs=legs, args=dict(vars(args), out=str(args.out), page=str(args.page),
-                                                      argv=" ".join(sys.argv[1:])),
-               date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), **run_info())
+    run = dict(
+        seeds=args.seeds,
+        legs=legs,
+        args=dict(vars(args), out=str(args.out), page=str(args.page), argv=" ".join(sys.argv[1:])),
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        **run_info(),
+    )
     result = added_to(args.out, run) if args.add else {"runs": [run]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")

@@ -32,8 +32,19 @@ def ship(run_dir: Path, dest: Path, episodes: int, eps: float, seed: int) -> dic
         if (run_dir / name).exists():
             shutil.copy2(run_dir / name, dest / name)
     shutil.copytree(source, dest / "checkpoints" / f"step_{env_steps:012d}")
-    result = evaluate.main([str(dest), "--episodes", str(episodes), "--eps", str(eps), "--seed", str(seed),
-                            "--json-out", str(dest / "eval.json")])
+    result = evaluate.main(
+        [
+            str(dest),
+            "--episodes",
+            str(episodes),
+            "--eps",
+            str(eps),
+            "--seed",
+            str(seed),
+            "--json-out",
+            str(dest / "eval.json"),
+        ]
+    )
     result["shipped_from"] = dict(run_dir=str(run_dir), checkpoint=source.name, env_steps=env_steps)
     (dest / "eval.json").write_text(json.dumps(result, indent=1))
     return result

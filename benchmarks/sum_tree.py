@@ -64,6 +64,7 @@ def drift(updates: int, chunk_batches: int) -> dict:
             indices, priorities = random_batch(key, DRIFT_CAPACITY)
             delta_root = delta_root + jnp.sum(priorities - pr.get(tree, indices))
             return (pr.update(tree, indices, priorities), delta_root), None
+
         return jax.lax.scan(step, (tree, delta_root), jax.random.split(key, chunk_batches))[0]
 
     tree, delta_root = pr.init(DRIFT_CAPACITY), jnp.zeros((), jnp.float32)
@@ -77,7 +78,7 @@ def drift(updates: int, chunk_batches: int) -> dict:
     internal = np.arange(pr.num_leaves(tree) - 1)
     children = nodes[2 * internal + 1] + nodes[2 * internal + 2]  # float32, as the tree adds them
     node_error = np.abs(nodes[internal] - children) / np.maximum(children, np.finfo(np.float32).tiny)
-    leaf_sum = np.sum(nodes[pr.num_leaves(tree) - 1:], dtype=np.float64)
+    leaf_sum = np.sum(nodes[pr.num_leaves(tree) - 1 :], dtype=np.float64)
     return {
         "capacity": DRIFT_CAPACITY,
         "updates": chunks * chunk_batches * BATCH,
@@ -116,6 +117,7 @@ def host_programs(capacity: int, variants: int = 64) -> dict:
             if isinstance(out, pr.SumTree):
                 state["tree"] = out
             return out
+
         return call
 
     return {
@@ -136,6 +138,7 @@ def scan_programs(capacity: int, ops: int) -> dict:
         def step(tree, key):
             index = jax.random.randint(key, (1,), 0, capacity)
             return pr.update(tree, index, jnp.full((1,), MAX_PRIORITY)), None
+
         return jax.lax.scan(step, tree, keys)[0]
 
     @jax.jit
@@ -146,12 +149,14 @@ def scan_programs(capacity: int, ops: int) -> dict:
     def update(tree, keys):
         def step(tree, key):
             return pr.update(tree, *random_batch(key, capacity)), None
+
         return jax.lax.scan(step, tree, keys)[0]
 
     def step(fn):
         def call():
             state["tree"] = fn(state["tree"], keys)
             return state["tree"]
+
         return call
 
     return {"add": step(add), "sample": lambda: sample(state["tree"], keys), "update": step(update)}
@@ -182,9 +187,17 @@ def sweep(rounds: int, scan_ops: int) -> list[dict]:
     rows = []
     for n in sizes:
         depth = n.bit_length() - 1
-        rows.append({"leaves": n, "depth": depth, "tree_bytes": (2 * n - 1) * 4,
-                     "sample_us": us[f"sample@{n}"], "update_us": us[f"update@{n}"],
-                     "sample_us_per_level": us[f"sample@{n}"] / depth, "update_us_per_level": us[f"update@{n}"] / depth})
+        rows.append(
+            {
+                "leaves": n,
+                "depth": depth,
+                "tree_bytes": (2 * n - 1) * 4,
+                "sample_us": us[f"sample@{n}"],
+                "update_us": us[f"update@{n}"],
+                "sample_us_per_level": us[f"sample@{n}"] / depth,
+                "update_us_per_level": us[f"update@{n}"] / depth,
+            }
+        )
     return rows
 
 
@@ -199,8 +212,11 @@ def one_size(leaves: int, calls: int = 200) -> dict:
         out = sample(tree, key, BATCH)
     jax.block_until_ready(out)
     hlo = sample.lower(tree, key, BATCH).compile().as_text()
-    return {"leaves": leaves, "us_per_call": (time.perf_counter() - start) / calls * 1e6,
-            "gather_partitioned": "outer_dimension_partitions" in hlo}
+    return {
+        "leaves": leaves,
+        "us_per_call": (time.perf_counter() - start) / calls * 1e6,
+        "gather_partitioned": "outer_dimension_partitions" in hlo,
+    }
 
 
 def partition_check(sizes=(1 << 15, 1 << 16)) -> list[dict]:
@@ -237,25 +253,30 @@ def main() -> None:
     rounds, calls, scan_ops = (2, 50, 200) if args.quick else (5, 200, 2000)
 
     drift_result = drift(updates, chunk_batches=1000)
-    print(f"drift: {drift_result['updates']:,} updates on {DRIFT_CAPACITY:,} leaves in {drift_result['seconds']:.1f} s;"
-          f" internal nodes not exactly their children's sum: {drift_result['internal_nodes_not_exact']}"
-          f" (max relative error {drift_result['max_internal_node_relative_error']:.1e});"
-          f" root vs float64 leaf sum: {drift_result['root_relative_error_vs_float64']:.1e} relative"
-          f" (a delta-updated root: {drift_result['delta_updated_root_relative_error_vs_float64']:.1e})")
+    print(
+        f"drift: {drift_result['updates']:,} updates on {DRIFT_CAPACITY:,} leaves in {drift_result['seconds']:.1f} s;"
+        f" internal nodes not exactly their children's sum: {drift_result['internal_nodes_not_exact']}"
+        f" (max relative error {drift_result['max_internal_node_relative_error']:.1e});"
+        f" root vs float64 leaf sum: {drift_result['root_relative_error_vs_float64']:.1e} relative"
+        f" (a delta-updated root: {drift_result['delta_updated_root_relative_error_vs_float64']:.1e})"
+    )
 
     host = interleaved_us({c: host_programs(c) for c in CAPACITIES}, rounds, calls, per_call_ops=1)
-    scan = interleaved_us({c: scan_programs(c, scan_ops) for c in CAPACITIES}, rounds, calls=1,
-                          per_call_ops=scan_ops)
+    scan = interleaved_us({c: scan_programs(c, scan_ops) for c in CAPACITIES}, rounds, calls=1, per_call_ops=scan_ops)
     print(table(host, scan))
     sweep_rows = sweep(rounds, scan_ops // 4)
     partitions = partition_check()
     for r in partitions:
-        print(f"sample at {r['leaves']:,} leaves, {'one core' if r['pinned_to_one_core'] else 'all cores'}: "
-              f"{r['us_per_call']:.1f} us/call, gathers split across threads: {r['gather_partitioned']}")
+        print(
+            f"sample at {r['leaves']:,} leaves, {'one core' if r['pinned_to_one_core'] else 'all cores'}: "
+            f"{r['us_per_call']:.1f} us/call, gathers split across threads: {r['gather_partitioned']}"
+        )
     print(f"{'leaves':>9} {'depth':>5} {'tree':>8} {'sample us':>10} {'/level':>7} {'update us':>10} {'/level':>7}")
     for r in sweep_rows:
-        print(f"{r['leaves']:>9,} {r['depth']:>5} {r['tree_bytes'] / 2**20:>6.2f}MB {r['sample_us']:>10.1f} "
-              f"{r['sample_us_per_level']:>7.2f} {r['update_us']:>10.1f} {r['update_us_per_level']:>7.2f}")
+        print(
+            f"{r['leaves']:>9,} {r['depth']:>5} {r['tree_bytes'] / 2**20:>6.2f}MB {r['sample_us']:>10.1f} "
+            f"{r['sample_us_per_level']:>7.2f} {r['update_us']:>10.1f} {r['update_us_per_level']:>7.2f}"
+        )
 
     result = {
         "machine": machine_info(),
@@ -263,8 +284,14 @@ def main() -> None:
         "jax": jax.__version__,
         "quick": args.quick,
         "drift": drift_result,
-        "timing": {"batch": BATCH, "rounds": rounds, "host_calls_per_round": calls, "scan_ops_per_call": scan_ops,
-                   "us_per_call_host": host, "us_per_op_in_scan": scan},
+        "timing": {
+            "batch": BATCH,
+            "rounds": rounds,
+            "host_calls_per_round": calls,
+            "scan_ops_per_call": scan_ops,
+            "us_per_call_host": host,
+            "us_per_op_in_scan": scan,
+        },
         "sweep": {"scan_ops_per_call": scan_ops // 4, "rows": sweep_rows},
         "partition_check": partitions,
     }
@@ -279,17 +306,32 @@ def main() -> None:
 def page(result: dict, commit: str) -> str:
     """docs/sum-tree.md: the sweep's table first, then the drift check and the fixed-size timings."""
     d, t = result["drift"], result["timing"]
-    rows = "\n".join(f"| {r['leaves']:,} | {r['depth']} | {r['tree_bytes'] / 2**20:.2f} | {r['sample_us']:.1f} | "
-                     f"{r['sample_us_per_level']:.2f} | {r['update_us']:.1f} | {r['update_us_per_level']:.2f} |"
-                     for r in result["sweep"]["rows"])
-    split = "\n".join(f"| {r['leaves']:,} | {'1 (taskset -c 0)' if r['pinned_to_one_core'] else 'all'} | "
-                      f"{'yes' if r['gather_partitioned'] else 'no'} | {r['us_per_call']:.1f} |"
-                      for r in result["partition_check"])
-    fixed = "\n".join(f"| {key.split('@')[0]} | {int(key.split('@')[1]):,} | {t['us_per_call_host'][key]:.1f} | "
-                      f"{t['us_per_op_in_scan'][key]:.2f} |" for key in t["us_per_call_host"])
-    return SUM_TREE_PAGE.format(commit=commit or "?", date=result["date"], machine=describe(result["machine"]),
-                                jax=result["jax"], rows=rows, fixed=fixed, split=split, scan_ops=result["sweep"]["scan_ops_per_call"],
-                                **d)
+    rows = "\n".join(
+        f"| {r['leaves']:,} | {r['depth']} | {r['tree_bytes'] / 2**20:.2f} | {r['sample_us']:.1f} | "
+        f"{r['sample_us_per_level']:.2f} | {r['update_us']:.1f} | {r['update_us_per_level']:.2f} |"
+        for r in result["sweep"]["rows"]
+    )
+    split = "\n".join(
+        f"| {r['leaves']:,} | {'1 (taskset -c 0)' if r['pinned_to_one_core'] else 'all'} | "
+        f"{'yes' if r['gather_partitioned'] else 'no'} | {r['us_per_call']:.1f} |"
+        for r in result["partition_check"]
+    )
+    fixed = "\n".join(
+        f"| {key.split('@')[0]} | {int(key.split('@')[1]):,} | {t['us_per_call_host'][key]:.1f} | "
+        f"{t['us_per_op_in_scan'][key]:.2f} |"
+        for key in t["us_per_call_host"]
+    )
+    return SUM_TREE_PAGE.format(
+        commit=commit or "?",
+        date=result["date"],
+        machine=describe(result["machine"]),
+        jax=result["jax"],
+        rows=rows,
+        fixed=fixed,
+        split=split,
+        scan_ops=result["sweep"]["scan_ops_per_call"],
+        **d,
+    )
 
 
 PAGE = ROOT / "docs/sum-tree.md"

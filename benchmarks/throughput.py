@@ -66,11 +66,14 @@ def interleaved_ms(programs: dict, rounds: int, calls: int) -> dict[str, list[fl
 
 # --- env side -----------------------------------------------------------------------------
 
+
 def repeated(call, n: int):
     """A no-argument call that makes `n` calls of `call`."""
+
     def run():
         for _ in range(n):
             call()
+
     return run
 
 
@@ -92,25 +95,38 @@ def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
     state["obs"], state["row"], _ = envs.step(np.asarray(actor.act(params, obs, 0, 1.0)))
 
     def host_step():
-        actions, state["buffer"] = actor.act_and_add(params, state["buffer"], state["obs"], state["row"], state["i"], 1.0)
+        actions, state["buffer"] = actor.act_and_add(
+            params, state["buffer"], state["obs"], state["row"], state["i"], 1.0
+        )
         state["obs"], state["row"], _ = envs.step(np.asarray(actions))
         state["i"] += 1
 
     compiled_chunk, close_compiled = compiled_env_program(c, num_envs, chunk)
     xla_chunk, close_xla = xla_env_program(c, num_envs, chunk)
-    programs = dict(raw=repeated(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), chunk),
-                    host=repeated(host_step, chunk),
-                    policy=repeated(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), chunk),
-                    compiled=compiled_chunk, xla_scan=xla_chunk)
+    programs = dict(
+        raw=repeated(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), chunk),
+        host=repeated(host_step, chunk),
+        policy=repeated(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), chunk),
+        compiled=compiled_chunk,
+        xla_scan=xla_chunk,
+    )
     for run in programs.values():
         run()  # compile and warm
     ms = {name: statistics.median(v) / chunk for name, v in interleaved_ms(programs, 5, max(1, steps // chunk)).items()}
     for close in (raw.close, envs.close, close_compiled, close_xla):
         close()
     sps = {name: num_envs * 1e3 / v for name, v in ms.items()}
-    return dict(num_envs=num_envs, raw_steps_per_s=sps["raw"], ours_steps_per_s=sps["host"], ratio=ms["raw"] / ms["host"],
-                policy_ms=ms["policy"], compiled_steps_per_s=sps["compiled"], compiled_ratio=ms["raw"] / ms["compiled"],
-                xla_scan_steps_per_s=sps["xla_scan"], xla_scan_ratio=ms["raw"] / ms["xla_scan"])
+    return dict(
+        num_envs=num_envs,
+        raw_steps_per_s=sps["raw"],
+        ours_steps_per_s=sps["host"],
+        ratio=ms["raw"] / ms["host"],
+        policy_ms=ms["policy"],
+        compiled_steps_per_s=sps["compiled"],
+        compiled_ratio=ms["raw"] / ms["compiled"],
+        xla_scan_steps_per_s=sps["xla_scan"],
+        xla_scan_ratio=ms["raw"] / ms["xla_scan"],
+    )
 
 
 def compiled_env_program(c, num_envs: int, chunk: int = 64):
@@ -120,8 +136,9 @@ def compiled_env_program(c, num_envs: int, chunk: int = 64):
     learner = make_learner(c, 6)
     state = learner.init(jax.random.PRNGKey(0))
     holder = {"buf": replay.init(c.replay_capacity, num_envs, (c.screen_size, c.screen_size), c.frame_stack), "i": 0}
-    stepper = CompiledSteps(c, make_vector_env(c, num_envs), learner, jax.random.PRNGKey(1), 0, 0, state,
-                            holder["buf"], chunk)
+    stepper = CompiledSteps(
+        c, make_vector_env(c, num_envs), learner, jax.random.PRNGKey(1), 0, 0, state, holder["buf"], chunk
+    )
 
     def call():  # the iteration stays below warm-up, so no update runs
         _, holder["buf"], _, n, _, _ = stepper.advance(state, holder["buf"], holder["i"], 0, 0)
@@ -170,15 +187,23 @@ def xla_env_program(c, num_envs: int, chunk: int = 64):
 # training runs them (the compiled loop does every update of 64 env steps inside one call). K=1 and K=2 calls
 # also pay a per-call cost that training does not (the faults columns), so they stay in the table as context.
 TARGET_LEARNER = "fused_k8"
-LEARNER_NAMES = {"fused_k8": "fused K=8", "fused_k2": "fused K=2", "fused_k1": "fused K=1",
-                 "fused_xla_conv_k2": "fused K=2, XLA convs", "unrolled_k2": "unrolled K=2", "unrolled_k8": "unrolled K=8",
-                 "plain_jax": "plain JAX", "torch": "PyTorch"}  # the learner table's columns, in its order
+LEARNER_NAMES = {
+    "fused_k8": "fused K=8",
+    "fused_k2": "fused K=2",
+    "fused_k1": "fused K=1",
+    "fused_xla_conv_k2": "fused K=2, XLA convs",
+    "unrolled_k2": "unrolled K=2",
+    "unrolled_k8": "unrolled K=8",
+    "plain_jax": "plain JAX",
+    "torch": "PyTorch",
+}  # the learner table's columns, in its order
 FAULT_COLUMNS = ("fused_k1", "fused_k8", "plain_jax", "torch")  # whose page faults per call the table shows
 
 
 def state_and_metrics(learner):
     """`learner.learn` without its buffer output, for timing calls that reuse one undonated buffer: a jitted
     function that returns an undonated input copies it (uniform replay leaves the buffer as it was)."""
+
     def learn(state, buffer):
         state, _, metrics = learner.learn(state, buffer)
         return state, metrics
@@ -192,9 +217,17 @@ def _filled_buffer(c, rows: int):
     add = jax.jit(replay.add, donate_argnums=0)
     n = c.num_envs
     for i in range(rows):
-        buf = add(buf, replay.StepRow(rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
-                                      rng.integers(0, 6, n), np.zeros(n, np.float32), np.zeros(n, bool),
-                                      np.ones(n, bool), np.full(n, i == 0)))
+        buf = add(
+            buf,
+            replay.StepRow(
+                rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
+                rng.integers(0, 6, n),
+                np.zeros(n, np.float32),
+                np.zeros(n, bool),
+                np.ones(n, bool),
+                np.full(n, i == 0),
+            ),
+        )
     return buf, add
 
 
@@ -205,9 +238,14 @@ def fused_program(c, rows: int = 64):
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
     holder["buf"], add = _filled_buffer(c, rows)
     learn = jax.jit(learner.learn, donate_argnums=1)  # as the host loop: an undonated returned buffer is copied
-    row = replay.StepRow(np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8), np.zeros(c.num_envs, np.int32),
-                         np.zeros(c.num_envs, np.float32), np.zeros(c.num_envs, bool), np.ones(c.num_envs, bool),
-                         np.zeros(c.num_envs, bool))
+    row = replay.StepRow(
+        np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8),
+        np.zeros(c.num_envs, np.int32),
+        np.zeros(c.num_envs, np.float32),
+        np.zeros(c.num_envs, bool),
+        np.ones(c.num_envs, bool),
+        np.zeros(c.num_envs, bool),
+    )
 
     def call():
         holder["buf"] = add(holder["buf"], row)
@@ -257,9 +295,15 @@ def plain_jax_program(c):
 
     def call():
         idx = rng.integers(0, cap, c.batch_size)
-        batch = replay.Batch(host_obs[idx], rng.integers(0, 6, c.batch_size).astype(np.int32),
-                             np.zeros(c.batch_size, np.float32), np.zeros(c.batch_size, np.float32),
-                             np.full(c.batch_size, c.gamma, np.float32), host_next[idx], np.ones(c.batch_size, np.float32))
+        batch = replay.Batch(
+            host_obs[idx],
+            rng.integers(0, 6, c.batch_size).astype(np.int32),
+            np.zeros(c.batch_size, np.float32),
+            np.zeros(c.batch_size, np.float32),
+            np.full(c.batch_size, c.gamma, np.float32),
+            host_next[idx],
+            np.ones(c.batch_size, np.float32),
+        )
         holder["state"], m = update(holder["state"], batch)
         jax.block_until_ready(m)
 
@@ -284,8 +328,13 @@ def torch_program(c):
                 side += lo + hi
             layers += [torch.nn.Conv2d(ch, f, k, s), torch.nn.ReLU()]
             ch, side = f, (side - k) // s + 1
-        return torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, hidden),
-                                   torch.nn.ReLU(), torch.nn.Linear(hidden, 6))
+        return torch.nn.Sequential(
+            *layers,
+            torch.nn.Flatten(),
+            torch.nn.Linear(ch * side * side, hidden),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, 6),
+        )
 
     online, target = net(), net()
     opt = torch.optim.Adam(online.parameters(), lr=c.learning_rate, eps=c.adam_eps)
@@ -350,22 +399,43 @@ def bench_learners(quick: bool) -> list[dict]:
     nature = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
     cases = [(side, batch, "nature") for side, batch in nature] + [(42, 32, preset("default").architecture)]
     for side, batch, architecture in cases:
-        shared = dict(screen_size=side, batch_size=batch, num_envs=8, replay_capacity=8_000, warmup_env_steps=1_000,
-                      architecture=architecture)
+        shared = dict(
+            screen_size=side,
+            batch_size=batch,
+            num_envs=8,
+            replay_capacity=8_000,
+            warmup_env_steps=1_000,
+            architecture=architecture,
+        )
         k2, k1, k8 = (preset("default", env_steps_per_update=s, **shared) for s in (4, 8, 1))  # K = 8 envs / s
-        xla = preset("default", env_steps_per_update=4, conv_impl="xla", loop="host", **shared)  # XLA convs: host loop only
-        programs = dict(fused_k8=fused_program(k8), fused_k2=fused_program(k2), fused_k1=fused_program(k1),
-                        fused_xla_conv_k2=fused_program(xla), unrolled_k2=unrolled_program(k2),
-                        unrolled_k8=unrolled_program(k8), plain_jax=plain_jax_program(xla))
+        xla = preset(
+            "default", env_steps_per_update=4, conv_impl="xla", loop="host", **shared
+        )  # XLA convs: host loop only
+        programs = dict(
+            fused_k8=fused_program(k8),
+            fused_k2=fused_program(k2),
+            fused_k1=fused_program(k1),
+            fused_xla_conv_k2=fused_program(xla),
+            unrolled_k2=unrolled_program(k2),
+            unrolled_k8=unrolled_program(k8),
+            plain_jax=plain_jax_program(xla),
+        )
         if (torch_update := torch_program(k2)) is not None:
             programs["torch"] = torch_update
         rounds_ms = per_update_ms(programs, updates_per_round=8 if quick else 16, rounds=5 if quick else 7)
         ms = {name: statistics.median(v) for name, v in rounds_ms.items()}
         faults = {name: faults_per_call(programs[name][0]) for name in FAULT_COLUMNS if name in programs}
-        rows.append(dict(architecture=architecture, screen=side, batch=batch, update_gflop=update_flops(k2) / 1e9,
-                         **{f"{name}_ms": ms.get(name) for name in LEARNER_NAMES},
-                         **{f"{name}_faults_per_call": v for name, v in faults.items()},
-                         rounds_ms=rounds_ms))
+        rows.append(
+            dict(
+                architecture=architecture,
+                screen=side,
+                batch=batch,
+                update_gflop=update_flops(k2) / 1e9,
+                **{f"{name}_ms": ms.get(name) for name in LEARNER_NAMES},
+                **{f"{name}_faults_per_call": v for name, v in faults.items()},
+                rounds_ms=rounds_ms,
+            )
+        )
         print(rows[-1], flush=True)
     return rows
 
@@ -380,8 +450,14 @@ def bench_replay() -> list[dict]:
             buffers[key] = replay.init(capacity, 8, (side, side), 4)
             add = jax.jit(replay.add, donate_argnums=0)
             sample = jax.jit(lambda b, k: replay.sample(b, k, 32, 4))
-            row = replay.StepRow(jnp.zeros((8, side, side), jnp.uint8), jnp.zeros(8, jnp.int32), jnp.zeros(8),
-                                 jnp.zeros(8, bool), jnp.ones(8, bool), jnp.zeros(8, bool))
+            row = replay.StepRow(
+                jnp.zeros((8, side, side), jnp.uint8),
+                jnp.zeros(8, jnp.int32),
+                jnp.zeros(8),
+                jnp.zeros(8, bool),
+                jnp.ones(8, bool),
+                jnp.zeros(8, bool),
+            )
             for _ in range(16):
                 buffers[key] = add(buffers[key], row)
 
@@ -391,13 +467,22 @@ def bench_replay() -> list[dict]:
 
             programs[("add", key)] = do_add
             programs[("sample", key)] = lambda key=key, sample=sample: jax.block_until_ready(
-                sample(buffers[key], jax.random.PRNGKey(0)))
+                sample(buffers[key], jax.random.PRNGKey(0))
+            )
     for run in programs.values():
         run()  # compile and warm
     us = {name: statistics.median(v) * 1e3 for name, v in interleaved_ms(programs, 5, 200).items()}
-    rows = [dict(capacity=capacity, screen=side, add_us=us[("add", (capacity, side))],
-                 sample_us=us[("sample", (capacity, side))], bytes_per_transition=replay.bytes_per_transition(buf),
-                 buffer_gib=sum(x.nbytes for x in buf) / 2**30) for (capacity, side), buf in buffers.items()]
+    rows = [
+        dict(
+            capacity=capacity,
+            screen=side,
+            add_us=us[("add", (capacity, side))],
+            sample_us=us[("sample", (capacity, side))],
+            bytes_per_transition=replay.bytes_per_transition(buf),
+            buffer_gib=sum(x.nbytes for x in buf) / 2**30,
+        )
+        for (capacity, side), buf in buffers.items()
+    ]
     print(rows, flush=True)
     return rows
 
@@ -410,8 +495,17 @@ def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> di
     from jax_ddqn.loop import train
 
     with tempfile.TemporaryDirectory() as tmp:
-        bench = dict(loop=loop, total_env_steps=steps, warmup_env_steps=2_000, replay_capacity=40_000, run_dir=tmp,
-                     progress=False, eval_every_env_steps=0, checkpoint_every_env_steps=0, log_every_env_steps=1_000)
+        bench = dict(
+            loop=loop,
+            total_env_steps=steps,
+            warmup_env_steps=2_000,
+            replay_capacity=40_000,
+            run_dir=tmp,
+            progress=False,
+            eval_every_env_steps=0,
+            checkpoint_every_env_steps=0,
+            log_every_env_steps=1_000,
+        )
         c = preset(preset_name, **{**bench, **overrides})
         t = time.perf_counter()
         train(c)
@@ -419,8 +513,15 @@ def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> di
         from jax_ddqn.run_log import read_metrics
 
         sps = [r["steps_per_s"] for r in read_metrics(tmp) if r["kind"] == "train" and "loss" in r][1:]
-    return dict(preset=preset_name, loop=loop, env_steps=steps, overrides=overrides, wall_s=wall, learning_steps_per_s=statistics.median(sps) if sps else None,
-                peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
+    return dict(
+        preset=preset_name,
+        loop=loop,
+        env_steps=steps,
+        overrides=overrides,
+        wall_s=wall,
+        learning_steps_per_s=statistics.median(sps) if sps else None,
+        peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    )
 
 
 def gflop_per_s(l: dict, name: str) -> float | None:
@@ -429,8 +530,14 @@ def gflop_per_s(l: dict, name: str) -> float | None:
 
 
 def _learner_row(r: dict, architecture: str, screen: int) -> dict | None:
-    return next((l for l in r["learner"] if l.get("architecture", "nature") == architecture and l["screen"] == screen
-                 and l["batch"] == 32), None)
+    return next(
+        (
+            l
+            for l in r["learner"]
+            if l.get("architecture", "nature") == architecture and l["screen"] == screen and l["batch"] == 32
+        ),
+        None,
+    )
 
 
 def fastest_update(l: dict) -> tuple[float, str]:
@@ -454,17 +561,31 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
     rows = []
     env8 = next(e for e in r["env"] if e["num_envs"] == 8)
     raw_step_ms = 8e3 / env8["raw_steps_per_s"]
-    for loop, key, sps_key in (("host", "ratio", "ours_steps_per_s"), ("compiled", "compiled_ratio", "compiled_steps_per_s")):
+    for loop, key, sps_key in (
+        ("host", "ratio", "ours_steps_per_s"),
+        ("compiled", "compiled_ratio", "compiled_steps_per_s"),
+    ):
         if env8.get(key) is None:
             continue
         gap_ms = 8e3 / env8[sps_key] - raw_step_ms
-        why = "-" if env8[key] >= 0.9 or "policy_ms" not in env8 else (
-            f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward that picks "
-            f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own, on the same "
-            f"2 cores as ALE, so with nothing else added the ratio could reach "
-            f"{raw_step_ms / (raw_step_ms + env8['policy_ms']):.2f}x")
-        rows.append((f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)", f"{env8[key]:.2f}x",
-                     env8[key] >= 0.9, why))
+        why = (
+            "-"
+            if env8[key] >= 0.9 or "policy_ms" not in env8
+            else (
+                f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward that picks "
+                f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own, on the same "
+                f"2 cores as ALE, so with nothing else added the ratio could reach "
+                f"{raw_step_ms / (raw_step_ms + env8['policy_ms']):.2f}x"
+            )
+        )
+        rows.append(
+            (
+                f"env layer >= 0.9x raw AtariVectorEnv (8 envs, `--loop {loop}`)",
+                f"{env8[key]:.2f}x",
+                env8[key] >= 0.9,
+                why,
+            )
+        )
     ours = TARGET_LEARNER
     for l in r["learner"]:
         if l["batch"] != 32:
@@ -473,15 +594,25 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
         rate = {name: gflop_per_s(l, name) for name in (ours, "plain_jax", "torch")}
         if l.get("torch_ms") is not None:
             ratio, measured = ratio_text(l, "torch")
-            why = "-" if ratio >= 1.0 or rate[ours] is None else (
-                f"arithmetic rate on the same {l['update_gflop']:.2f} GFLOP update: {rate[ours]:.0f} GFLOP/s here "
-                f"against PyTorch's {rate['torch']:.0f}")
+            why = (
+                "-"
+                if ratio >= 1.0 or rate[ours] is None
+                else (
+                    f"arithmetic rate on the same {l['update_gflop']:.2f} GFLOP update: {rate[ours]:.0f} GFLOP/s here "
+                    f"against PyTorch's {rate['torch']:.0f}"
+                )
+            )
             rows.append((f"learner >= 1.0x PyTorch CPU ({net})", measured, ratio >= 1.0, why))
         ratio, measured = ratio_text(l, "plain_jax")
         best_ms, best = fastest_update(l)
-        why = "-" if ratio >= 2.0 or rate[ours] is None else (
-            f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
-            f"update measured here ({best}) runs {l['update_gflop'] / best_ms * 1e3:.0f}")
+        why = (
+            "-"
+            if ratio >= 2.0 or rate[ours] is None
+            else (
+                f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
+                f"update measured here ({best}) runs {l['update_gflop'] / best_ms * 1e3:.0f}"
+            )
+        )
         rows.append((f"learner >= 2x plain JAX ({net})", measured, ratio >= 2.0, why))
 
     def fastest_run(name):  # the preset's faster loop: what a user choosing `--loop` gets
@@ -494,29 +625,48 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
         ms, steps = l[f"{ours}_ms"], preset(name).env_steps_per_update
         sps = steps * 1e3 / ms  # agent steps/s if the update were the only cost
         best_ms, best = fastest_update(l)
-        return (f"update-bound: the update alone ({ms:.1f} ms, one per {steps} agent step{'s' * (steps > 1)}) caps it at "
-                f"{sps:.0f} steps/s (the training run, minutes apart, reached {run['learning_steps_per_s'] / sps:.2f}x of "
-                f"that); {needed_sps:.0f} steps/s needs an update under {steps * 1e3 / needed_sps:.2f} ms, and the fastest "
-                f"update of this network measured here ({best}) took {best_ms:.1f}")
+        return (
+            f"update-bound: the update alone ({ms:.1f} ms, one per {steps} agent step{'s' * (steps > 1)}) caps it at "
+            f"{sps:.0f} steps/s (the training run, minutes apart, reached {run['learning_steps_per_s'] / sps:.2f}x of "
+            f"that); {needed_sps:.0f} steps/s needs an update under {steps * 1e3 / needed_sps:.2f} ms, and the fastest "
+            f"update of this network measured here ({best}) took {best_ms:.1f}"
+        )
 
     if (cleanrl := fastest_run("cleanrl")) is not None:
         sps = cleanrl["learning_steps_per_s"]
-        rows.append((f"`--preset cleanrl` end to end >= 150 agent steps/s (`--loop {cleanrl.get('loop', 'host')}`)",
-                     f"{sps:.0f} steps/s", sps >= 150,
-                     "-" if sps >= 150 else update_bound("cleanrl", "nature", 84, cleanrl, 150)))
+        rows.append(
+            (
+                f"`--preset cleanrl` end to end >= 150 agent steps/s (`--loop {cleanrl.get('loop', 'host')}`)",
+                f"{sps:.0f} steps/s",
+                sps >= 150,
+                "-" if sps >= 150 else update_bound("cleanrl", "nature", 84, cleanrl, 150),
+            )
+        )
     if (default := fastest_run("default")) is not None:
         share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
         d = preset("default")
-        rows.append((f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
-                     f"{share:.2f}x of raw 8-env steps/s", share >= 0.7,
-                     "-" if share >= 0.7 else update_bound("default", d.architecture, d.screen_size, default,
-                                                           0.7 * env8["raw_steps_per_s"])))
+        rows.append(
+            (
+                f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
+                f"{share:.2f}x of raw 8-env steps/s",
+                share >= 0.7,
+                "-"
+                if share >= 0.7
+                else update_bound("default", d.architecture, d.screen_size, default, 0.7 * env8["raw_steps_per_s"]),
+            )
+        )
     for side in sorted({x["screen"] for x in r["replay"]}):
         at = {x["capacity"]: x for x in r["replay"] if x["screen"] == side}
         lo, hi = at[min(at)], at[max(at)]
         worst = max(hi["add_us"] / lo["add_us"], hi["sample_us"] / lo["sample_us"])
-        rows.append((f"replay add/sample at {max(at):,} within 1.5x of {min(at):,} ({side}x{side})",
-                     f"worst {worst:.2f}x", worst <= 1.5, "-"))
+        rows.append(
+            (
+                f"replay add/sample at {max(at):,} within 1.5x of {min(at):,} ({side}x{side})",
+                f"worst {worst:.2f}x",
+                worst <= 1.5,
+                "-",
+            )
+        )
     return rows
 
 
@@ -526,60 +676,94 @@ def seeds_section(path: Path) -> list[str]:
         return []
     r = json.loads(path.read_text())
     rows, verdict = seeds_table(r)
-    return ["## Many seeds in one program (`--num-seeds S`) against S processes", "",
-            "Separate runs, not this page's (`benchmarks/seeds.py`, preset "
-            f"`{seeds_runs(r)[0]['args']['preset']}`); how they were measured: [seeds.md](seeds.md).", "",
-            rows, "", verdict, "", *[run_line(i, run) + "\n" for i, run in enumerate(seeds_runs(r), 1)]]
+    return [
+        "## Many seeds in one program (`--num-seeds S`) against S processes",
+        "",
+        "Separate runs, not this page's (`benchmarks/seeds.py`, preset "
+        f"`{seeds_runs(r)[0]['args']['preset']}`); how they were measured: [seeds.md](seeds.md).",
+        "",
+        rows,
+        "",
+        verdict,
+        "",
+        *[run_line(i, run) + "\n" for i, run in enumerate(seeds_runs(r), 1)],
+    ]
 
 
 def write_markdown(result: dict, path: Path) -> None:
     r = result
     fmt = lambda v, spec=".1f": "n/a" if v is None else format(v, spec)  # noqa: E731
-    lines = ["# Benchmarks", "",
-             f"Generated by `python benchmarks/throughput.py{' --quick' if r['quick'] else ''}` "
-             f"at commit `{r['git_commit']}` on {describe(r['machine'], r.get('cpus'))}, {r['date']}. "
-             "Every ratio below compares two measurements taken in the same run, seconds apart; "
-             "absolute times are context only. What each extension switch (n-step, dueling, noisy, prioritized "
-             "replay, the max target) costs per update: [extensions-cost.md](extensions-cost.md); prioritized "
-             "replay's sum tree per operation, 2^10 to 2^21 leaves: [sum-tree.md](sum-tree.md); S seeds in one "
-             "program (`--num-seeds`) against S processes: [seeds.md](seeds.md)."
-             + (f" The text was regenerated from the run's JSON by `--from-json` at commit `{r['regenerated_at']}`."
-                if r.get("regenerated_at") else ""), "",
-             f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.", "",
-             "## Targets", "",
-             "why = the gap, in this run's own figures, for a target missed.", "",
-             "| target | measured | met | why |", "| --- | --- | --- | --- |",
-             *[f"| {t} | {m} | {'yes' if ok else '**no**'} | {why} |" for t, m, ok, why in targets(r)], "",
-             "## Env side: our env layer (policy + replay add, no learning) vs raw AtariVectorEnv", "",
-             "raw = `AtariVectorEnv.step` with random actions; host = the `--loop host` env half (jitted policy, "
-             "replay add, bookkeeping, envs stepped from Python); compiled = the `--loop compiled` env half (the same "
-             "work in one jitted `lax.scan` per 64 steps, ALE stepped through its XLA FFI call); XLA scan = that FFI "
-             "call alone in a scan with in-graph random actions, the ceiling of a compiled loop; policy = the jitted "
-             "Q-network forward that picks one step's actions, alone. All the columns of a row were measured "
-             "interleaved, round by round.", "",
-             "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw | policy ms per step |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} | "
-              f"{fmt(e.get('compiled_steps_per_s'), '.0f')} | {fmt(e.get('compiled_ratio'), '.2f')} | "
-              f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} | "
-              f"{fmt(e.get('policy_ms'), '.2f')} |" for e in r["env"]]
-    lines += ["", "## Learner: ms per gradient update (Adam, Double-DQN)", "",
-              "network: `nature` is the Nature CNN (the speed issue's network); `a3c42` is the default preset's "
-              "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).", "",
-              "fused = our path (add + K updates sampled inside jit per call, in a `lax.scan`, im2col convs); "
-              "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
-              "torch = PyTorch CPU, same network and update.", "",
-              "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s divides it by a column's "
-              "time, which says how much of the time is arithmetic rather than overhead.", "",
-              "K = updates per call. K=8 is the default preset's own (8 envs, one update per agent step) and the one the "
-              "targets judge: the compiled loop runs all the updates of 64 env steps inside one call, which K=8 comes "
-              "closest to. Calls of K=1 and K=2 pay a fixed cost per call on top, much of it first-touch page faults "
-              "on memory the call allocates afresh (faults per call, from getrusage).", "",
-              "unrolled = the same K updates unrolled in Python inside the jit, the shape `learn` had before it "
-              "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan. "
-              "All the columns of a row were measured interleaved, round by round.", "",
-              "| network | screen | batch | fused K=8 | fused K=2 | fused K=1 | fused K=2, XLA convs | unrolled K=2 | unrolled K=8 | plain JAX | torch | plain JAX / fused K=8 | torch / fused K=8 | GFLOP/update | GFLOP/s fused K=8 | GFLOP/s torch | faults per call: fused K=1 / K=8 / plain / torch |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Generated by `python benchmarks/throughput.py{' --quick' if r['quick'] else ''}` "
+        f"at commit `{r['git_commit']}` on {describe(r['machine'], r.get('cpus'))}, {r['date']}. "
+        "Every ratio below compares two measurements taken in the same run, seconds apart; "
+        "absolute times are context only. What each extension switch (n-step, dueling, noisy, prioritized "
+        "replay, the max target) costs per update: [extensions-cost.md](extensions-cost.md); prioritized "
+        "replay's sum tree per operation, 2^10 to 2^21 leaves: [sum-tree.md](sum-tree.md); S seeds in one "
+        "program (`--num-seeds`) against S processes: [seeds.md](seeds.md)."
+        + (
+            f" The text was regenerated from the run's JSON by `--from-json` at commit `{r['regenerated_at']}`."
+            if r.get("regenerated_at")
+            else ""
+        ),
+        "",
+        f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.",
+        "",
+        "## Targets",
+        "",
+        "why = the gap, in this run's own figures, for a target missed.",
+        "",
+        "| target | measured | met | why |",
+        "| --- | --- | --- | --- |",
+        *[f"| {t} | {m} | {'yes' if ok else '**no**'} | {why} |" for t, m, ok, why in targets(r)],
+        "",
+        "## Env side: our env layer (policy + replay add, no learning) vs raw AtariVectorEnv",
+        "",
+        "raw = `AtariVectorEnv.step` with random actions; host = the `--loop host` env half (jitted policy, "
+        "replay add, bookkeeping, envs stepped from Python); compiled = the `--loop compiled` env half (the same "
+        "work in one jitted `lax.scan` per 64 steps, ALE stepped through its XLA FFI call); XLA scan = that FFI "
+        "call alone in a scan with in-graph random actions, the ceiling of a compiled loop; policy = the jitted "
+        "Q-network forward that picks one step's actions, alone. All the columns of a row were measured "
+        "interleaved, round by round.",
+        "",
+        "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw | policy ms per step |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {e['num_envs']} | {e['raw_steps_per_s']:.0f} | {e['ours_steps_per_s']:.0f} | {e['ratio']:.2f} | "
+        f"{fmt(e.get('compiled_steps_per_s'), '.0f')} | {fmt(e.get('compiled_ratio'), '.2f')} | "
+        f"{fmt(e.get('xla_scan_steps_per_s'), '.0f')} | {fmt(e.get('xla_scan_ratio'), '.2f')} | "
+        f"{fmt(e.get('policy_ms'), '.2f')} |"
+        for e in r["env"]
+    ]
+    lines += [
+        "",
+        "## Learner: ms per gradient update (Adam, Double-DQN)",
+        "",
+        "network: `nature` is the Nature CNN (the speed issue's network); `a3c42` is the default preset's "
+        "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).",
+        "",
+        "fused = our path (add + K updates sampled inside jit per call, in a `lax.scan`, im2col convs); "
+        "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
+        "torch = PyTorch CPU, same network and update.",
+        "",
+        "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s divides it by a column's "
+        "time, which says how much of the time is arithmetic rather than overhead.",
+        "",
+        "K = updates per call. K=8 is the default preset's own (8 envs, one update per agent step) and the one the "
+        "targets judge: the compiled loop runs all the updates of 64 env steps inside one call, which K=8 comes "
+        "closest to. Calls of K=1 and K=2 pay a fixed cost per call on top, much of it first-touch page faults "
+        "on memory the call allocates afresh (faults per call, from getrusage).",
+        "",
+        "unrolled = the same K updates unrolled in Python inside the jit, the shape `learn` had before it "
+        "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan. "
+        "All the columns of a row were measured interleaved, round by round.",
+        "",
+        "| network | screen | batch | fused K=8 | fused K=2 | fused K=1 | fused K=2, XLA convs | unrolled K=2 | unrolled K=8 | plain JAX | torch | plain JAX / fused K=8 | torch / fused K=8 | GFLOP/update | GFLOP/s fused K=8 | GFLOP/s torch | faults per call: fused K=1 / K=8 / plain / torch |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
 
     def ratio(l, name):
         return "n/a" if l.get(f"{name}_ms") is None else f"{ratio_text(l, name)[0]:.2f}x"
@@ -587,24 +771,45 @@ def write_markdown(result: dict, path: Path) -> None:
     def faults(l):
         return " / ".join(fmt(l.get(f"{name}_faults_per_call"), ".0f") for name in FAULT_COLUMNS)
 
-    lines += [f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | "
-              + " | ".join(fmt(l.get(f"{name}_ms")) for name in LEARNER_NAMES)
-              + f" | {ratio(l, 'plain_jax')} | {ratio(l, 'torch')} | {fmt(l.get('update_gflop'), '.3f')} | "
-              f"{fmt(gflop_per_s(l, TARGET_LEARNER), '.0f')} | {fmt(gflop_per_s(l, 'torch'), '.0f')} | {faults(l)} |"
-              for l in r["learner"]]
-    lines += ["", "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes", "",
-              "| capacity | screen | add (us) | sample (us) | bytes / transition | buffer GiB |", "| --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {x['capacity']:,} | {x['screen']} | {x['add_us']:.0f} | {x['sample_us']:.0f} | {x['bytes_per_transition']:.0f} | {x['buffer_gib']:.3f} |"
-              for x in r["replay"]]
-    lines += ["", "## End to end: training steps/s by preset", "",
-              "Replay 40k and warm-up 2k here (neither changes the per-step cost); the rest is the preset's.", "",
-              "| preset | loop | agent steps | wall s (start-up and compilation included) | median steps/s while learning |",
-              "| --- | --- | --- | --- | --- |"]
-    lines += [f"| {e['preset']} | {e.get('loop', 'host')} | {e['env_steps']:,} | {e['wall_s']:.0f} | "
-              f"{fmt(e['learning_steps_per_s'], '.0f')} |" for e in r["end_to_end"]]
-    lines += ["", f"Peak RSS of the benchmark process: {max(e['peak_rss_gib'] for e in r['end_to_end']):.2f} GiB "
-              "(it includes the 1M-transition 84x84 replay measured above; `benchmarks/soak.py` measures a training "
-              "process alone).", ""]
+    lines += [
+        f"| {l.get('architecture', 'nature')} | {l['screen']} | {l['batch']} | "
+        + " | ".join(fmt(l.get(f"{name}_ms")) for name in LEARNER_NAMES)
+        + f" | {ratio(l, 'plain_jax')} | {ratio(l, 'torch')} | {fmt(l.get('update_gflop'), '.3f')} | "
+        f"{fmt(gflop_per_s(l, TARGET_LEARNER), '.0f')} | {fmt(gflop_per_s(l, 'torch'), '.0f')} | {faults(l)} |"
+        for l in r["learner"]
+    ]
+    lines += [
+        "",
+        "## Replay: add and sample (batch 32) cost vs capacity, 8 lanes",
+        "",
+        "| capacity | screen | add (us) | sample (us) | bytes / transition | buffer GiB |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {x['capacity']:,} | {x['screen']} | {x['add_us']:.0f} | {x['sample_us']:.0f} | {x['bytes_per_transition']:.0f} | {x['buffer_gib']:.3f} |"
+        for x in r["replay"]
+    ]
+    lines += [
+        "",
+        "## End to end: training steps/s by preset",
+        "",
+        "Replay 40k and warm-up 2k here (neither changes the per-step cost); the rest is the preset's.",
+        "",
+        "| preset | loop | agent steps | wall s (start-up and compilation included) | median steps/s while learning |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {e['preset']} | {e.get('loop', 'host')} | {e['env_steps']:,} | {e['wall_s']:.0f} | "
+        f"{fmt(e['learning_steps_per_s'], '.0f')} |"
+        for e in r["end_to_end"]
+    ]
+    lines += [
+        "",
+        f"Peak RSS of the benchmark process: {max(e['peak_rss_gib'] for e in r['end_to_end']):.2f} GiB "
+        "(it includes the 1M-transition 84x84 replay measured above; `benchmarks/soak.py` measures a training "
+        "process alone).",
+        "",
+    ]
     lines += seeds_section(ROOT / "benchmarks" / "results" / "seeds.json")
     path.write_text("\n".join(lines) + "\n")
 
@@ -617,8 +822,9 @@ def main() -> None:
     ap.add_argument("--from-json", action="store_true", help="only regenerate the markdown from --out")
     args = ap.parse_args()
     if args.from_json:  # the same measurements, the text rewritten by this commit's generator
-        write_markdown({**json.loads(Path(args.out).read_text()), "regenerated_at": run_info()["git_commit"]},
-                       Path(args.markdown))
+        write_markdown(
+            {**json.loads(Path(args.out).read_text()), "regenerated_at": run_info()["git_commit"]}, Path(args.markdown)
+        )
         return
     try:
         import torch
@@ -627,14 +833,17 @@ def main() -> None:
     except ImportError:
         torch_version = None
         print("torch not installed: the PyTorch reference is skipped (pip install -e '.[bench]')")
-    result = dict(quick=args.quick,
-                  date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), torch=torch_version, **run_info())
+    result = dict(
+        quick=args.quick, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), torch=torch_version, **run_info()
+    )
     result["env"] = [bench_env(n, 100 if args.quick else 300) for n in (4, 8, 16)]
     result["learner"] = bench_learners(args.quick)
     result["replay"] = bench_replay()
-    result["end_to_end"] = [bench_end_to_end(name, loop, steps) for name, steps in
-                            (("default", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))
-                            for loop in ("host", "compiled")]
+    result["end_to_end"] = [
+        bench_end_to_end(name, loop, steps)
+        for name, steps in (("default", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))
+        for loop in ("host", "compiled")
+    ]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

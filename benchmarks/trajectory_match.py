@@ -26,8 +26,11 @@ COMPARED = {"episode": ("env_step", "score", "length"), "train": ("env_step", "l
 
 def trajectory(run: Path, upto: int) -> list[tuple]:
     """The run's compared records up to agent step `upto`, in log order, as (kind, values...)."""
-    return [(r["kind"], *(r[k] for k in COMPARED[r["kind"]])) for r in read_metrics(run)
-            if r["kind"] in COMPARED and r["env_step"] <= upto and (r["kind"] != "train" or "loss" in r)]
+    return [
+        (r["kind"], *(r[k] for k in COMPARED[r["kind"]]))
+        for r in read_metrics(run)
+        if r["kind"] in COMPARED and r["env_step"] <= upto and (r["kind"] != "train" or "loss" in r)
+    ]
 
 
 def first_difference(reference: list[tuple], other: list[tuple]) -> tuple[int, tuple | None, tuple | None] | None:
@@ -53,7 +56,10 @@ def describe_run(run: Path) -> str:
 
 def page(runs: list[Path], upto: int) -> str:
     reference = trajectory(runs[0], upto)
-    lines = [f"| run | code, machine | records to {upto // 1000}k | same as {label(runs[0])} |", "| --- | --- | --- | --- |"]
+    lines = [
+        f"| run | code, machine | records to {upto // 1000}k | same as {label(runs[0])} |",
+        "| --- | --- | --- | --- |",
+    ]
     for run in runs:
         own = trajectory(run, upto)
         diff = first_difference(reference, own)
@@ -65,8 +71,10 @@ def page(runs: list[Path], upto: int) -> str:
             verdict = f"yes, on the {min(len(own), len(reference))} records both have"
         else:
             i, a, b = diff
-            verdict = (f"no: record {i + 1} ({a[0]} at agent step {a[1]:,}) differs: "
-                       f"{', '.join(f'{k} {x} vs {y}' for k, x, y in zip(COMPARED[a[0]], a[1:], b[1:]) if x != y)}")
+            verdict = (
+                f"no: record {i + 1} ({a[0]} at agent step {a[1]:,}) differs: "
+                f"{', '.join(f'{k} {x} vs {y}' for k, x, y in zip(COMPARED[a[0]], a[1:], b[1:]) if x != y)}"
+            )
         lines.append(f"| {label(run)} | {describe_run(run)} | {len(own)} | {verdict} |")
     return "\n".join(lines)
 

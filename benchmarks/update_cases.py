@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
+
+from throughput import ROOT
 
 from jax_ddqn.config import Config, preset
 from jax_ddqn.loop import run_info
-from throughput import ROOT
 
 CASES = {  # name: preset overrides; K = 8 updates per call, the default preset's own (8 envs, 1 update per step)
     "a3c42 42x42 batch 32 (default preset)": dict(),
@@ -22,8 +23,9 @@ CASES = {  # name: preset overrides; K = 8 updates per call, the default preset'
 
 def case_config(overrides: dict) -> Config:
     """A case's config: the default preset's learner (8 envs, one update per agent step) with a small replay."""
-    return preset("default", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000,
-                  **overrides)
+    return preset(
+        "default", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000, **overrides
+    )
 
 
 def run_cases_and_write(doc: str, run_case, out_name: str) -> str:
@@ -35,8 +37,13 @@ def run_cases_and_write(doc: str, run_case, out_name: str) -> str:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / out_name))
     args = ap.parse_args()
     rows = [row for name, overrides in CASES.items() for row in run_case(name, overrides, args.rounds, args.calls)]
-    result = dict(run_info(), date=datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), rounds=args.rounds,
-                  calls=args.calls, rows=rows)  # run_info() names the machine: CPU model, family/model, flags
+    result = dict(
+        run_info(),
+        date=datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        rounds=args.rounds,
+        calls=args.calls,
+        rows=rows,
+    )  # run_info() names the machine: CPU model, family/model, flags
     with open(args.out, "w") as f:
         json.dump(result, f, indent=1)
     print(f"wrote {args.out}")

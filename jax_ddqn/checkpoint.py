@@ -68,8 +68,9 @@ def _replay_arrays(buffer: ReplayState, as_array: Callable = np.asarray) -> dict
     return arrays
 
 
-def _write_checkpoint(tmp: Path, env_steps: int, learner_state: LearnerState, meta: dict,
-                      buffer: ReplayState | None) -> None:
+def _write_checkpoint(
+    tmp: Path, env_steps: int, learner_state: LearnerState, meta: dict, buffer: ReplayState | None
+) -> None:
     host_state = jax.device_get(learner_state)
     _write(tmp / "learner.msgpack", serialization.msgpack_serialize(serialization.to_state_dict(host_state)))
     if buffer is not None:
@@ -77,8 +78,13 @@ def _write_checkpoint(tmp: Path, env_steps: int, learner_state: LearnerState, me
             np.savez(f, **_replay_arrays(buffer, as_array=parallel.local_part))  # this process's shards
             f.flush()
             os.fsync(f.fileno())
-    full_meta = dict(meta, format_version=FORMAT_VERSION, env_steps=env_steps,
-                     param_shapes=_shapes(host_state.params), has_replay=buffer is not None)
+    full_meta = dict(
+        meta,
+        format_version=FORMAT_VERSION,
+        env_steps=env_steps,
+        param_shapes=_shapes(host_state.params),
+        has_replay=buffer is not None,
+    )
     _write(tmp / "meta.json", json.dumps(full_meta, indent=1).encode())
 
 
@@ -98,13 +104,15 @@ def _publish(final: Path, fill: Callable[[Path], None]) -> Path:
     return final
 
 
-def save(run_dir: str | Path, env_steps: int, learner_state: LearnerState, meta: dict,
-         buffer: ReplayState | None = None) -> Path:
+def save(
+    run_dir: str | Path, env_steps: int, learner_state: LearnerState, meta: dict, buffer: ReplayState | None = None
+) -> Path:
     """Write checkpoint `step_<env_steps>` atomically and prune old ones; returns its path."""
     root = Path(run_dir) / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
-    final = _publish(root / f"step_{env_steps:012d}",
-                     lambda tmp: _write_checkpoint(tmp, env_steps, learner_state, meta, buffer))
+    final = _publish(
+        root / f"step_{env_steps:012d}", lambda tmp: _write_checkpoint(tmp, env_steps, learner_state, meta, buffer)
+    )
     for old in list_checkpoints(run_dir)[:-KEEP]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -167,8 +175,10 @@ def resolve(path: str | Path) -> Path:
         return path
     found = list_checkpoints(path)
     if not found:
-        raise CheckpointError(f"no checkpoint at {path}: expected a run directory with checkpoints/step_*/ "
-                              f"or a checkpoint directory holding meta.json")
+        raise CheckpointError(
+            f"no checkpoint at {path}: expected a run directory with checkpoints/step_*/ "
+            f"or a checkpoint directory holding meta.json"
+        )
     return found[-1]
 
 
@@ -179,8 +189,9 @@ def read_meta(ckpt: str | Path) -> dict:
     except (OSError, ValueError) as e:
         raise CheckpointError(f"checkpoint {ckpt} has an unreadable meta.json ({e})") from e
     if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {ckpt} has format_version {meta.get('format_version')!r}, "
-                              f"this jax-ddqn reads {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"checkpoint {ckpt} has format_version {meta.get('format_version')!r}, this jax-ddqn reads {FORMAT_VERSION}"
+        )
     return meta
 
 
@@ -190,13 +201,17 @@ def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
     meta = read_meta(ckpt)
     expected = _shapes(jax.device_get(template.params))
     if meta["param_shapes"] != expected:
-        diff = [k for k in sorted(set(expected) | set(meta["param_shapes"]))
-                if expected.get(k) != meta["param_shapes"].get(k)]
+        diff = [
+            k
+            for k in sorted(set(expected) | set(meta["param_shapes"]))
+            if expected.get(k) != meta["param_shapes"].get(k)
+        ]
         k = diff[0]
         raise CheckpointError(
             f"checkpoint {ckpt} holds a different network: parameter {k} has shape "
             f"{meta['param_shapes'].get(k)} there but {expected.get(k)} for this config "
-            f"(check architecture, screen_size, frame_stack and the game's action count)")
+            f"(check architecture, screen_size, frame_stack and the game's action count)"
+        )
     try:
         raw = serialization.msgpack_restore((ckpt / "learner.msgpack").read_bytes())
         restored = serialization.from_state_dict(jax.device_get(template), raw)
@@ -222,8 +237,10 @@ def restore_replay(ckpt: str | Path, template: ReplayState, put: Callable = jax.
         with np.load(ckpt / "replay.npz", allow_pickle=False) as data:
             missing = [name for name in _PRIORITY_FIELDS if name in want and name not in data.files]
             if missing:
-                raise CheckpointError(f"checkpoint {ckpt} replay.npz has no {missing[0]}: it was saved without "
-                                      f"prioritized replay, and this config (per_alpha > 0) needs its priorities")
+                raise CheckpointError(
+                    f"checkpoint {ckpt} replay.npz has no {missing[0]}: it was saved without "
+                    f"prioritized replay, and this config (per_alpha > 0) needs its priorities"
+                )
             arrays = {name: data[name] for name in want}
     except CheckpointError:
         raise
@@ -231,8 +248,10 @@ def restore_replay(ckpt: str | Path, template: ReplayState, put: Callable = jax.
         raise CheckpointError(f"checkpoint {ckpt} has a missing or corrupt replay.npz ({e})") from e
     for name, template_array in want.items():
         if arrays[name].shape != template_array.shape or arrays[name].dtype != template_array.dtype:
-            raise CheckpointError(f"checkpoint {ckpt} replay field {name} is {arrays[name].dtype}{list(arrays[name].shape)}, "
-                                  f"this config needs {template_array.dtype}{list(template_array.shape)}")
+            raise CheckpointError(
+                f"checkpoint {ckpt} replay field {name} is {arrays[name].dtype}{list(arrays[name].shape)}, "
+                f"this config needs {template_array.dtype}{list(template_array.shape)}"
+            )
     arrays = {k: put(v) for k, v in arrays.items()}
     if "priority_nodes" in arrays:
         arrays["priority"] = SumTree(arrays.pop("priority_nodes"))

@@ -244,31 +244,79 @@ def validate(c: Config) -> None:
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
     _require(c.num_seeds >= 1, "num_seeds", c.num_seeds, "must be >= 1")
-    _require(c.num_seeds == 1 or c.loop == "compiled", "num_seeds", c.num_seeds,
-             "must be 1 with loop='host' (seeds share one compiled program; use --loop compiled)")
+    _require(
+        c.num_seeds == 1 or c.loop == "compiled",
+        "num_seeds",
+        c.num_seeds,
+        "must be 1 with loop='host' (seeds share one compiled program; use --loop compiled)",
+    )
     _require(c.num_devices >= 1, "num_devices", c.num_devices, "must be >= 1")
-    _require(c.num_devices == 1 or c.loop == "compiled", "num_devices", c.num_devices,
-             "must be 1 with loop='host' (the devices each run the compiled chunk; use --loop compiled)")
-    _require(c.num_devices == 1 or c.num_seeds == 1, "num_devices", c.num_devices,
-             f"must be 1 with num_seeds={c.num_seeds} (seeds on several devices are not built)")
+    _require(
+        c.num_devices == 1 or c.loop == "compiled",
+        "num_devices",
+        c.num_devices,
+        "must be 1 with loop='host' (the devices each run the compiled chunk; use --loop compiled)",
+    )
+    _require(
+        c.num_devices == 1 or c.num_seeds == 1,
+        "num_devices",
+        c.num_devices,
+        f"must be 1 with num_seeds={c.num_seeds} (seeds on several devices are not built)",
+    )
     if c.loop == "compiled":
         # Per-episode epsilon depends on episodes ending mid-chunk; XLA's convolutions crawl inside a scan.
-        _require(c.eps_schedule == "linear", "eps_schedule", c.eps_schedule, "must be 'linear' with loop='compiled' (use --loop host for it)")
-        _require(c.conv_impl == "im2col", "conv_impl", c.conv_impl, "must be 'im2col' with loop='compiled' (use --loop host for it)")
-    for name in ("total_env_steps", "num_envs", "num_env_threads", "frame_stack", "frame_skip",
-                 "replay_capacity", "batch_size", "lr_decay_every_updates", "env_steps_per_update",
-                 "target_update_every_updates", "eval_episodes", "log_every_env_steps",
-                 "max_episode_frames", "n_step"):
+        _require(
+            c.eps_schedule == "linear",
+            "eps_schedule",
+            c.eps_schedule,
+            "must be 'linear' with loop='compiled' (use --loop host for it)",
+        )
+        _require(
+            c.conv_impl == "im2col",
+            "conv_impl",
+            c.conv_impl,
+            "must be 'im2col' with loop='compiled' (use --loop host for it)",
+        )
+    for name in (
+        "total_env_steps",
+        "num_envs",
+        "num_env_threads",
+        "frame_stack",
+        "frame_skip",
+        "replay_capacity",
+        "batch_size",
+        "lr_decay_every_updates",
+        "env_steps_per_update",
+        "target_update_every_updates",
+        "eval_episodes",
+        "log_every_env_steps",
+        "max_episode_frames",
+        "n_step",
+    ):
         _require(getattr(c, name) > 0, name, getattr(c, name), "must be > 0")
-    for name in ("noop_max", "warmup_env_steps", "eps_decay_env_steps", "eval_every_env_steps",
-                 "checkpoint_every_env_steps", "target_hard_copy_every_updates"):
+    for name in (
+        "noop_max",
+        "warmup_env_steps",
+        "eps_decay_env_steps",
+        "eval_every_env_steps",
+        "checkpoint_every_env_steps",
+        "target_hard_copy_every_updates",
+    ):
         _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
     for name in CROP_FIELDS:
-        _require(isinstance(getattr(c, name), int) and getattr(c, name) >= 0, name, getattr(c, name),
-                 "must be an int >= 0 (or unset for the game's)")
-    _require(NATIVE_HEIGHT - c.crop_top - c.crop_bottom >= MIN_KEPT_ROWS, "crop_bottom", c.crop_bottom,
-             f"crop_top + crop_bottom must leave at least {MIN_KEPT_ROWS} of the {NATIVE_HEIGHT} native rows "
-             f"(crop_top={c.crop_top})")
+        _require(
+            isinstance(getattr(c, name), int) and getattr(c, name) >= 0,
+            name,
+            getattr(c, name),
+            "must be an int >= 0 (or unset for the game's)",
+        )
+    _require(
+        NATIVE_HEIGHT - c.crop_top - c.crop_bottom >= MIN_KEPT_ROWS,
+        "crop_bottom",
+        c.crop_bottom,
+        f"crop_top + crop_bottom must leave at least {MIN_KEPT_ROWS} of the {NATIVE_HEIGHT} native rows "
+        f"(crop_top={c.crop_top})",
+    )
     _require(c.screen_size >= 36, "screen_size", c.screen_size, "must be >= 36 (the conv stack needs it)")
     _require(0.0 <= c.gamma <= 1.0, "gamma", c.gamma, "must be in [0, 1]")
     _require(0.0 < c.target_tau <= 1.0, "target_tau", c.target_tau, "must be in (0, 1]")
@@ -276,35 +324,66 @@ def validate(c: Config) -> None:
         v = getattr(c, name)
         _require(math.isfinite(v) and v > 0, name, v, "must be a finite number > 0")
     _require(0.0 < c.lr_decay_factor <= 1.0, "lr_decay_factor", c.lr_decay_factor, "must be in (0, 1]")
-    _require(math.isfinite(c.noisy_sigma0) and c.noisy_sigma0 > 0, "noisy_sigma0", c.noisy_sigma0,
-             "must be a finite number > 0")
-    _require(math.isfinite(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha,
-             "must be a finite number >= 0 (0 = uniform replay)")
+    _require(
+        math.isfinite(c.noisy_sigma0) and c.noisy_sigma0 > 0,
+        "noisy_sigma0",
+        c.noisy_sigma0,
+        "must be a finite number > 0",
+    )
+    _require(
+        math.isfinite(c.per_alpha) and c.per_alpha >= 0,
+        "per_alpha",
+        c.per_alpha,
+        "must be a finite number >= 0 (0 = uniform replay)",
+    )
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")
     _require(0.0 <= c.sticky_action_prob < 1.0, "sticky_action_prob", c.sticky_action_prob, "must be in [0, 1)")
     if c.second_eval_eps is not None:
         _require(0.0 <= c.second_eval_eps <= 1.0, "second_eval_eps", c.second_eval_eps, "must be in [0, 1] (or unset)")
-    _require(0.0 <= c.second_eval_sticky_action_prob < 1.0, "second_eval_sticky_action_prob",
-             c.second_eval_sticky_action_prob, "must be in [0, 1)")
+    _require(
+        0.0 <= c.second_eval_sticky_action_prob < 1.0,
+        "second_eval_sticky_action_prob",
+        c.second_eval_sticky_action_prob,
+        "must be in [0, 1)",
+    )
     for name in ("eps_start", "eps_end", "eval_eps"):
         _require(0.0 <= getattr(c, name) <= 1.0, name, getattr(c, name), "must be in [0, 1]")
     _require(c.eps_end <= c.eps_start, "eps_end", c.eps_end, f"must be <= eps_start={c.eps_start}")
     _require(0.0 < c.eps_decay_factor <= 1.0, "eps_decay_factor", c.eps_decay_factor, "must be in (0, 1]")
-    _require(c.replay_capacity % c.num_envs == 0, "replay_capacity", c.replay_capacity,
-             f"must be a multiple of num_envs={c.num_envs} (each env owns an equal lane)")
+    _require(
+        c.replay_capacity % c.num_envs == 0,
+        "replay_capacity",
+        c.replay_capacity,
+        f"must be a multiple of num_envs={c.num_envs} (each env owns an equal lane)",
+    )
     slots_per_lane = c.replay_capacity // c.num_envs
     need = c.frame_stack + c.n_step + 1
-    _require(slots_per_lane >= need, "replay_capacity", c.replay_capacity,
-             f"must leave each of the {c.num_envs} lanes at least frame_stack+n_step+1={need} slots")
-    _require(c.warmup_env_steps <= c.replay_capacity, "warmup_env_steps", c.warmup_env_steps,
-             f"must be <= replay_capacity={c.replay_capacity}")
+    _require(
+        slots_per_lane >= need,
+        "replay_capacity",
+        c.replay_capacity,
+        f"must leave each of the {c.num_envs} lanes at least frame_stack+n_step+1={need} slots",
+    )
+    _require(
+        c.warmup_env_steps <= c.replay_capacity,
+        "warmup_env_steps",
+        c.warmup_env_steps,
+        f"must be <= replay_capacity={c.replay_capacity}",
+    )
     # Each lane must hold a few valid transitions per sampled batch before learning starts.
-    _require(c.batch_size <= max(c.warmup_env_steps, c.num_envs * (c.frame_stack + 2)), "batch_size",
-             c.batch_size, f"must be <= warmup_env_steps={c.warmup_env_steps}")
-    _require(c.num_envs % c.env_steps_per_update == 0 or c.env_steps_per_update % c.num_envs == 0,
-             "env_steps_per_update", c.env_steps_per_update,
-             f"must divide num_envs={c.num_envs} or be a multiple of it (one env step moves all envs)")
+    _require(
+        c.batch_size <= max(c.warmup_env_steps, c.num_envs * (c.frame_stack + 2)),
+        "batch_size",
+        c.batch_size,
+        f"must be <= warmup_env_steps={c.warmup_env_steps}",
+    )
+    _require(
+        c.num_envs % c.env_steps_per_update == 0 or c.env_steps_per_update % c.num_envs == 0,
+        "env_steps_per_update",
+        c.env_steps_per_update,
+        f"must divide num_envs={c.num_envs} or be a multiple of it (one env step moves all envs)",
+    )
 
 
 def updates_per_iteration(c: Config) -> tuple[int, int]:
@@ -327,8 +406,10 @@ def default_run_dir(c: Config) -> str:
 def seed_configs(c: Config) -> list[Config]:
     """The single-seed runs a `num_seeds` run trains side by side: seed k's is `c` with seed=k, in RUN_DIR/s<k>."""
     top = default_run_dir(c)
-    return [dataclasses.replace(c, seed=seed, num_seeds=1, run_dir=f"{top}/s{seed}")
-            for seed in range(c.seed, c.seed + c.num_seeds)]
+    return [
+        dataclasses.replace(c, seed=seed, num_seeds=1, run_dir=f"{top}/s{seed}")
+        for seed in range(c.seed, c.seed + c.num_seeds)
+    ]
 
 
 PRESETS: dict[str, dict] = {
@@ -346,25 +427,60 @@ PRESETS: dict[str, dict] = {
     "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
-        architecture="nature", crop_top=0, crop_bottom=0,
-        replay_capacity=50_000, batch_size=32, learning_rate=2.5e-4, lr_decay_every_updates=5000,
-        lr_decay_factor=0.95, env_steps_per_update=4, target_tau=0.01, target_update_every_updates=1,
-        target_hard_copy_every_updates=1000, eps_schedule="per-episode", eps_decay_factor=0.995,
-        adam_eps=1e-8, num_envs=8, loop="host",  # per-episode epsilon needs the host loop
+        architecture="nature",
+        crop_top=0,
+        crop_bottom=0,
+        replay_capacity=50_000,
+        batch_size=32,
+        learning_rate=2.5e-4,
+        lr_decay_every_updates=5000,
+        lr_decay_factor=0.95,
+        env_steps_per_update=4,
+        target_tau=0.01,
+        target_update_every_updates=1,
+        target_hard_copy_every_updates=1000,
+        eps_schedule="per-episode",
+        eps_decay_factor=0.995,
+        adam_eps=1e-8,
+        num_envs=8,
+        loop="host",  # per-episode epsilon needs the host loop
     ),
     # CleanRL's dqn_atari settings, for like-for-like speed comparisons.
     "cleanrl": dict(
-        architecture="nature", crop_top=0, crop_bottom=0,
-        screen_size=84, replay_capacity=1_000_000, batch_size=32, learning_rate=1e-4, adam_eps=1e-8,
-        env_steps_per_update=4, target_tau=1.0, target_update_every_updates=250,
-        warmup_env_steps=80_000, eps_decay_env_steps=1_000_000, num_envs=4, total_env_steps=10_000_000,
+        architecture="nature",
+        crop_top=0,
+        crop_bottom=0,
+        screen_size=84,
+        replay_capacity=1_000_000,
+        batch_size=32,
+        learning_rate=1e-4,
+        adam_eps=1e-8,
+        env_steps_per_update=4,
+        target_tau=1.0,
+        target_update_every_updates=250,
+        warmup_env_steps=80_000,
+        eps_decay_env_steps=1_000_000,
+        num_envs=4,
+        total_env_steps=10_000_000,
         checkpoint_buffer=False,  # 1M transitions at 84x84 are 6.6 GiB per checkpoint
     ),
     # Seconds-scale runs for tests and notebooks.
     "tiny": dict(
-        architecture="tiny", crop_top=0, crop_bottom=0, num_envs=4, env_steps_per_update=4, replay_capacity=4_000, warmup_env_steps=256, batch_size=16,
-        total_env_steps=2_000, eps_decay_env_steps=1_000, target_update_every_updates=50,
-        eval_every_env_steps=0, eval_episodes=2, log_every_env_steps=500, checkpoint_every_env_steps=1_000,
+        architecture="tiny",
+        crop_top=0,
+        crop_bottom=0,
+        num_envs=4,
+        env_steps_per_update=4,
+        replay_capacity=4_000,
+        warmup_env_steps=256,
+        batch_size=16,
+        total_env_steps=2_000,
+        eps_decay_env_steps=1_000,
+        target_update_every_updates=50,
+        eval_every_env_steps=0,
+        eval_episodes=2,
+        log_every_env_steps=500,
+        checkpoint_every_env_steps=1_000,
         max_episode_frames=2_000,
     ),
 }

@@ -58,12 +58,19 @@ class LaneState(NamedTuple):
 def initial_lanes(xp, obs, lives) -> LaneState:
     """Lanes right after a reset; `xp` is numpy or jax.numpy."""
     n = obs.shape[0]
-    return LaneState(obs, xp.zeros(n, bool), xp.ones(n, bool), xp.asarray(lives, xp.int32),
-                     xp.zeros(n, xp.float32), xp.zeros(n, xp.int32))
+    return LaneState(
+        obs,
+        xp.zeros(n, bool),
+        xp.ones(n, bool),
+        xp.asarray(lives, xp.int32),
+        xp.zeros(n, xp.float32),
+        xp.zeros(n, xp.int32),
+    )
 
 
-def advance_lanes(xp, c: Config, training: bool, lanes: LaneState, actions, obs, reward, terminated, truncated,
-                  lives) -> tuple[LaneState, StepRow, np.ndarray, np.ndarray, np.ndarray]:
+def advance_lanes(
+    xp, c: Config, training: bool, lanes: LaneState, actions, obs, reward, terminated, truncated, lives
+) -> tuple[LaneState, StepRow, np.ndarray, np.ndarray, np.ndarray]:
     """One ALE step's outputs -> (lanes after it, the replay row for the obs acted from, ended [N],
     return [N] and length [N] of the episodes that ended: meaningful where ended).
 
@@ -75,14 +82,25 @@ def advance_lanes(xp, c: Config, training: bool, lanes: LaneState, actions, obs,
     lost_life = (lives < lanes.lives) & live_step
     learn_done = terminated | (lost_life & (training and c.terminal_on_life_loss))
     learn_reward = xp.clip(reward, -1.0, 1.0) if c.clip_rewards else reward
-    row = StepRow(frame=lanes.obs[:, -1], action=actions, reward=learn_reward, done=learn_done,
-                  valid=live_step, first=lanes.obs_is_first)
+    row = StepRow(
+        frame=lanes.obs[:, -1],
+        action=actions,
+        reward=learn_reward,
+        done=learn_done,
+        valid=live_step,
+        first=lanes.obs_is_first,
+    )
     episode_return = lanes.episode_return + xp.where(live_step, reward, 0.0)
     episode_length = lanes.episode_length + live_step
     ended = terminated | truncated
-    after = LaneState(obs, ended, lanes.obs_is_final, xp.asarray(lives, xp.int32),
-                      xp.where(ended, 0.0, episode_return).astype(xp.float32),
-                      xp.where(ended, 0, episode_length).astype(xp.int32))
+    after = LaneState(
+        obs,
+        ended,
+        lanes.obs_is_final,
+        xp.asarray(lives, xp.int32),
+        xp.where(ended, 0.0, episode_return).astype(xp.float32),
+        xp.where(ended, 0, episode_length).astype(xp.int32),
+    )
     return after, row, ended, episode_return, episode_length
 
 
@@ -97,16 +115,26 @@ def crop_plan(c: Config) -> tuple[int, int]:
 def crop_frames(c: Config, obs):
     """The `screen_size` rows of ALE's frames [N, stack, height, W] that the crop keeps (numpy or jax)."""
     height, first = crop_plan(c)
-    return obs if height == c.screen_size else obs[:, :, first:first + c.screen_size]
+    return obs if height == c.screen_size else obs[:, :, first : first + c.screen_size]
 
 
-def make_vector_env(c: Config, num_envs: int, *, sticky_action_prob: float | None = None,
-                    noop_max: int | None = None, rgb_native: bool = False) -> AtariVectorEnv:
+def make_vector_env(
+    c: Config,
+    num_envs: int,
+    *,
+    sticky_action_prob: float | None = None,
+    noop_max: int | None = None,
+    rgb_native: bool = False,
+) -> AtariVectorEnv:
     """ALE's vector env; its grayscale frames are `crop_plan(c)[0]` rows high (`screen_size` without a crop)."""
-    screen = (dict(img_height=NATIVE_HEIGHT, img_width=NATIVE_WIDTH, grayscale=False, stack_num=1) if rgb_native
-              else dict(img_height=crop_plan(c)[0], img_width=c.screen_size, grayscale=True, stack_num=c.frame_stack))
+    screen = (
+        dict(img_height=NATIVE_HEIGHT, img_width=NATIVE_WIDTH, grayscale=False, stack_num=1)
+        if rgb_native
+        else dict(img_height=crop_plan(c)[0], img_width=c.screen_size, grayscale=True, stack_num=c.frame_stack)
+    )
     return AtariVectorEnv(
-        check_game(c.game), num_envs,
+        check_game(c.game),
+        num_envs,
         num_threads=min(c.num_env_threads, num_envs),
         frameskip=c.frame_skip,
         noop_max=c.noop_max if noop_max is None else noop_max,
@@ -123,16 +151,28 @@ def make_vector_env(c: Config, num_envs: int, *, sticky_action_prob: float | Non
 class AtariEnvs:
     """Steps a batch of ALE envs and turns each step into a replay row, with no per-env Python loop."""
 
-    def __init__(self, c: Config, num_envs: int, seed: int, *, training: bool,
-                 sticky_action_prob: float | None = None, noop_max: int | None = None, env=None):
+    def __init__(
+        self,
+        c: Config,
+        num_envs: int,
+        seed: int,
+        *,
+        training: bool,
+        sticky_action_prob: float | None = None,
+        noop_max: int | None = None,
+        env=None,
+    ):
         """`env`: an already-made vector env to step (the training loop's, or a scripted one in tests)."""
         self.config = c
         self.num_envs = num_envs
         self.training = training
         self.env = env or make_vector_env(c, num_envs, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
         self.n_actions = int(self.env.single_action_space.n)
-        self.action_meanings = ([a.name for a in self.env.ale.get_action_set()] if hasattr(self.env, "ale")
-                                else [str(i) for i in range(self.n_actions)])
+        self.action_meanings = (
+            [a.name for a in self.env.ale.get_action_set()]
+            if hasattr(self.env, "ale")
+            else [str(i) for i in range(self.n_actions)]
+        )
         self.seed = seed
 
     def _crop(self, obs: np.ndarray) -> np.ndarray:
@@ -147,8 +187,17 @@ class AtariEnvs:
         """Act in every lane; returns the new obs, the replay row for the obs acted from, and ended episodes."""
         obs, reward, terminated, truncated, info = self.env.step(actions.astype(np.int32))
         self.lanes, row, ended, returns, lengths = advance_lanes(
-            np, self.config, self.training, self.lanes, actions, self._crop(obs), reward, terminated, truncated,
-            info["lives"])
+            np,
+            self.config,
+            self.training,
+            self.lanes,
+            actions,
+            self._crop(obs),
+            reward,
+            terminated,
+            truncated,
+            info["lives"],
+        )
         (lanes,) = np.nonzero(ended)
         return self.lanes.obs, row, Finished(returns[lanes], lengths[lanes], lanes)
 

@@ -34,8 +34,17 @@ from jax_ddqn.run_log import METRICS_FILE
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
-def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_max: int | None = None,
-             sticky_action_prob: float | None = None, value_estimates: bool = False) -> dict:
+def evaluate(
+    c: Config,
+    params,
+    *,
+    episodes: int,
+    eps: float,
+    seed: int,
+    noop_max: int | None = None,
+    sticky_action_prob: float | None = None,
+    value_estimates: bool = False,
+) -> dict:
     """Play `episodes` episodes in parallel (one per lane, no life-loss terminals) and summarise them.
 
     With `value_estimates`, also what the network predicted against what it got (van Hasselt et al. 2016, fig. 1):
@@ -71,11 +80,19 @@ def evaluate(c: Config, params, *, episodes: int, eps: float, seed: int, noop_ma
     envs.close()
     total = max(action_counts.sum(), 1)
     result = dict(
-        game=c.game, episodes=episodes, eps=eps, seed=seed,
+        game=c.game,
+        episodes=episodes,
+        eps=eps,
+        seed=seed,
         noop_max=c.noop_max if noop_max is None else noop_max,
         sticky_action_prob=c.sticky_action_prob if sticky_action_prob is None else sticky_action_prob,
-        mean=float(returns.mean()), std=float(returns.std()), min=float(returns.min()), max=float(returns.max()),
-        returns=returns.tolist(), mean_length=float(lengths.mean()), lengths=lengths.tolist(),
+        mean=float(returns.mean()),
+        std=float(returns.std()),
+        min=float(returns.min()),
+        max=float(returns.max()),
+        returns=returns.tolist(),
+        mean_length=float(lengths.mean()),
+        lengths=lengths.tolist(),
         action_distribution={name: float(n / total) for name, n in zip(envs.action_meanings, action_counts)},
     )
     if value_estimates:
@@ -95,8 +112,12 @@ def value_vs_return(q_taken: np.ndarray, rewards: np.ndarray, playing: np.ndarra
         predicted.append(q_taken[steps, lane])
         realised.append(discounted_returns(lane_rewards, terminal_at_end, gamma))
     predicted, realised = np.concatenate(predicted), np.concatenate(realised)
-    return dict(q_taken_mean=float(predicted.mean()), return_mean=float(realised.mean()),
-                overestimation=float(predicted.mean() - realised.mean()), value_steps=int(len(predicted)))
+    return dict(
+        q_taken_mean=float(predicted.mean()),
+        return_mean=float(realised.mean()),
+        overestimation=float(predicted.mean() - realised.mean()),
+        value_steps=int(len(predicted)),
+    )
 
 
 def q_trace(c: Config, params, *, eps: float, seed: int, max_steps: int = 27_000) -> dict:
@@ -128,8 +149,9 @@ def discounted_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float, tai
     return returns
 
 
-def record_video(c: Config, params, path: str | Path, *, eps: float, seed: int, max_steps: int = 27_000,
-                 fps: int = 30) -> dict:
+def record_video(
+    c: Config, params, path: str | Path, *, eps: float, seed: int, max_steps: int = 27_000, fps: int = 30
+) -> dict:
     """One episode at native 210x160 RGB: a second env in lockstep (same seed, same actions) renders it."""
     import imageio.v2 as imageio
 
@@ -153,7 +175,9 @@ def record_video(c: Config, params, path: str | Path, *, eps: float, seed: int, 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # Every other agent step keeps gifs small; the game still reads clearly at 15 agent steps/s.
-    imageio.mimsave(path, frames[::2], **({"duration": 2000 / fps, "loop": 0} if path.suffix == ".gif" else {"fps": fps // 2}))
+    imageio.mimsave(
+        path, frames[::2], **({"duration": 2000 / fps, "loop": 0} if path.suffix == ".gif" else {"fps": fps // 2})
+    )
     agent_env.close()
     screen_env.close()
     return dict(video=str(path), score=score, steps=len(frames) - 1)
@@ -226,11 +250,16 @@ PROTOCOLS = ((0.01, 0.0), (0.05, 0.0), (0.01, 0.25), (0.05, 0.25))
 
 def protocol_table(rows: list[dict]) -> str:
     """Markdown: one row per protocol, with everything a score needs to be read."""
-    lines = ["| eval eps | sticky actions | no-op starts | episodes | mean +- std | min | max |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {r['eps']} | {'p = ' + str(r['sticky_action_prob']) if r['sticky_action_prob'] else 'no'} | "
-              f"up to {r['noop_max']} | {r['episodes']} | {r['mean']:.2f} +- {r['std']:.2f} | {r['min']:.0f} | "
-              f"{r['max']:.0f} |" for r in rows]
+    lines = [
+        "| eval eps | sticky actions | no-op starts | episodes | mean +- std | min | max |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {r['eps']} | {'p = ' + str(r['sticky_action_prob']) if r['sticky_action_prob'] else 'no'} | "
+        f"up to {r['noop_max']} | {r['episodes']} | {r['mean']:.2f} +- {r['std']:.2f} | {r['min']:.0f} | "
+        f"{r['max']:.0f} |"
+        for r in rows
+    ]
     return "\n".join(lines)
 
 
@@ -244,15 +273,24 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"error: {e}")
     if args.protocols:
         return _protocols(args, c, params, ckpt)
-    result = evaluate(c, params, episodes=args.episodes, eps=args.eps, seed=args.seed, noop_max=args.noop_max,
-                      sticky_action_prob=args.sticky_action_prob)
+    result = evaluate(
+        c,
+        params,
+        episodes=args.episodes,
+        eps=args.eps,
+        seed=args.seed,
+        noop_max=args.noop_max,
+        sticky_action_prob=args.sticky_action_prob,
+    )
     result["checkpoint"] = str(ckpt)
     if args.video:
         result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
     out = write_json(result, args.json_out, ckpt)
     dist = ", ".join(f"{k} {v:.1%}" for k, v in sorted(result["action_distribution"].items(), key=lambda kv: -kv[1]))
-    print(f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
-          f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}")
+    print(
+        f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
+        f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}"
+    )
     print(f"actions: {dist}")
     if out is None:
         print(json.dumps(result))
@@ -264,14 +302,27 @@ def main(argv: list[str] | None = None) -> dict:
 
 def _protocols(args: EvalArgs, c: Config, params, ckpt: Path) -> dict:
     """`main --protocols`: every protocol on the same seeds, the table printed, the JSON where main writes it."""
-    rows = [evaluate(c, params, episodes=args.episodes, eps=eps, seed=args.seed, noop_max=args.noop_max,
-                     sticky_action_prob=sticky) for eps, sticky in PROTOCOLS]
+    rows = [
+        evaluate(
+            c,
+            params,
+            episodes=args.episodes,
+            eps=eps,
+            seed=args.seed,
+            noop_max=args.noop_max,
+            sticky_action_prob=sticky,
+        )
+        for eps, sticky in PROTOCOLS
+    ]
     result = dict(checkpoint=str(ckpt), seed=args.seed, protocols=rows, table=protocol_table(rows))
     out = write_json(result, args.json_out, ckpt, prefix="eval-protocols")
     print(f"{c.game}, {ckpt}: evaluation returns (not training returns), seed {args.seed}:")
     print(result["table"])
-    print(f"wrote {out}" if out is not None else f"nothing written ({ckpt} is not in a run directory training "
-                                                  f"made); --json-out PATH saves the JSON")
+    print(
+        f"wrote {out}"
+        if out is not None
+        else f"nothing written ({ckpt} is not in a run directory training made); --json-out PATH saves the JSON"
+    )
     return result
 
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import chex
 import jax
@@ -76,8 +77,9 @@ def make_optimizer(c: Config) -> optax.GradientTransformation:
 def update_target(online, target, update_count: jax.Array, c: Config):
     """Polyak step every `target_update_every_updates`, plus an optional periodic hard copy."""
     polyak = optax.incremental_update(online, target, c.target_tau)
-    target = jax.tree.map(lambda p, t: jnp.where(update_count % c.target_update_every_updates == 0, p, t),
-                          polyak, target)
+    target = jax.tree.map(
+        lambda p, t: jnp.where(update_count % c.target_update_every_updates == 0, p, t), polyak, target
+    )
     if c.target_hard_copy_every_updates:
         copy_now = update_count % c.target_hard_copy_every_updates == 0
         target = jax.tree.map(lambda p, t: jnp.where(copy_now, p, t), online, target)
@@ -106,8 +108,15 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
     gradient over the devices, and the sum here would count it D times.
     """
     psum, pmin = _over(data_axis, jax.lax.psum), _over(data_axis, jax.lax.pmin)
-    network = make_network(c.architecture, n_actions, c.conv_impl, c.compute_dtype, dueling=c.dueling,
-                           noisy=c.noisy, noisy_sigma0=c.noisy_sigma0)
+    network = make_network(
+        c.architecture,
+        n_actions,
+        c.conv_impl,
+        c.compute_dtype,
+        dueling=c.dueling,
+        noisy=c.noisy,
+        noisy_sigma0=c.noisy_sigma0,
+    )
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
     num_updates, _ = updates_per_iteration(c)
@@ -127,18 +136,25 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         q_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A]
         q_t_target = network.apply(target_params, batch.obs_t, k_target)  # [B, A]
         if c.target == "max":
-            target = max_q_targets(rewards=batch.reward_t, dones=batch.done_t, q_next_target=q_t_target,
-                                   gamma=batch.discount_t)
+            target = max_q_targets(
+                rewards=batch.reward_t, dones=batch.done_t, q_next_target=q_t_target, gamma=batch.discount_t
+            )
         else:
             q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)  # [B, A]: online net selects
-            target = double_q_targets(rewards=batch.reward_t, dones=batch.done_t, q_next_online=q_t,
-                                      q_next_target=q_t_target, gamma=batch.discount_t)
+            target = double_q_targets(
+                rewards=batch.reward_t,
+                dones=batch.done_t,
+                q_next_online=q_t,
+                q_next_target=q_t_target,
+                gamma=batch.discount_t,
+            )
         target = jax.lax.stop_gradient(target)
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
         weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)  # the global batch's mean
-        aux = dict(td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken),
-                   target=jnp.sum(weight * target))
+        aux = dict(
+            td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken), target=jnp.sum(weight * target)
+        )
         if is_weight is not None:  # PER's importance weights scale the loss only, not the logged means above
             weight = weight * is_weight
         loss = jnp.sum(weight * huber(td, c.huber_delta))
@@ -150,7 +166,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         chex.assert_type([batch.obs_tm1, batch.obs_t, batch.action_tm1], [jnp.uint8, jnp.uint8, jnp.int32])
         rng, noise_key = jax.random.split(state.rng) if c.noisy else (state.rng, None)
         (loss, (aux, td)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.params, state.target_params, batch, noise_key, is_weight)
+            state.params, state.target_params, batch, noise_key, is_weight
+        )
         # Each device's terms of the global sums, summed: every device then takes the same optimizer step.
         loss, aux, grads = psum((loss, aux, grads))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
@@ -181,8 +198,9 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         return jnp.float32(c.per_beta_start) + (1.0 - c.per_beta_start) * progress
 
     def prioritized_sample_and_update(state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey):
-        batch, leaves = replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step,
-                                                  gamma=c.gamma)
+        batch, leaves = replay.sample_prioritized(
+            buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma
+        )
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
         per_beta = beta(state.update_count)
         # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
@@ -195,7 +213,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         new_priority = jnp.where(batch.mask > 0, (jnp.abs(td) + c.per_eps) ** c.per_alpha, drawn).astype(jnp.float32)
         buffer = buffer._replace(
             priority=prioritized.update(buffer.priority, leaves, new_priority),
-            max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))))
+            max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))),
+        )
         metrics = dict(metrics, per_beta=per_beta, is_weight_min=pmin(jnp.min(is_weight)))
         return new_state, buffer, metrics
 
@@ -223,19 +242,23 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         (benchmarks/throughput.py, "unrolled K=8"); XLA:CPU's own convolutions run far
         slower inside a while-loop body, so with those it is unrolled.
         """
+
         def one_update(carry, _):
             state, (priority, max_priority) = carry
-            state, after, metrics = sample_and_update(state, buffer._replace(priority=priority,
-                                                                             max_priority=max_priority))
+            state, after, metrics = sample_and_update(
+                state, buffer._replace(priority=priority, max_priority=max_priority)
+            )
             return (state, (after.priority, after.max_priority)), metrics
 
         unroll = num_updates if c.conv_impl == "xla" else 1
         (state, (priority, max_priority)), metrics = jax.lax.scan(
-            one_update, (state, (buffer.priority, buffer.max_priority)), length=num_updates, unroll=unroll)
+            one_update, (state, (buffer.priority, buffer.max_priority)), length=num_updates, unroll=unroll
+        )
         return state, buffer._replace(priority=priority, max_priority=max_priority), jax.tree.map(jnp.mean, metrics)
 
-    return Learner(init=init, q_values=network.apply, update=update, act=act,
-                   sample_and_update=sample_and_update, learn=learn)
+    return Learner(
+        init=init, q_values=network.apply, update=update, act=act, sample_and_update=sample_and_update, learn=learn
+    )
 
 
 def _over(data_axis: str | None, collective: Callable) -> Callable:

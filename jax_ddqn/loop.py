@@ -33,8 +33,17 @@ from jax.sharding import Mesh
 
 from jax_ddqn import checkpoint, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.config import (Config, ConfigError, default_run_dir, env_steps_per_iteration, from_dict, preset,
-                             seed_configs, to_dict, updates_per_iteration)
+from jax_ddqn.config import (
+    Config,
+    ConfigError,
+    default_run_dir,
+    env_steps_per_iteration,
+    from_dict,
+    preset,
+    seed_configs,
+    to_dict,
+    updates_per_iteration,
+)
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
 from jax_ddqn.learner import Learner, LearnerState, make_learner
@@ -60,8 +69,9 @@ class RunDirError(RuntimeError):
 def run_info() -> dict:
     versions = {name: metadata.version(name) for name in ("jax", "jaxlib", "flax", "optax", "ale-py", "numpy")}
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                                cwd=Path(__file__).parent).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+        ).stdout.strip()
     except OSError:
         commit = ""
     return dict(versions=versions, git_commit=commit or None, machine=machine_info())
@@ -78,7 +88,8 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
         if differing or checkpoint.list_checkpoints(run_dir):
             raise RunDirError(
                 f"run directory {run_dir} already holds a run ({'settings differ: ' + ', '.join(differing) if differing else 'it has checkpoints'}); "
-                f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it")
+                f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it"
+            )
     lock_run_dir(run_dir)  # before anything is written or removed there
     if c.overwrite and not resume and run_dir.exists():
         for old_output in checkpoint.list_checkpoints(run_dir) + [run_dir / "tb", run_dir / checkpoint.BEST]:
@@ -110,7 +121,8 @@ def resume_config(saved: Config, asked: Config) -> Config:
         raise RunDirError(
             f"--resume continues {saved.run_dir} with its own settings, so {', '.join(f'{k}={new[k]!r}' for k in changed)} "
             f"cannot apply (the run has {', '.join(f'{k}={old[k]!r}' for k in changed)}); on resume only "
-            f"{', '.join(RESUME_CHANGES)} may change; start a new run with --run-dir for other settings")
+            f"{', '.join(RESUME_CHANGES)} may change; start a new run with --run-dir for other settings"
+        )
     return dataclasses.replace(saved, **{k: new[k] for k in RESUME_CHANGES})
 
 
@@ -177,8 +189,16 @@ class _StopFlag:
 def _progress_bar(c: Config, start: int, runs: int = 1):
     from tqdm import tqdm
 
-    return tqdm(total=c.total_env_steps * runs, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
-                disable=not c.progress, desc=c.game, smoothing=0.05)
+    return tqdm(
+        total=c.total_env_steps * runs,
+        initial=start,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        disable=not c.progress,
+        desc=c.game,
+        smoothing=0.05,
+    )
 
 
 @dataclasses.dataclass
@@ -220,8 +240,12 @@ def train_one(c: Config, resume: bool) -> dict:
         try:
             while stop_reason is None and run.counters.env_steps < c.total_env_steps:
                 advance(run, bar)
-                stop_reason = (log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run)
-                               or parallel.signal_on_any(stop.signal))
+                stop_reason = (
+                    log_if_due(run, bar)
+                    or evaluate_if_due(run, bar)
+                    or checkpoint_if_due(run)
+                    or parallel.signal_on_any(stop.signal)
+                )
         except Exception as e:  # a peer's death surfaces as a failed collective, raised by whichever call waited
             if jax.process_count() == 1:
                 raise
@@ -244,9 +268,18 @@ def set_up(c: Config, resume: bool) -> Run:
     learner = make_learner(c, n_actions, data_axis=None if mesh is None else parallel.DATA_AXIS)
     opened = open_run(c, resume, learner, mesh)
     if c.loop == "compiled":
-        steps = CompiledSteps(c, env if mesh is None else envs, learner, opened.act_key, opened.env_seed,
-                              opened.rows_in_buffer, opened.state, opened.buffer, chunk=compiled_chunk_iterations(c),
-                              mesh=mesh)
+        steps = CompiledSteps(
+            c,
+            env if mesh is None else envs,
+            learner,
+            opened.act_key,
+            opened.env_seed,
+            opened.rows_in_buffer,
+            opened.state,
+            opened.buffer,
+            chunk=compiled_chunk_iterations(c),
+            mesh=mesh,
+        )
     else:
         steps = HostSteps(c, env, learner, opened.act_key, opened.env_seed, opened.rows_in_buffer)
     run = start_run(c, opened, n_actions, steps)
@@ -263,8 +296,10 @@ def device_mesh(c: Config) -> Mesh | None:
     try:
         return parallel.data_mesh(c.num_devices)
     except ValueError as e:
-        raise ConfigError(f"invalid {e} (JAX sees {jax.device_count()} {jax.default_backend()} device(s); "
-                          f"on a CPU, JAX_NUM_CPU_DEVICES={c.num_devices} simulates {c.num_devices})") from e
+        raise ConfigError(
+            f"invalid {e} (JAX sees {jax.device_count()} {jax.default_backend()} device(s); "
+            f"on a CPU, JAX_NUM_CPU_DEVICES={c.num_devices} simulates {c.num_devices})"
+        ) from e
 
 
 class Opened(NamedTuple):
@@ -294,8 +329,9 @@ def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None
     counters = Counters(**meta["counters"]) if meta is not None else Counters()
     state = learner.init(init_key)
     if mesh is None:
-        buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
-                             prioritized=c.per_alpha > 0)
+        buffer = replay.init(
+            c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
+        )
         put = jax.numpy.asarray
     else:
         buffer = parallel.init_replay(c, mesh)
@@ -327,13 +363,15 @@ def resumable_checkpoints(run_dir: Path) -> list[Path]:
     and all resume from the step they share. Collective with several processes: all call."""
     if jax.process_count() == 1:
         return checkpoint.list_checkpoints(run_dir)
-    ckpts = checkpoint.list_checkpoints(run_dir)[-checkpoint.KEEP:]
+    ckpts = checkpoint.list_checkpoints(run_dir)[-checkpoint.KEEP :]
     steps = [checkpoint.read_meta(p)["env_steps"] for p in ckpts]
     rows = parallel.all_processes(np.array([-1] * (checkpoint.KEEP - len(steps)) + steps, np.int32)).tolist()
     shared = set.intersection(*map(set, rows)) - {-1}
     if not shared and max(map(max, rows)) >= 0:
-        raise CheckpointError(f"cannot resume {run_dir}: the processes' checkpoints share no step (env steps "
-                              f"{rows}, a row per process, -1 for none)")
+        raise CheckpointError(
+            f"cannot resume {run_dir}: the processes' checkpoints share no step (env steps "
+            f"{rows}, a row per process, -1 for none)"
+        )
     return [p for p, step in zip(ckpts, steps) if shared and step <= max(shared)]
 
 
@@ -350,14 +388,34 @@ def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | Comp
     num_updates, learn_every = updates_per_iteration(c)
     log = RunLogger(opened.run_dir, tensorboard=parallel.process_index() == 0)  # the others' records are the same
     at = opened.counters.env_steps
-    log.write("start", at, note=opened.note, n_actions=n_actions, loop=c.loop,
-              updates_per_call=num_updates, iterations_per_learn_call=learn_every)
+    log.write(
+        "start",
+        at,
+        note=opened.note,
+        n_actions=n_actions,
+        loop=c.loop,
+        updates_per_call=num_updates,
+        iterations_per_learn_call=learn_every,
+    )
     now = time.perf_counter()
-    return Run(c, opened.run_dir, opened.info, n_actions, opened.counters, opened.state, opened.buffer, steps, log,
-               t_start=now - opened.counters.wall_s, last_good_state=opened.state,
-               next_log=at + c.log_every_env_steps, next_eval=next_on_grid(at, c.eval_every_env_steps),
-               next_ckpt=next_on_grid(at, c.checkpoint_every_env_steps),
-               t_window=now, steps_window=at)
+    return Run(
+        c,
+        opened.run_dir,
+        opened.info,
+        n_actions,
+        opened.counters,
+        opened.state,
+        opened.buffer,
+        steps,
+        log,
+        t_start=now - opened.counters.wall_s,
+        last_good_state=opened.state,
+        next_log=at + c.log_every_env_steps,
+        next_eval=next_on_grid(at, c.eval_every_env_steps),
+        next_ckpt=next_on_grid(at, c.checkpoint_every_env_steps),
+        t_window=now,
+        steps_window=at,
+    )
 
 
 def train_seeds(c: Config, resume: bool) -> dict:
@@ -370,12 +428,15 @@ def train_seeds(c: Config, resume: bool) -> dict:
     with _StopFlag() as stop:
         while not any(reasons) and runs[0].counters.env_steps < c.total_env_steps:
             advance_seeds(runs, bar)
-            reasons = [log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run) or stop.signal
-                       for run in runs]
+            reasons = [
+                log_if_due(run, bar) or evaluate_if_due(run, bar) or checkpoint_if_due(run) or stop.signal
+                for run in runs
+            ]
     bar.close()
     # Every seed that is fine is finished (checkpointed) before a non-finite one raises.
-    stopped_by = next((f"seed {run.config.seed} went non-finite" for run, why in zip(runs, reasons)
-                       if why == "nonfinite"), None)
+    stopped_by = next(
+        (f"seed {run.config.seed} went non-finite" for run, why in zip(runs, reasons) if why == "nonfinite"), None
+    )
     order = sorted(range(len(runs)), key=lambda k: reasons[k] == "nonfinite")
     summaries = {runs[k].config.seed: finish(runs[k], reasons[k] or stopped_by or "done") for k in order}
     return dict(run_dir=default_run_dir(c), seeds=[summaries[run.config.seed] for run in runs])
@@ -392,13 +453,23 @@ def set_up_seeds(c: Config, resume: bool) -> list[Run]:
     opened = [open_run(seed_c, resume, learner) for seed_c in configs]
     at = {o.counters.iteration for o in opened}
     if len(at) > 1:
-        raise RunDirError(f"cannot resume {top}: its seeds' latest checkpoints are at different steps "
-                          f"({', '.join(f'{o.run_dir.name}: {o.counters.env_steps}' for o in opened)}); each "
-                          f"seed's directory resumes on its own with --resume {top}/s<seed>")
-    steps = CompiledSteps(c, env, learner, stack([o.act_key for o in opened]),
-                          lane_seeds([o.env_seed for o in opened], c.num_envs), opened[0].rows_in_buffer,
-                          [o.state for o in opened], [o.buffer for o in opened], chunk=compiled_chunk_iterations(c),
-                          num_seeds=c.num_seeds)
+        raise RunDirError(
+            f"cannot resume {top}: its seeds' latest checkpoints are at different steps "
+            f"({', '.join(f'{o.run_dir.name}: {o.counters.env_steps}' for o in opened)}); each "
+            f"seed's directory resumes on its own with --resume {top}/s<seed>"
+        )
+    steps = CompiledSteps(
+        c,
+        env,
+        learner,
+        stack([o.act_key for o in opened]),
+        lane_seeds([o.env_seed for o in opened], c.num_envs),
+        opened[0].rows_in_buffer,
+        [o.state for o in opened],
+        [o.buffer for o in opened],
+        chunk=compiled_chunk_iterations(c),
+        num_seeds=c.num_seeds,
+    )
     runs = [start_run(seed_c, o, n_actions, steps) for seed_c, o in zip(configs, opened)]
     lines = start_lines(c, top, n_actions, opened[0].note, agent_dir=runs[0].run_dir)
     lines[0] += f"; seeds {c.seed}-{c.seed + c.num_seeds - 1} in one program, seed k's run in {top}/s<k>/"
@@ -410,7 +481,8 @@ def advance(run: Run, bar) -> None:
     """One stepper call (an env step, or a compiled chunk of them), and the episodes it ended logged."""
     counters = run.counters
     run.state, run.buffer, *moved = run.steps.advance(
-        run.state, run.buffer, counters.iteration, counters.env_steps, counters.episodes_learning)
+        run.state, run.buffer, counters.iteration, counters.env_steps, counters.episodes_learning
+    )
     count(run, bar, *moved)
 
 
@@ -418,8 +490,12 @@ def advance_seeds(runs: list[Run], bar) -> None:
     """`advance` for runs that share one stepper: one compiled chunk moves them all."""
     counters = runs[0].counters  # every seed is at the same step
     states, buffers, metrics, iterations, eps, episodes = runs[0].steps.advance(
-        [run.state for run in runs], [run.buffer for run in runs], counters.iteration, counters.env_steps,
-        counters.episodes_learning)
+        [run.state for run in runs],
+        [run.buffer for run in runs],
+        counters.iteration,
+        counters.env_steps,
+        counters.episodes_learning,
+    )
     for k, run in enumerate(runs):
         run.state, run.buffer = states[k], buffers[k]
         count(run, bar, metrics[k], iterations, eps, episodes[k])
@@ -437,9 +513,15 @@ def count(run: Run, bar, metrics: dict | None, iterations: int, eps: float, epis
         counters.episodes += 1
         counters.episodes_learning += episode.env_step > c.warmup_env_steps
         counters.recent_returns = (counters.recent_returns + [episode.score])[-100:]
-        run.log.write("episode", episode.env_step, score=episode.score, length=episode.length,
-                      episode=counters.episodes, rolling100=float(np.mean(counters.recent_returns)),
-                      epsilon=episode.epsilon)
+        run.log.write(
+            "episode",
+            episode.env_step,
+            score=episode.score,
+            length=episode.length,
+            episode=counters.episodes,
+            rolling100=float(np.mean(counters.recent_returns)),
+            epsilon=episode.epsilon,
+        )
 
 
 def log_if_due(run: Run, bar) -> str | None:
@@ -451,17 +533,28 @@ def log_if_due(run: Run, bar) -> str | None:
     now = time.perf_counter()
     sps = (counters.env_steps - run.steps_window) / (now - run.t_window)
     run.t_window, run.steps_window = now, counters.env_steps
-    record = dict(epsilon=run.epsilon, steps_per_s=sps, wall_s=now - run.t_start, episodes=counters.episodes,
-                  buffer_fill=run.steps.rows_in_buffer * env_steps_per_iteration(c),
-                  updates=int(run.state.update_count))
+    record = dict(
+        epsilon=run.epsilon,
+        steps_per_s=sps,
+        wall_s=now - run.t_start,
+        episodes=counters.episodes,
+        buffer_fill=run.steps.rows_in_buffer * env_steps_per_iteration(c),
+        updates=int(run.state.update_count),
+    )
     host = learner_health(run)
     if host is None:
         return "nonfinite"
     record.update(host)
     run.log.write("train", counters.env_steps, **record)
     rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
-    bar.set_postfix(sps=f"{sps:.0f}", ep=counters.episodes, score=(counters.recent_returns or [float("nan")])[-1],
-                    avg100=f"{rolling:.1f}", eps=f"{run.epsilon:.2f}", refresh=False)
+    bar.set_postfix(
+        sps=f"{sps:.0f}",
+        ep=counters.episodes,
+        score=(counters.recent_returns or [float("nan")])[-1],
+        avg100=f"{rolling:.1f}",
+        eps=f"{run.epsilon:.2f}",
+        refresh=False,
+    )
     return None
 
 
@@ -478,8 +571,14 @@ def evaluate_if_due(run: Run, bar) -> str | None:
             return None
     # One device's copy of the parameters (every device holds the same): evaluation is written for one device.
     params = run.state.params if c.num_devices == 1 else parallel.first_device(run.state.params)
-    result = evaluate(c, params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True,
-                      seed=c.seed + 100_000 + counters.iteration)
+    result = evaluate(
+        c,
+        params,
+        episodes=c.eval_episodes,
+        eps=c.eval_eps,
+        value_estimates=True,
+        seed=c.seed + 100_000 + counters.iteration,
+    )
     counters.last_eval_mean = result["mean"]
     if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:
         if learner_health(run) is None:
@@ -488,17 +587,33 @@ def evaluate_if_due(run: Run, bar) -> str | None:
         save(run, best=True)
     log_eval(run, bar, "eval", result)
     if c.second_eval_eps is not None:  # on the same seed, so both protocols start from the same no-op draws
-        log_eval(run, bar, "eval2", evaluate(c, params, episodes=c.eval_episodes, eps=c.second_eval_eps,
-                                             sticky_action_prob=c.second_eval_sticky_action_prob,
-                                             seed=c.seed + 100_000 + counters.iteration))
+        log_eval(
+            run,
+            bar,
+            "eval2",
+            evaluate(
+                c,
+                params,
+                episodes=c.eval_episodes,
+                eps=c.second_eval_eps,
+                sticky_action_prob=c.second_eval_sticky_action_prob,
+                seed=c.seed + 100_000 + counters.iteration,
+            ),
+        )
     return None
 
 
 def log_eval(run: Run, bar, kind: str, result: dict) -> None:
-    run.log.write(kind, run.counters.env_steps, **{k: v for k, v in result.items() if k != "game"},
-                  wall_s=time.perf_counter() - run.t_start)
-    bar.write(f"[{kind} @ {run.counters.env_steps}, eps {result['eps']}, sticky {result['sticky_action_prob']}] "
-              f"{result['mean']:.2f} +- {result['std']:.2f} (min {result['min']:.0f}, max {result['max']:.0f})")
+    run.log.write(
+        kind,
+        run.counters.env_steps,
+        **{k: v for k, v in result.items() if k != "game"},
+        wall_s=time.perf_counter() - run.t_start,
+    )
+    bar.write(
+        f"[{kind} @ {run.counters.env_steps}, eps {result['eps']}, sticky {result['sticky_action_prob']}] "
+        f"{result['mean']:.2f} +- {result['std']:.2f} (min {result['min']:.0f}, max {result['max']:.0f})"
+    )
 
 
 def checkpoint_if_due(run: Run) -> str | None:
@@ -520,19 +635,29 @@ def finish(run: Run, stop_reason: str) -> dict:
         kept = checkpoint.list_checkpoints(run.run_dir)
         run.log.close()
         run.steps.close()
-        raise NonFiniteError(f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
-                             f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}")
+        raise NonFiniteError(
+            f"non-finite loss or Q-values at env step {counters.env_steps}; stopped. "
+            f"Last good checkpoint kept: {kept[-1] if kept else 'none yet'}"
+        )
     saved = save(run)
     run.log.write("end", counters.env_steps, reason=stop_reason, episodes=counters.episodes)
     run.log.close()
     run.steps.close()
     if not saved:
         raise CheckpointError("the final checkpoint could not be written; see the warning above")
-    print(f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in "
-          f"{run.run_dir}/checkpoints", flush=True)
-    return dict(run_dir=str(run.run_dir), env_steps=counters.env_steps, episodes=counters.episodes,
-                reason=stop_reason, last_eval_mean=counters.last_eval_mean,
-                rolling100=float(np.mean(counters.recent_returns)) if counters.recent_returns else None)
+    print(
+        f"[jax-ddqn] stopped ({stop_reason}) at {counters.env_steps} env steps; checkpoint in "
+        f"{run.run_dir}/checkpoints",
+        flush=True,
+    )
+    return dict(
+        run_dir=str(run.run_dir),
+        env_steps=counters.env_steps,
+        episodes=counters.episodes,
+        reason=stop_reason,
+        last_eval_mean=counters.last_eval_mean,
+        rolling100=float(np.mean(counters.recent_returns)) if counters.recent_returns else None,
+    )
 
 
 def learner_health(run: Run) -> dict | None:
@@ -561,14 +686,17 @@ def save(run: Run, best: bool = False) -> bool:
         if best:
             checkpoint.save_best(run.run_dir, counters.env_steps, run.state, meta)
         else:
-            checkpoint.save(run.run_dir, counters.env_steps, run.state, meta,
-                            run.buffer if c.checkpoint_buffer else None)
+            checkpoint.save(
+                run.run_dir, counters.env_steps, run.state, meta, run.buffer if c.checkpoint_buffer else None
+            )
         return True
     except OSError as e:
         kept = [run.run_dir / checkpoint.BEST] if best else checkpoint.list_checkpoints(run.run_dir)
         kept = [k for k in kept if k.exists()]
-        message = (f"{'best-eval ' if best else ''}checkpoint at {counters.env_steps} env steps failed ({e}); "
-                   f"previous checkpoint kept: {kept[-1] if kept else 'none'}")
+        message = (
+            f"{'best-eval ' if best else ''}checkpoint at {counters.env_steps} env steps failed ({e}); "
+            f"previous checkpoint kept: {kept[-1] if kept else 'none'}"
+        )
         print(f"[jax-ddqn] warning: {message}", file=sys.stderr, flush=True)
         run.log.write("warning", counters.env_steps, message=message)
         return False

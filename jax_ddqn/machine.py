@@ -58,6 +58,8 @@ def describe(machine, cpus: int | None = None) -> str:
     """One line for a results page: a `machine_info()` dict, or the bare string older result files hold."""
     if isinstance(machine, dict):
         flags = " ".join(machine.get("cpu_flags", [])) or "no AVX2/AVX-512/AMX flags"
-        return (f"{machine['cpu_model']} (family/model {machine.get('cpu_family_model') or '?'}, "
-                f"{machine['logical_cores']} logical cores, {flags})")
+        return (
+            f"{machine['cpu_model']} (family/model {machine.get('cpu_family_model') or '?'}, "
+            f"{machine['logical_cores']} logical cores, {flags})"
+        )
     return f"{machine} ({cpus} CPUs)" if cpus else str(machine)

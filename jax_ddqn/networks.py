@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import chex
 import flax.linen as nn
@@ -53,8 +53,9 @@ def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     """VALID conv of NHWC `x` with an HWIO `kernel`: k*k strided slices, concatenated, then one matmul."""
     k, (_, h, w, c), s = kernel.shape[0], x.shape, stride
     out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
-    columns = [x[:, i:i + s * (out_h - 1) + 1:s, j:j + s * (out_w - 1) + 1:s, :]
-               for i in range(k) for j in range(k)]
+    columns = [
+        x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :] for i in range(k) for j in range(k)
+    ]
     patches = jnp.concatenate(columns, axis=-1)  # [B, H', W', k*k*C], ordered as the kernel's (kh, kw, C)
     return jnp.dot(patches, kernel.reshape(k * k * c, -1))
 
@@ -127,8 +128,9 @@ class QNetwork(nn.Module):
         x = jnp.transpose(obs, (0, 2, 3, 1)).astype(self.dtype) / 255.0  # [B, H, W, C]
         for i, (features, kernel, stride) in enumerate(convs):
             if self.conv_impl == "xla":
-                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, dtype=self.dtype,
-                               name=f"conv_{i}")
+                conv = nn.Conv(
+                    features, (kernel, kernel), (stride, stride), padding=padding, dtype=self.dtype, name=f"conv_{i}"
+                )
             else:
                 conv = Im2ColConv(features, kernel, stride, padding, self.dtype, name=f"conv_{i}")
             x = nn.relu(conv(x))
@@ -138,19 +140,34 @@ class QNetwork(nn.Module):
             x = nn.relu(self._dense(x, hidden, "hidden", keys[0]))
             return self._dense(x, self.n_actions, "q", keys[1]).astype(jnp.float32)
         value = self._dense(nn.relu(self._dense(x, hidden, "value_hidden", keys[0])), 1, "value", keys[1])
-        advantage = self._dense(nn.relu(self._dense(x, hidden, "advantage_hidden", keys[2])), self.n_actions,
-                                "advantage", keys[3])
+        advantage = self._dense(
+            nn.relu(self._dense(x, hidden, "advantage_hidden", keys[2])), self.n_actions, "advantage", keys[3]
+        )
         return dueling_q(value.astype(jnp.float32), advantage.astype(jnp.float32))
 
 
-def make_network(architecture: str, n_actions: int, conv_impl: str = "im2col",
-                 compute_dtype: str = "float32", *, dueling: bool = False, noisy: bool = False,
-                 noisy_sigma0: float = 0.5) -> QNetwork:
+def make_network(
+    architecture: str,
+    n_actions: int,
+    conv_impl: str = "im2col",
+    compute_dtype: str = "float32",
+    *,
+    dueling: bool = False,
+    noisy: bool = False,
+    noisy_sigma0: float = 0.5,
+) -> QNetwork:
     if architecture not in ARCHITECTURE_LAYERS:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
     if compute_dtype not in COMPUTE_DTYPES:
         raise ValueError(f"unknown compute_dtype {compute_dtype!r}: must be one of {COMPUTE_DTYPES}")
-    return QNetwork(n_actions=n_actions, architecture=architecture, conv_impl=conv_impl,
-                    dtype=jnp.dtype(compute_dtype), dueling=dueling, noisy=noisy, noisy_sigma0=noisy_sigma0)
+    return QNetwork(
+        n_actions=n_actions,
+        architecture=architecture,
+        conv_impl=conv_impl,
+        dtype=jnp.dtype(compute_dtype),
+        dueling=dueling,
+        noisy=noisy,
+        noisy_sigma0=noisy_sigma0,
+    )

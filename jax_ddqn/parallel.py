@@ -64,17 +64,23 @@ def initialize(coordinator: str | None, num_processes: int | None, process_id: i
     if not any(given):
         return
     if not all(given):
-        raise ConfigError("--coordinator, --num-processes and --process-id go together: give all three on every "
-                          "process (none for a one-process run)")
+        raise ConfigError(
+            "--coordinator, --num-processes and --process-id go together: give all three on every "
+            "process (none for a one-process run)"
+        )
     host_port = re.fullmatch(r"([^\s:]+|\[[0-9a-fA-F:]+\]):(\d+)", coordinator)  # host, or [IPv6]
     if host_port is None or not 0 < int(host_port[2]) < 65536:
-        raise ConfigError(f"invalid --coordinator {coordinator!r}: must be HOST:PORT (process 0's address and a free "
-                          f"port on it, e.g. 10.0.0.1:1234), the same on every process")
+        raise ConfigError(
+            f"invalid --coordinator {coordinator!r}: must be HOST:PORT (process 0's address and a free "
+            f"port on it, e.g. 10.0.0.1:1234), the same on every process"
+        )
     if num_processes < 1:
         raise ConfigError(f"invalid --num-processes {num_processes}: must be >= 1")
     if not 0 <= process_id < num_processes:
-        raise ConfigError(f"invalid --process-id {process_id}: must be from 0 to {num_processes - 1} "
-                          f"(--num-processes {num_processes}), a different one on each process")
+        raise ConfigError(
+            f"invalid --process-id {process_id}: must be from 0 to {num_processes - 1} "
+            f"(--num-processes {num_processes}), a different one on each process"
+        )
     jax.distributed.initialize(coordinator, num_processes, process_id)
 
 
@@ -109,10 +115,14 @@ def exit_peer_lost(error: BaseException, run_dir: str, kept: str) -> None:
 
     `os._exit` rather than an exception: at a normal exit JAX waits in a shutdown barrier for the dead peer until
     its heartbeat times out, then aborts with a core dump."""
-    print(f"error: process {process_index()} of {jax.process_count()} lost contact with the other processes "
-          f"({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}); another process has most "
-          f"likely died. Stopped without a final checkpoint; last checkpoint kept: {kept}. Restart every process "
-          f"with --resume {run_dir} to continue from the newest checkpoint they all have.", file=sys.stderr, flush=True)
+    print(
+        f"error: process {process_index()} of {jax.process_count()} lost contact with the other processes "
+        f"({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}); another process has most "
+        f"likely died. Stopped without a final checkpoint; last checkpoint kept: {kept}. Restart every process "
+        f"with --resume {run_dir} to continue from the newest checkpoint they all have.",
+        file=sys.stderr,
+        flush=True,
+    )
     sys.stdout.flush()
     os._exit(PEER_LOST_EXIT)
 
@@ -126,8 +136,10 @@ def data_mesh(num_devices: int | None = None) -> Mesh:
     if not 1 <= n <= len(devices):
         raise ValueError(f"num_devices={num_devices}: must be from 1 to the {len(devices)} devices there are")
     if jax.process_count() > 1 and n != len(devices):
-        raise ValueError(f"num_devices={num_devices}: must be all {len(devices)} devices of the "
-                         f"{jax.process_count()} processes ({jax.local_device_count()} on this one)")
+        raise ValueError(
+            f"num_devices={num_devices}: must be all {len(devices)} devices of the "
+            f"{jax.process_count()} processes ({jax.local_device_count()} on this one)"
+        )
     return jax.make_mesh((n,), (DATA_AXIS,), devices=devices[:n])
 
 
@@ -150,8 +162,9 @@ def shard(per_device: Sequence, mesh: Mesh):
     """
     local = len(mesh.local_devices)
     if len(per_device) != local:
-        raise ValueError(f"{len(per_device)} pytrees for the {local} devices of the mesh on this process: need one "
-                         f"per device")
+        raise ValueError(
+            f"{len(per_device)} pytrees for the {local} devices of the mesh on this process: need one per device"
+        )
     return jax.tree.map(partial(from_local, mesh=mesh), jax.tree.map(lambda *xs: np.stack(xs), *per_device))
 
 
@@ -177,7 +190,11 @@ def local_shape(x) -> tuple[int, ...]:
 
 def to_host(x) -> np.ndarray:
     """The whole of a small SHARDED array on every process (gathered from the others'); collective if several."""
-    return np.asarray(x) if not isinstance(x, jax.Array) or x.is_fully_addressable else multihost_utils.process_allgather(x, tiled=True)
+    return (
+        np.asarray(x)
+        if not isinstance(x, jax.Array) or x.is_fully_addressable
+        else multihost_utils.process_allgather(x, tiled=True)
+    )
 
 
 def init_replay(c: Config, mesh: Mesh) -> replay.ReplayState:
@@ -186,9 +203,11 @@ def init_replay(c: Config, mesh: Mesh) -> replay.ReplayState:
     Built inside jit with sharded outputs, so each device allocates only its own shard: stacking D buffers
     first would hold all D on one device, which at Atari scale is more than a GPU has.
     """
+
     def stacked():
-        one = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
-                          prioritized=c.per_alpha > 0)
+        one = replay.init(
+            c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
+        )
         return jax.tree.map(lambda x: jnp.stack([x] * mesh.size), one)
 
     return jax.jit(stacked, out_shardings=NamedSharding(mesh, SHARDED))()
@@ -202,9 +221,14 @@ def on_devices(f: Callable, mesh: Mesh, in_specs: tuple, out_specs) -> Callable:
     over a prefix of its argument's pytree (a NamedTuple of specs, one per field, for a carry that mixes the
     two). `out_specs` is one spec for a single result, or a tuple of them for a tuple of results.
     """
+
     def each_sharded(transform, specs, tree):
-        return jax.tree.map(lambda spec, sub: jax.tree.map(transform, sub) if spec == SHARDED else sub,
-                            specs, tree, is_leaf=lambda spec: isinstance(spec, P))
+        return jax.tree.map(
+            lambda spec, sub: jax.tree.map(transform, sub) if spec == SHARDED else sub,
+            specs,
+            tree,
+            is_leaf=lambda spec: isinstance(spec, P),
+        )
 
     def body(*args):
         out = f(*each_sharded(lambda x: x[0], in_specs, args))

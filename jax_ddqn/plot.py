@@ -69,8 +69,9 @@ def _labels(run_dirs: list[Path]) -> list[str]:
     return names if len(set(names)) == len(names) else [str(p) for p in run_dirs]
 
 
-def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None, window: int = 100,
-              references=()) -> Path:
+def plot_runs(
+    run_dirs, out: str | Path, *, hlines=(), title: str | None = None, window: int = 100, references=()
+) -> Path:
     """Draw every run into one PNG at `out`: panel 1 against agent steps, panel 2 against minutes of training.
     Each run is one colour: its evaluation means (line, markers, +- std band), a second protocol's means if it
     ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say).
@@ -79,8 +80,10 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
     try:
         import matplotlib
     except ImportError as e:
-        raise PlotError("plotting needs matplotlib, which is not a core dependency: "
-                        "pip install matplotlib (or pip install -e '.[dev]')") from e
+        raise PlotError(
+            "plotting needs matplotlib, which is not a core dependency: "
+            "pip install matplotlib (or pip install -e '.[dev]')"
+        ) from e
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.ticker
@@ -97,8 +100,9 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
             if len(d["eval_mean"]):
                 x = d[f"eval_{unit}"]
                 ax.plot(x, d["eval_mean"], marker="o", ms=3, color=color)
-                ax.fill_between(x, d["eval_mean"] - d["eval_std"], d["eval_mean"] + d["eval_std"], color=color,
-                                alpha=0.2, lw=0)
+                ax.fill_between(
+                    x, d["eval_mean"] - d["eval_std"], d["eval_mean"] + d["eval_std"], color=color, alpha=0.2, lw=0
+                )
             if len(d["eval2_mean"]):
                 ax.plot(d[f"eval2_{unit}"], d["eval2_mean"], marker="s", ms=3, ls="-.", color=color)
             if len(d["episode_rolling"]):
@@ -115,8 +119,10 @@ def plot_runs(run_dirs, out: str | Path, *, hlines=(), title: str | None = None,
     # One legend entry per run (its colour) and one per line style, below both panels: with a dozen runs a
     # legend of every line covered the curves it named.
     key = [Line2D([], [], color=c, lw=2, label=label) for c, label in zip(colors, _labels(run_dirs))]
-    key += [Line2D([], [], color="black", marker="x", ms=4, lw=1, label=f"{label} (agent steps only)")
-            for label, _, _ in references]
+    key += [
+        Line2D([], [], color="black", marker="x", ms=4, lw=1, label=f"{label} (agent steps only)")
+        for label, _, _ in references
+    ]
     key.append(Line2D([], [], color="gray", marker="o", ms=3, label="evaluation mean (band: +- std)"))
     protocols = sorted({d["eval2_protocol"] for d in data if len(d["eval2_mean"])})
     key += [Line2D([], [], color="gray", marker="s", ms=3, ls="-.", label=f"evaluation mean, {p}") for p in protocols]

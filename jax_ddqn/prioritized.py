@@ -117,8 +117,7 @@ def sample(tree: SumTree, key: chex.PRNGKey, batch_size: int) -> jax.Array:
     return _descend(tree, u)
 
 
-def importance_weights(sampled_priorities: jax.Array, beta: jax.Array,
-                       smallest: jax.Array | None = None) -> jax.Array:
+def importance_weights(sampled_priorities: jax.Array, beta: jax.Array, smallest: jax.Array | None = None) -> jax.Array:
     """[B] float32 weights w_i = (N P(i))^-beta / max_j w_j, P(i) = p_i / total (Schaul et al., DQN Zoo).
 
     After dividing by the batch max, N and the total cancel: w_i = (min_j p_j / p_i)^beta. That form

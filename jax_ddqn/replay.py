@@ -59,8 +59,9 @@ class Batch(NamedTuple):
     mask: jax.Array  # [B] float32: 1.0 for a real transition (0.0 only if resampling ran out or the sum tree is empty)
 
 
-def init(capacity: int, num_envs: int, frame_shape: tuple[int, int], frame_stack: int, *,
-         prioritized: bool = False) -> ReplayState:
+def init(
+    capacity: int, num_envs: int, frame_shape: tuple[int, int], frame_stack: int, *, prioritized: bool = False
+) -> ReplayState:
     """An empty buffer of `capacity` transitions split into `num_envs` equal lanes, with a sum tree if `prioritized`."""
     if capacity % num_envs:
         raise ValueError(f"capacity={capacity} must be a multiple of num_envs={num_envs}")
@@ -168,8 +169,16 @@ def _stack(frames: jax.Array, first: jax.Array) -> jax.Array:
     return jnp.where(keep[:, :, None, None], frames, jnp.zeros_like(frames))
 
 
-def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int,
-           draws_per_item: int = 8, *, n_step: int = 1, gamma: float = 0.99) -> Batch:
+def sample(
+    state: ReplayState,
+    key: chex.PRNGKey,
+    batch_size: int,
+    frame_stack: int,
+    draws_per_item: int = 8,
+    *,
+    n_step: int = 1,
+    gamma: float = 0.99,
+) -> Batch:
     """Uniform over valid transitions, as n-step windows from them (see `transitions_at`).
 
     Each item takes the first valid one of `draws_per_item` uniform draws: invalid slots
@@ -191,8 +200,9 @@ def sample(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: 
     return transitions_at(state, t, lane, frame_stack, n_step=n_step, gamma=gamma)
 
 
-def sample_prioritized(state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int, *,
-                       n_step: int = 1, gamma: float = 0.99) -> tuple[Batch, jax.Array]:
+def sample_prioritized(
+    state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int, *, n_step: int = 1, gamma: float = 0.99
+) -> tuple[Batch, jax.Array]:
     """(transitions drawn in proportion to priority, their leaves [B] int32) from a prioritized buffer.
 
     The tree's zeros are exactly the slots `transitions_at` would mask, so every item comes back with
@@ -210,9 +220,11 @@ def _window_steps(state: ReplayState, steps: jax.Array, lane: jax.Array) -> jax.
     """Slots [B, n] of a window's steps -> k [B], how many of them it sums (1..n)."""
     slots = state.action.shape[0]
     nexts = (steps + 1) % slots  # [B, n]: the obs each step reaches
-    ends = (state.done[steps, lane[:, None]]  # a terminal or life loss: nothing to bootstrap from
-            | ~state.valid[nexts, lane[:, None]]  # reached an episode's final obs: the next slot is a reset step
-            | (nexts == (state.write_index - 1) % slots))  # reached the newest row: unwritten or oldest rows follow
+    ends = (
+        state.done[steps, lane[:, None]]  # a terminal or life loss: nothing to bootstrap from
+        | ~state.valid[nexts, lane[:, None]]  # reached an episode's final obs: the next slot is a reset step
+        | (nexts == (state.write_index - 1) % slots)
+    )  # reached the newest row: unwritten or oldest rows follow
     ends = ends | (jnp.arange(ends.shape[1]) == ends.shape[1] - 1)  # the n-th step ends it anyway
     return jnp.argmax(ends, axis=1) + 1  # up to and including the first step that ends it
 
@@ -223,8 +235,9 @@ def _stack_at(state: ReplayState, newest: jax.Array, lane: jax.Array, frame_stac
     return _stack(state.frames[rows, lane[:, None]], state.first[rows, lane[:, None]])
 
 
-def transitions_at(state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int, *,
-                   n_step: int = 1, gamma: float = 0.99) -> Batch:
+def transitions_at(
+    state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int, *, n_step: int = 1, gamma: float = 0.99
+) -> Batch:
     """The n-step transitions starting at slots `t` [B] of lanes `lane` [B], stacks rebuilt; mask marks the valid ones.
 
     A start t is valid as for one step (`_is_sampleable`). Step j = 0, 1, ... of the window is slot

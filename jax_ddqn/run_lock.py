@@ -11,8 +11,9 @@ import contextlib
 import fcntl
 import os
 import socket
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 LOCK_FILE = ".lock"
 _held: dict[Path, IO[str]] = {}  # run directory (resolved) -> its open, flocked lock file
@@ -38,7 +39,8 @@ def lock_run_dir(run_dir: Path) -> None:
         raise RunDirInUseError(
             f"run directory {run_dir} is in use by another training process ({holder}); let it finish or stop it "
             f"first (kill -TERM <pid> saves a checkpoint, then --resume continues), or train into another "
-            f"--run-dir") from None
+            f"--run-dir"
+        ) from None
     lock.truncate(0)
     lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
     lock.flush()

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import chex
 import jax
@@ -45,8 +46,11 @@ def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
 def learning_due(c: Config, env_steps, rows_in_buffer, iteration):
     """Whether the iteration that has just added its row runs `learn` (numpy-vectorisable)."""
     _, learn_every = updates_per_iteration(c)
-    return ((env_steps >= c.warmup_env_steps) & (rows_in_buffer * env_steps_per_iteration(c) >= c.warmup_env_steps)
-            & (iteration % learn_every == 0))
+    return (
+        (env_steps >= c.warmup_env_steps)
+        & (rows_in_buffer * env_steps_per_iteration(c) >= c.warmup_env_steps)
+        & (iteration % learn_every == 0)
+    )
 
 
 def compiled_chunk_iterations(c: Config, max_env_steps: int = 1000) -> int:
@@ -88,8 +92,9 @@ def make_actor(learner: Learner, act_key: jax.Array, frame_stack: int) -> Actor:
 class HostSteps:
     """One env step of every lane per `advance` call, the envs stepped from Python."""
 
-    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int,
-                 rows_in_buffer: int):
+    def __init__(
+        self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int, rows_in_buffer: int
+    ):
         self.config = c
         self.envs = AtariEnvs(c, c.num_envs, env_seed, training=True, env=env)
         self.actor = make_actor(learner, act_key, c.frame_stack)
@@ -99,8 +104,9 @@ class HostSteps:
         self.prev_row = None
         self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
 
-    def advance(self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int,
-                episodes_learning: int):
+    def advance(
+        self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int, episodes_learning: int
+    ):
         """-> (state, buffer, learner metrics or None, iterations done, epsilon used, [Episode])."""
         c, metrics = self.config, None
         eps = epsilon(c, env_steps, episodes_learning)
@@ -112,8 +118,10 @@ class HostSteps:
             if learning_due(c, env_steps, self.rows_in_buffer, iteration):
                 state, buffer, metrics = self.learn(state, buffer)
         self.obs, self.prev_row, finished = self.envs.step(np.asarray(actions))
-        episodes = [Episode(env_steps + c.num_envs, eps, score, length)
-                    for score, length in zip(finished.returns.tolist(), finished.lengths.tolist())]
+        episodes = [
+            Episode(env_steps + c.num_envs, eps, score, length)
+            for score, length in zip(finished.returns.tolist(), finished.lengths.tolist())
+        ]
         return state, buffer, metrics, 1, eps, episodes
 
     def close(self) -> None:
@@ -149,16 +157,27 @@ class SeedAxis(NamedTuple):
 
 def seed_axis(num_seeds: int | None) -> SeedAxis:
     if num_seeds is None:
+
         def same(x):
             return x
 
         return SeedAxis(lambda f, in_axes=0: f, jax.random.fold_in, same, same)
-    return SeedAxis(jax.vmap, jax.vmap(jax.random.fold_in, (0, None)),
-                    lambda x: x.reshape((-1,) + x.shape[2:]), lambda x: x.reshape((num_seeds, -1) + x.shape[1:]))
+    return SeedAxis(
+        jax.vmap,
+        jax.vmap(jax.random.fold_in, (0, None)),
+        lambda x: x.reshape((-1,) + x.shape[2:]),
+        lambda x: x.reshape((num_seeds, -1) + x.shape[1:]),
+    )
 
 
-def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callable,
-               num_seeds: int | None = None, data_axis: str | None = None) -> Callable:
+def make_chunk(
+    c: Config,
+    learner: Learner,
+    act_key: jax.Array,
+    xla_step: Callable,
+    num_seeds: int | None = None,
+    data_axis: str | None = None,
+) -> Callable:
     """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each).
 
     With `num_seeds` S, state, buffer, act_key and lanes carry a leading seed axis and the outputs are
@@ -187,8 +206,12 @@ def make_chunk(c: Config, learner: Learner, act_key: jax.Array, xla_step: Callab
 
     def idle(state, buffer, carry, x):
         lanes = carry.lanes.episode_length.shape
-        return state, buffer, carry, (jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32),
-                                      jnp.zeros(lanes, jnp.int32))
+        return (
+            state,
+            buffer,
+            carry,
+            (jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
+        )
 
     def chunk(state, buffer, carry, plan: ChunkPlan):
         def body(loop, x):
@@ -222,9 +245,14 @@ def reset_lanes(c: Config, seeds: SeedAxis, xla_reset: Callable, handle: jax.Arr
     handle, (obs, info) = xla_reset(handle, seed=seed)
     lanes = jax.tree.map(seeds.from_env, initial_lanes(jnp, crop_frames(c, obs), info["lives"]))
     lead, frame = lanes.episode_length.shape, lanes.obs.shape[-2:]
-    prev_row = replay.StepRow(jnp.zeros(lead + frame, jnp.uint8), jnp.zeros(lead, jnp.int32),
-                              jnp.zeros(lead, jnp.float32), jnp.zeros(lead, bool), jnp.zeros(lead, bool),
-                              jnp.zeros(lead, bool))
+    prev_row = replay.StepRow(
+        jnp.zeros(lead + frame, jnp.uint8),
+        jnp.zeros(lead, jnp.int32),
+        jnp.zeros(lead, jnp.float32),
+        jnp.zeros(lead, bool),
+        jnp.zeros(lead, bool),
+        jnp.zeros(lead, bool),
+    )
     return handle, lanes, prev_row
 
 
@@ -244,17 +272,30 @@ class CompiledSteps:
     `SHARDED` (`parallel.init_replay`). Episodes come back from every device's lanes, device by device. A mesh
     over several processes takes on each only its own devices' envs, in mesh order (`parallel.local_indices`)."""
 
-    def __init__(self, c: Config, env: AtariVectorEnv | list[AtariVectorEnv], learner: Learner, act_key: jax.Array,
-                 env_seed, rows_in_buffer: int, state, buffer, chunk: int, num_seeds: int | None = None,
-                 mesh: Mesh | None = None):
+    def __init__(
+        self,
+        c: Config,
+        env: AtariVectorEnv | list[AtariVectorEnv],
+        learner: Learner,
+        act_key: jax.Array,
+        env_seed,
+        rows_in_buffer: int,
+        state,
+        buffer,
+        chunk: int,
+        num_seeds: int | None = None,
+        mesh: Mesh | None = None,
+    ):
         self.config, self.chunk, self.num_seeds, self.mesh = c, chunk, num_seeds, mesh
         self.envs = [env] if mesh is None else list(env)
         seeds = seed_axis(num_seeds)
         handles = [one.xla() for one in self.envs]
         xla_step = handles[0][2]  # an FFI call steps the env its handle names: one function serves every device's
         devices = [0] if mesh is None else parallel.local_indices(mesh)
-        starts = [reset_lanes(c, seeds, xla_reset, handle, env_seed + d * c.num_envs)
-                  for d, (handle, xla_reset, _) in zip(devices, handles)]
+        starts = [
+            reset_lanes(c, seeds, xla_reset, handle, env_seed + d * c.num_envs)
+            for d, (handle, xla_reset, _) in zip(devices, handles)
+        ]
         chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds, None if mesh is None else parallel.DATA_AXIS)
         learn = seeds.per_seed(learner.learn)
         if num_seeds is not None:
@@ -306,8 +347,15 @@ class CompiledSteps:
         chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
 
         def episodes(ended, returns, lengths):
-            return [Episode(env_steps + (int(t) + 1) * env_steps_per_iteration(c), float(plan.epsilon[t]),
-                            float(returns[t, lane]), int(lengths[t, lane])) for t, lane in zip(*np.nonzero(ended[:done]))]
+            return [
+                Episode(
+                    env_steps + (int(t) + 1) * env_steps_per_iteration(c),
+                    float(plan.epsilon[t]),
+                    float(returns[t, lane]),
+                    int(lengths[t, lane]),
+                )
+                for t, lane in zip(*np.nonzero(ended[:done]))
+            ]
 
         metrics = self.carry.metrics if plan.learn.any() else None
         if self.num_seeds is None:  # a mesh's [T, D, N] as [T, D * N]: every device's lanes, device by device

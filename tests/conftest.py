@@ -21,8 +21,12 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 import jax  # noqa: E402  (after the environment above, which jax reads on import)
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+)
+jax.config.update(
+    "jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"])
+)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -47,8 +51,14 @@ class ScriptedVectorEnv:
     truncated (a time limit, not a terminal) if they have not terminated by then.
     """
 
-    def __init__(self, lengths: list[list[int]], frame_stack: int, lives_lost_at: dict | None = None, n_actions=4,
-                 truncate_at: dict | None = None):
+    def __init__(
+        self,
+        lengths: list[list[int]],
+        frame_stack: int,
+        lives_lost_at: dict | None = None,
+        n_actions=4,
+        truncate_at: dict | None = None,
+    ):
         self.lengths, self.frame_stack = lengths, frame_stack
         self.num_envs = len(lengths)
         self.single_action_space = Discrete(n_actions)
@@ -69,7 +79,9 @@ class ScriptedVectorEnv:
         self._show(lane)
 
     def _lives(self):
-        return np.array([3 - sum(1 for t in self.lives_lost_at.get(i, []) if t <= self.t[i]) for i in range(self.num_envs)])
+        return np.array(
+            [3 - sum(1 for t in self.lives_lost_at.get(i, []) if t <= self.t[i]) for i in range(self.num_envs)]
+        )
 
     def reset(self, seed=None):
         self.episode = np.zeros(self.num_envs, int)

@@ -25,8 +25,17 @@ GOLDEN = Path(__file__).parent / "data" / "update-golden.npz"
 
 def scenario_config():
     # K = 4 updates per learn call, a hard target copy every 3 updates, a clip that binds, Huber's linear part hit.
-    return preset("tiny", env_steps_per_update=1, replay_capacity=256, warmup_env_steps=64, batch_size=16,
-                  learning_rate=1e-3, target_update_every_updates=3, max_grad_norm=0.5, gamma=0.9)
+    return preset(
+        "tiny",
+        env_steps_per_update=1,
+        replay_capacity=256,
+        warmup_env_steps=64,
+        batch_size=16,
+        learning_rate=1e-3,
+        target_update_every_updates=3,
+        max_grad_norm=0.5,
+        gamma=0.9,
+    )
 
 
 def run_scenario() -> dict[str, np.ndarray]:
@@ -37,11 +46,14 @@ def run_scenario() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
     learn = jax.jit(learner.learn)
     for i in range(20):
-        row = replay.StepRow(frame=jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
-                             action=jnp.asarray(rng.integers(0, 4, 4), jnp.int32),
-                             reward=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], 4), jnp.float32),
-                             done=jnp.asarray(rng.random(4) < 0.1), valid=jnp.asarray(rng.random(4) < 0.95),
-                             first=jnp.asarray(rng.random(4) < 0.1) | (i == 0))
+        row = replay.StepRow(
+            frame=jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
+            action=jnp.asarray(rng.integers(0, 4, 4), jnp.int32),
+            reward=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], 4), jnp.float32),
+            done=jnp.asarray(rng.random(4) < 0.1),
+            valid=jnp.asarray(rng.random(4) < 0.95),
+            first=jnp.asarray(rng.random(4) < 0.1) | (i == 0),
+        )
         buffer = replay.add(buffer, row)
         if i >= 8:
             state, _, metrics = learn(state, buffer)

@@ -43,7 +43,9 @@ def test_help_lists_every_setting_with_defaults():
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("cli") / "pong-tiny"
-    out = run("train.py", *TINY, "--run-dir", str(run_dir), "--total-steps", "2000", "--checkpoint-every", "1000").stdout
+    out = run(
+        "train.py", *TINY, "--run-dir", str(run_dir), "--total-steps", "2000", "--checkpoint-every", "1000"
+    ).stdout
     (run_dir.parent / "train-stdout.txt").write_text(out)  # beside the run dir, so the run's own files are as written
     return run_dir
 
@@ -98,13 +100,24 @@ def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
 
 
 def test_resume_refuses_a_setting_it_cannot_change(trained_run):
-    proc = run("train.py", "--resume", str(trained_run), "--learning-rate", "0.001", "--total-steps", "3000",
-               check=False, timeout=60)
+    proc = run(
+        "train.py",
+        "--resume",
+        str(trained_run),
+        "--learning-rate",
+        "0.001",
+        "--total-steps",
+        "3000",
+        check=False,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "learning_rate=0.001 cannot apply (the run has learning_rate=" in proc.stderr, proc.stderr
     assert "only total_env_steps, progress, loop may change" in proc.stderr
     proc = run("train.py", "--resume", str(trained_run), "--preset", "cleanrl", check=False, timeout=60)
-    assert proc.returncode == 2 and "preset='cleanrl' cannot apply (the run has preset='tiny')" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "preset='cleanrl' cannot apply (the run has preset='tiny')" in proc.stderr, (
+        proc.stderr
+    )
     assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000  # nothing ran
 
 
@@ -120,16 +133,28 @@ def test_resume_refuses_a_run_directory_another_process_is_training_in(trained_r
         held.flush()
         proc = run("train.py", "--resume", str(trained_run), "--total-steps", "3000", check=False, timeout=60)
     assert proc.returncode == 2, proc.stderr
-    assert (f"run directory {trained_run} is in use by another training process (pid 4242 on trainer-host)"
-            in proc.stderr), proc.stderr
+    assert (
+        f"run directory {trained_run} is in use by another training process (pid 4242 on trainer-host)" in proc.stderr
+    ), proc.stderr
     assert (trained_run / "metrics.jsonl").read_text() == before
     assert checkpoint.read_meta(checkpoint.resolve(trained_run))["env_steps"] == 2000
 
 
 def test_evaluate_cli_and_video(trained_run, tmp_path):
     gif = tmp_path / "agent.gif"
-    out = run("-m", "jax_ddqn.evaluate", str(trained_run), "--episodes", "2", "--eps", "0.5",
-              "--video", str(gif), "--json-out", str(tmp_path / "eval.json")).stdout
+    out = run(
+        "-m",
+        "jax_ddqn.evaluate",
+        str(trained_run),
+        "--episodes",
+        "2",
+        "--eps",
+        "0.5",
+        "--video",
+        str(gif),
+        "--json-out",
+        str(tmp_path / "eval.json"),
+    ).stdout
     assert "+-" in out and "actions:" in out
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["episodes"] == 2 and len(result["returns"]) == 2
@@ -176,19 +201,22 @@ def test_refuses_to_overwrite_a_different_run(trained_run):
     assert "already holds a run" in proc.stderr and "seed" in proc.stderr
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--game", "pongg"], "unknown game 'pongg'"),
-    (["--gamma", "1.5"], "invalid gamma=1.5: must be in [0, 1]"),
-    (["--learning-rate", "-1"], "invalid learning_rate=-1.0"),
-    (["--batch-size", "512", "--warmup-env-steps", "256"], "invalid batch_size=512"),
-    (["--warmup-env-steps", "9000"], "invalid warmup_env_steps=9000: must be <= replay_capacity=4000"),
-    (["--replay-capacity", "4001"], "must be a multiple of num_envs=4"),
-    (["--target-tau", "0"], "invalid target_tau=0.0: must be in (0, 1]"),
-    (["--eps-end", "0.5", "--eps-start", "0.2"], "invalid eps_end=0.5: must be <= eps_start=0.2"),
-    (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
-    (["--preset", "turbo"], "invalid preset='turbo'"),
-    (["--crop-top", "100", "--crop-bottom", "100"], "invalid crop_bottom=100: crop_top + crop_bottom must leave"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--game", "pongg"], "unknown game 'pongg'"),
+        (["--gamma", "1.5"], "invalid gamma=1.5: must be in [0, 1]"),
+        (["--learning-rate", "-1"], "invalid learning_rate=-1.0"),
+        (["--batch-size", "512", "--warmup-env-steps", "256"], "invalid batch_size=512"),
+        (["--warmup-env-steps", "9000"], "invalid warmup_env_steps=9000: must be <= replay_capacity=4000"),
+        (["--replay-capacity", "4001"], "must be a multiple of num_envs=4"),
+        (["--target-tau", "0"], "invalid target_tau=0.0: must be in (0, 1]"),
+        (["--eps-end", "0.5", "--eps-start", "0.2"], "invalid eps_end=0.5: must be <= eps_start=0.2"),
+        (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
+        (["--preset", "turbo"], "invalid preset='turbo'"),
+        (["--crop-top", "100", "--crop-bottom", "100"], "invalid crop_bottom=100: crop_top + crop_bottom must leave"),
+    ],
+)
 def test_bad_input_fails_early_naming_the_field(args, message, tmp_path):
     proc = run("train.py", *TINY, "--run-dir", str(tmp_path / "r"), *args, check=False, timeout=60)
     assert proc.returncode != 0

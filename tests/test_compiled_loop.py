@@ -30,15 +30,36 @@ from jax_ddqn.run_log import read_metrics
 CASES = {
     # K = 8 (the default's shape); eval every 400 steps; n-step, dueling, noisy, PER and the max target in both loops.
     # 50-step episodes (200 frames, no-op starts included): every lane ends one or two. SIGTERM at step 400 of 800.
-    "K8-extensions": (dict(num_envs=8, env_steps_per_update=1, replay_capacity=4_000, warmup_env_steps=256,
-                           batch_size=16, log_every_env_steps=80, eval_every_env_steps=400, max_episode_frames=200,
-                           n_step=3, dueling=True, target="max", per_alpha=0.6, noisy=True), 400, 800, "SIGTERM"),
+    "K8-extensions": (
+        dict(
+            num_envs=8,
+            env_steps_per_update=1,
+            replay_capacity=4_000,
+            warmup_env_steps=256,
+            batch_size=16,
+            log_every_env_steps=80,
+            eval_every_env_steps=400,
+            max_episode_frames=200,
+            n_step=3,
+            dueling=True,
+            target="max",
+            per_alpha=0.6,
+            noisy=True,
+        ),
+        400,
+        800,
+        "SIGTERM",
+    ),
     # K = 1 every 2nd iteration; a 100-step log interval gives chunks of 25 iterations (100 env steps), so the last
     # one of each segment runs past its total_env_steps (620, then 1240); 100-step episodes (a resume restarts the
     # envs, so each segment must end some). Its chunk program is the one test_reliability's tiny() runs compile
     # (same config where it matters, chunk length included), so the suite compiles it once.
-    "every-2nd-step": (dict(num_envs=4, env_steps_per_update=8, log_every_env_steps=100, max_episode_frames=400),
-                       620, 1_240, "done"),
+    "every-2nd-step": (
+        dict(num_envs=4, env_steps_per_update=8, log_every_env_steps=100, max_episode_frames=400),
+        620,
+        1_240,
+        "done",
+    ),
 }
 
 
@@ -46,8 +67,16 @@ def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, stop: str
     """Train to `first` env steps, stopped there by reaching total_env_steps ("done") or by a SIGTERM the loop
     receives as it passes `first` of `total` ("SIGTERM"); then resume to `total`."""
     # Truncated episodes end (and reset steps happen) mid-chunk.
-    c = preset("tiny", loop=loop, total_env_steps=total, checkpoint_every_env_steps=0,
-               checkpoint_buffer=True, progress=False, run_dir=str(tmp_path / loop), **overrides)
+    c = preset(
+        "tiny",
+        loop=loop,
+        total_env_steps=total,
+        checkpoint_every_env_steps=0,
+        checkpoint_buffer=True,
+        progress=False,
+        run_dir=str(tmp_path / loop),
+        **overrides,
+    )
     sigterm_at = [first] if stop == "SIGTERM" else []
     real_checkpoint_if_due = loop_module.checkpoint_if_due
 
@@ -69,6 +98,7 @@ def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, stop: str
                 first_states.append(jax.device_get(state))
                 self._recorded = True
             return real_advance[cls](self, state, *args)
+
         return advance
 
     for cls in real_advance:
@@ -92,12 +122,14 @@ def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, stop: str
 def test_compiled_loop_matches_host_loop_across_a_resume(tmp_path, monkeypatch, case):
     overrides, first, total, stop = CASES[case]
     c, host_metrics, host_state, host_buffer = _run(tmp_path, "host", overrides, first, total, stop, monkeypatch)
-    _, compiled_metrics, compiled_state, compiled_buffer = _run(tmp_path, "compiled", overrides, first, total, stop,
-                                                                monkeypatch)
+    _, compiled_metrics, compiled_state, compiled_buffer = _run(
+        tmp_path, "compiled", overrides, first, total, stop, monkeypatch
+    )
 
     def episodes(metrics):
-        return [(m["env_step"], m["score"], m["length"], round(m["epsilon"], 6)) for m in metrics
-                if m["kind"] == "episode"]
+        return [
+            (m["env_step"], m["score"], m["length"], round(m["epsilon"], 6)) for m in metrics if m["kind"] == "episode"
+        ]
 
     assert len(episodes(host_metrics)) >= 4
     assert episodes(compiled_metrics) == episodes(host_metrics)
@@ -126,10 +158,13 @@ def test_compiled_loop_matches_host_loop_across_a_resume(tmp_path, monkeypatch, 
         jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6), a, b)
 
 
-@pytest.mark.parametrize("overrides,field", [
-    (dict(eps_schedule="per-episode"), "eps_schedule"),
-    (dict(conv_impl="xla"), "conv_impl"),
-])
+@pytest.mark.parametrize(
+    "overrides,field",
+    [
+        (dict(eps_schedule="per-episode"), "eps_schedule"),
+        (dict(conv_impl="xla"), "conv_impl"),
+    ],
+)
 def test_compiled_loop_refuses_what_it_cannot_run(overrides, field):
     with pytest.raises(ConfigError, match=f"invalid {field}=.*with loop='compiled'"):
         preset("tiny", loop="compiled", **overrides)

@@ -31,8 +31,14 @@ DEVICES = 2
 # Global agent steps (8 lanes per iteration: 4 per device); warm-up is the preset's 256. 50-step episodes (200
 # frames): every lane ends one in each segment. An evaluation at the end of each segment plays device 0's params.
 FIRST, TOTAL = 512, 1_024
-TINY = {"max_episode_frames": 200, "log_every_env_steps": 128, "checkpoint_every_env_steps": 0,
-        "eval_every_env_steps": 512, "eval_episodes": 2, "progress": False}
+TINY = {
+    "max_episode_frames": 200,
+    "log_every_env_steps": 128,
+    "checkpoint_every_env_steps": 0,
+    "eval_every_env_steps": 512,
+    "eval_episodes": 2,
+    "progress": False,
+}
 
 
 # --- the two-device run (runs in the subprocess) -------------------------------------------------------------
@@ -62,12 +68,14 @@ def two_device_run(out: Path) -> dict[str, np.ndarray]:
     stepping.CompiledSteps.advance, loop.finish = advance, finish
     run_dir = out / "run"
     train(preset("tiny", num_devices=DEVICES, total_env_steps=FIRST, run_dir=str(run_dir), **TINY))
-    results["resume_rc"] = np.array(train_cli.main(["--resume", str(run_dir), "--total-steps", str(TOTAL),
-                                                    "--no-progress"]))
+    results["resume_rc"] = np.array(
+        train_cli.main(["--resume", str(run_dir), "--total-steps", str(TOTAL), "--no-progress"])
+    )
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
-        rc = train_cli.main(["--preset", "tiny", "--num-devices", "3", "--run-dir", str(out / "three"),
-                             "--no-progress"])
+        rc = train_cli.main(
+            ["--preset", "tiny", "--num-devices", "3", "--run-dir", str(out / "three"), "--no-progress"]
+        )
     results["three_rc"], results["three_stderr"] = np.array(rc), np.array(stderr.getvalue())
     results["three_made_run_dir"] = np.array((out / "three").exists())
     return results
@@ -81,23 +89,36 @@ def run(tmp_path_factory) -> tuple[Path, dict[str, np.ndarray]]:
     out = tmp_path_factory.mktemp("data-parallel")
     # rbg keys for the reason tests/test_parallel.py gives (threefry's network init compiles ~3x slower on XLA:CPU);
     # nothing here compares against numbers drawn by another generator.
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}", "JAX_PLATFORMS": "cpu",
-           "JAX_DEFAULT_PRNG_IMPL": "rbg"}
-    proc = subprocess.run([sys.executable, "-m", "tests.test_data_parallel_loop", str(out)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600, check=False)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}",
+        "JAX_PLATFORMS": "cpu",
+        "JAX_DEFAULT_PRNG_IMPL": "rbg",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "tests.test_data_parallel_loop", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-6000:]
     return out / "run", dict(np.load(out / "results.npz"))
 
 
 def group(results, prefix: str) -> dict[str, np.ndarray]:
-    return {k[len(prefix) + 1:]: v for k, v in results.items() if k.startswith(prefix + "/")}
+    return {k[len(prefix) + 1 :]: v for k, v in results.items() if k.startswith(prefix + "/")}
 
 
 def learner_and_shards(results, prefix: str, device: int) -> tuple[dict, dict]:
     """One device's copy of the (state, buffer) saved under `prefix`: the learner's leaves and its replay shard's."""
     leaves = group(results, f"{prefix}/device{device}")
-    return ({k: v for k, v in leaves.items() if k.startswith("[0]")},
-            {k: v for k, v in leaves.items() if k.startswith("[1]")})
+    return (
+        {k: v for k, v in leaves.items() if k.startswith("[0]")},
+        {k: v for k, v in leaves.items() if k.startswith("[1]")},
+    )
 
 
 def test_every_device_ends_with_the_same_learner(run):
@@ -178,11 +199,14 @@ def test_more_devices_than_there_are_is_a_clean_error(run):
     assert "Traceback" not in message and not bool(results["three_made_run_dir"])
 
 
-@pytest.mark.parametrize("overrides,message", [
-    ({"num_devices": 0}, "invalid num_devices=0: must be >= 1"),
-    ({"num_devices": 2, "loop": "host"}, "invalid num_devices=2: must be 1 with loop='host'"),
-    ({"num_devices": 2, "num_seeds": 2}, "invalid num_devices=2: must be 1 with num_seeds=2"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        ({"num_devices": 0}, "invalid num_devices=0: must be >= 1"),
+        ({"num_devices": 2, "loop": "host"}, "invalid num_devices=2: must be 1 with loop='host'"),
+        ({"num_devices": 2, "num_seeds": 2}, "invalid num_devices=2: must be 1 with num_seeds=2"),
+    ],
+)
 def test_bad_num_devices_is_refused(overrides, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         preset("tiny", **overrides)

@@ -125,8 +125,16 @@ def test_protocols_evaluates_each_standard_protocol_on_the_same_seeds(monkeypatc
     def fake_evaluate(c, params, *, episodes, eps, seed, noop_max=None, sticky_action_prob=None):
         calls.append((eps, sticky_action_prob, seed, episodes))
         score = 20.0 - 100 * eps - 10 * sticky_action_prob  # distinct per protocol, so a mislabelled row shows
-        return dict(eps=eps, sticky_action_prob=sticky_action_prob, noop_max=30, episodes=episodes, mean=score,
-                    std=0.5, min=score - 1, max=score + 1)
+        return dict(
+            eps=eps,
+            sticky_action_prob=sticky_action_prob,
+            noop_max=30,
+            episodes=episodes,
+            mean=score,
+            std=0.5,
+            min=score - 1,
+            max=score + 1,
+        )
 
     monkeypatch.setattr(evaluate_module, "load_agent", lambda path: (preset("tiny"), None, Path(path)))
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)

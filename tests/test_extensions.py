@@ -42,11 +42,15 @@ def batch_with_discounts(c, seed=0, batch=16):
     """A hand-made n-step-like batch: discount_t is gamma^k for a k that varies per item."""
     rng = np.random.default_rng(seed)
     k = rng.integers(1, 4, batch)
-    return replay.Batch(obs_tm1=obs_batch(c, seed, batch), action_tm1=jnp.asarray(rng.integers(0, N_ACTIONS, batch), jnp.int32),
-                        reward_t=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], batch), jnp.float32),
-                        done_t=jnp.asarray(rng.random(batch) < 0.2, jnp.float32),
-                        discount_t=jnp.asarray(c.gamma**k, jnp.float32), obs_t=obs_batch(c, seed + 1, batch),
-                        mask=jnp.ones(batch, jnp.float32))
+    return replay.Batch(
+        obs_tm1=obs_batch(c, seed, batch),
+        action_tm1=jnp.asarray(rng.integers(0, N_ACTIONS, batch), jnp.int32),
+        reward_t=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], batch), jnp.float32),
+        done_t=jnp.asarray(rng.random(batch) < 0.2, jnp.float32),
+        discount_t=jnp.asarray(c.gamma**k, jnp.float32),
+        obs_t=obs_batch(c, seed + 1, batch),
+        mask=jnp.ones(batch, jnp.float32),
+    )
 
 
 @pytest.mark.parametrize("target", ["double", "max"])
@@ -121,8 +125,9 @@ def test_noisy_dense_is_factorised_and_mean_without_a_key():
     np.testing.assert_allclose(f_in, np.repeat(f_in[:, :1], features, axis=1), rtol=1e-3, atol=1e-4)
     # f(e) = sign(e) sqrt|e| of standard normals: |f|^2 = |e| has mean sqrt(2/pi) ~ 0.80; an f(e) = e has |f|^2
     # mean 1 and, more tellingly, far more mass near 0: check the law on many draws of the output factor.
-    draws = np.concatenate([noisy_layer_weights(layer, variables, fan_in, jax.random.PRNGKey(s))[1]
-                            for s in range(40)]) - np.tile(np.asarray(params["mu_bias"]), 40)
+    draws = np.concatenate(
+        [noisy_layer_weights(layer, variables, fan_in, jax.random.PRNGKey(s))[1] for s in range(40)]
+    ) - np.tile(np.asarray(params["mu_bias"]), 40)
     e = np.abs(draws / np.asarray(params["sigma_bias"][0])) ** 2  # |e|, half-normal if f is right
     np.testing.assert_allclose(e.mean(), np.sqrt(2 / np.pi), rtol=0.15)
 
@@ -141,8 +146,9 @@ def test_noisy_learner_draws_fresh_noise_per_update_and_per_acting_step():
     batch = batch_with_discounts(c)
     after_one, m1 = update(state, batch)
     assert not np.array_equal(after_one.rng, state.rng)
-    _, m2 = update(after_one._replace(params=state.params, opt_state=state.opt_state,
-                                      update_count=state.update_count), batch)
+    _, m2 = update(
+        after_one._replace(params=state.params, opt_state=state.opt_state, update_count=state.update_count), batch
+    )
     assert float(m1["loss"]) != float(m2["loss"])  # same params and batch, new noise: another loss
 
 
@@ -155,16 +161,21 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
     np.testing.assert_array_equal(after.rng, state.rng)
 
 
-@pytest.mark.parametrize("overrides,message", [
-    (dict(target="triple"), "invalid target='triple': must be one of ('double', 'max')"),
-    (dict(n_step=0), "invalid n_step=0: must be > 0"),
-    (dict(n_step=7, replay_capacity=40, num_envs=4, warmup_env_steps=40, batch_size=8),
-     "must leave each of the 4 lanes at least frame_stack+n_step+1=12 slots"),
-    (dict(noisy_sigma0=0.0), "invalid noisy_sigma0=0.0"),
-    (dict(per_alpha=-0.5), "invalid per_alpha=-0.5"),
-    (dict(per_beta_start=1.5), "invalid per_beta_start=1.5: must be in [0, 1]"),
-    (dict(per_eps=0.0), "invalid per_eps=0.0"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        (dict(target="triple"), "invalid target='triple': must be one of ('double', 'max')"),
+        (dict(n_step=0), "invalid n_step=0: must be > 0"),
+        (
+            dict(n_step=7, replay_capacity=40, num_envs=4, warmup_env_steps=40, batch_size=8),
+            "must leave each of the 4 lanes at least frame_stack+n_step+1=12 slots",
+        ),
+        (dict(noisy_sigma0=0.0), "invalid noisy_sigma0=0.0"),
+        (dict(per_alpha=-0.5), "invalid per_alpha=-0.5"),
+        (dict(per_beta_start=1.5), "invalid per_beta_start=1.5: must be in [0, 1]"),
+        (dict(per_eps=0.0), "invalid per_eps=0.0"),
+    ],
+)
 def test_bad_extension_settings_fail_naming_the_field(overrides, message):
     with pytest.raises(ConfigError) as info:
         preset("tiny", **overrides)
@@ -176,5 +187,6 @@ def test_double_and_max_differ_where_the_nets_disagree():
     q_target = np.array([[1.0, 3.0, 9.0]], np.float32)
     r, d = np.array([1.0], np.float32), np.array([0.0], np.float32)
     np.testing.assert_allclose(max_q_targets(rewards=r, dones=d, q_next_target=q_target, gamma=0.5), [5.5])
-    np.testing.assert_allclose(double_q_targets(rewards=r, dones=d, q_next_online=q_online, q_next_target=q_target,
-                                                gamma=0.5), [1.5])
+    np.testing.assert_allclose(
+        double_q_targets(rewards=r, dones=d, q_next_online=q_online, q_next_target=q_target, gamma=0.5), [1.5]
+    )

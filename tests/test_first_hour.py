@@ -32,6 +32,7 @@ def crop(c) -> tuple[int, int]:
 
 # --- per-game crop -------------------------------------------------------------------------------------------
 
+
 def test_default_preset_crops_pong_only():
     assert crop(preset("default", game="pong")) == (34, 16)
     assert crop(preset("default", game="ms_pacman")) == (0, 0)
@@ -51,16 +52,19 @@ def test_presets_that_name_a_crop_keep_it_on_pong(name):
     assert crop(preset(name, game="pong")) == (PRESETS[name]["crop_top"], PRESETS[name]["crop_bottom"])
 
 
-@pytest.mark.parametrize("argv,expected", [
-    ([], (34, 16)),
-    (["--game", "ms_pacman"], (0, 0)),
-    (["--game", "MsPacman"], (0, 0)),
-    (["--game", "ms_pacman", "--crop-top", "20"], (20, 0)),
-    (["--crop-top", "0"], (0, 16)),
-    (["--crop-bottom", "3", "--game", "breakout"], (0, 3)),
-    (["--preset", "seed", "--game", "pong"], (0, 0)),
-    (["--preset", "tiny"], (0, 0)),
-])
+@pytest.mark.parametrize(
+    "argv,expected",
+    [
+        ([], (34, 16)),
+        (["--game", "ms_pacman"], (0, 0)),
+        (["--game", "MsPacman"], (0, 0)),
+        (["--game", "ms_pacman", "--crop-top", "20"], (20, 0)),
+        (["--crop-top", "0"], (0, 16)),
+        (["--crop-bottom", "3", "--game", "breakout"], (0, 3)),
+        (["--preset", "seed", "--game", "pong"], (0, 0)),
+        (["--preset", "tiny"], (0, 0)),
+    ],
+)
 def test_cli_resolves_the_crop_like_preset(argv, expected):
     config, resume = train.parse(argv)
     assert crop(config) == expected and not resume
@@ -129,8 +133,12 @@ def test_overestimation_per_run_row_averages_from_gap_from_and_names_its_span(mo
     averaged, so a run still running is not read as covering the whole span."""
     study = load_study()
     steps = np.array([25_000, 50_000, 75_000, 100_000])
-    d = {"env_step": steps, "q_taken_mean": np.array([9.0, 1.0, 2.0, 3.0]),
-         "overestimation": np.array([9.0, 0.5, 1.0, 1.5]), "mean": np.array([-21.0, -5.0, 18.5, 12.0])}
+    d = {
+        "env_step": steps,
+        "q_taken_mean": np.array([9.0, 1.0, 2.0, 3.0]),
+        "overestimation": np.array([9.0, 0.5, 1.0, 1.5]),
+        "mean": np.array([-21.0, -5.0, 18.5, 12.0]),
+    }
     evals = [{"kind": "eval", "env_step": int(s), "mean": float(m)} for s, m in zip(steps, d["mean"])]
     monkeypatch.setattr(study, "records", lambda name: evals)
     header, rule, row = study.per_run_gap_rows({"dqn-s0": d})
@@ -146,27 +154,43 @@ def test_fast_preset_is_the_config_the_study_measured():
     assert dataclasses.replace(measured, preset="fast") == fast
 
 
-@pytest.mark.parametrize("runs, expected", [
-    # (state, agent steps now, agent steps of the first eval >= 18 or None) per seed; 10 s per 1k agent steps
-    ({"a": ("done", 300_000, 100_000), "b": ("done", 300_000, 225_000), "c": ("done", 300_000, 150_000)},
-     "150k, 25 min"),
-    ({"a": ("done", 300_000, None), "b": ("done", 300_000, None), "c": ("partial", 50_000, None)},
-     "not reached by 300k on 2 of 3 seeds"),
-    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, None), "c": ("partial", 250_000, None)},
-     "pending (1 seed(s) still running)"),
-    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 100_000, None)},
-     "pending (1 seed(s) still running)"),
-    ({"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 250_000, None)},
-     "200k, 33 min"),
-])
+@pytest.mark.parametrize(
+    "runs, expected",
+    [
+        # (state, agent steps now, agent steps of the first eval >= 18 or None) per seed; 10 s per 1k agent steps
+        (
+            {"a": ("done", 300_000, 100_000), "b": ("done", 300_000, 225_000), "c": ("done", 300_000, 150_000)},
+            "150k, 25 min",
+        ),
+        (
+            {"a": ("done", 300_000, None), "b": ("done", 300_000, None), "c": ("partial", 50_000, None)},
+            "not reached by 300k on 2 of 3 seeds",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, None), "c": ("partial", 250_000, None)},
+            "pending (1 seed(s) still running)",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 100_000, None)},
+            "pending (1 seed(s) still running)",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 250_000, None)},
+            "200k, 33 min",
+        ),
+    ],
+)
 def test_study_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, expected, monkeypatch):
     """The preset's 'median of 3 seeds' on the results page is computed, not written in: a seed still running
     counts only once neither its best nor its worst outcome could change the median."""
     study = load_study()
+
     def records(name):
         _, now, hit = runs[name]
-        evals = [{"kind": "eval", "env_step": step, "mean": 18.5 if step == hit else 0.0, "wall_s": step / 100}
-                 for step in range(25_000, now + 1, 25_000)]
+        evals = [
+            {"kind": "eval", "env_step": step, "mean": 18.5 if step == hit else 0.0, "wall_s": step / 100}
+            for step in range(25_000, now + 1, 25_000)
+        ]
         return [*evals, {"kind": "train", "env_step": now, "wall_s": now / 100}]
 
     monkeypatch.setattr(study, "records", records)
@@ -178,10 +202,14 @@ def test_study_returns_averages_training_scores_by_bucket_and_speed_after_a_step
     """The training-return averages and ms per agent step the run notes quote come from `study.py returns`,
     checked here against numbers worked by hand."""
     study = load_study()
-    rs = [{"kind": "episode", "env_step": step, "score": score}
-          for step, score in ((10, 1.0), (40, 3.0), (50, 10.0), (99, 20.0), (100, -4.0))]
-    rs += [{"kind": "train", "env_step": step, "updates": updates, "steps_per_s": sps}
-           for step, updates, sps in ((20, 0, 1.0), (60, 5, 100.0), (120, 9, 200.0), (140, 12, 400.0))]
+    rs = [
+        {"kind": "episode", "env_step": step, "score": score}
+        for step, score in ((10, 1.0), (40, 3.0), (50, 10.0), (99, 20.0), (100, -4.0))
+    ]
+    rs += [
+        {"kind": "train", "env_step": step, "updates": updates, "steps_per_s": sps}
+        for step, updates, sps in ((20, 0, 1.0), (60, 5, 100.0), (120, 9, 200.0), (140, 12, 400.0))
+    ]
     monkeypatch.setattr(study, "records", lambda name: rs)
     assert study.training_returns("x", 50) == [(0, 2.0, 2), (50, 15.0, 2), (100, -4.0, 1)]
     text = study.returns_text("x", 50, after=100)
@@ -202,11 +230,17 @@ def test_study_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tm
     run_dir.mkdir(parents=True)
     (run_dir / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
     (run_dir / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
-    state = LearnerState(params={"w": np.arange(6.0).reshape(2, 3)}, target_params={"w": np.zeros((2, 3))},
-                         opt_state=(), update_count=np.int32(7), rng=np.zeros(2, np.uint32))
+    state = LearnerState(
+        params={"w": np.arange(6.0).reshape(2, 3)},
+        target_params={"w": np.zeros((2, 3))},
+        opt_state=(),
+        update_count=np.int32(7),
+        rng=np.zeros(2, np.uint32),
+    )
     buffer = replay.init(16, 2, (4, 4), 2)
-    saved = [checkpoint.save(run_dir, steps, state, {"counters": {"env_steps": steps}}, buffer)
-             for steps in (500, 1_000)]
+    saved = [
+        checkpoint.save(run_dir, steps, state, {"counters": {"env_steps": steps}}, buffer) for steps in (500, 1_000)
+    ]
     checkpoint.save_best(run_dir, 500, state, {})
 
     study.archive()
@@ -236,6 +270,7 @@ def test_default_run_length_and_presets_that_set_their_own():
 
 # --- what a run prints first, and the machine it records ------------------------------------------------------
 
+
 def test_start_lines_name_the_run_dir_and_the_commands():
     run_dir = Path("runs/pong-default-s0")
     text = "\n".join(start_lines(preset("default", game="ms_pacman", seed=3), run_dir, 9, "fresh run"))
@@ -260,9 +295,13 @@ def test_run_info_records_the_machine():
 
 # --- where evaluate writes -----------------------------------------------------------------------------------
 
+
 def tree_snapshot(root: Path) -> dict:
-    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_evaluating_the_shipped_agent_writes_nothing(capsys):
@@ -279,8 +318,13 @@ def test_evaluating_the_shipped_agent_writes_nothing(capsys):
 def test_evaluating_a_run_dir_writes_eval_json_beside_its_checkpoints(tmp_path, monkeypatch):
     """Where main writes; loading and playing are stubbed (the test above does both for real)."""
     monkeypatch.setattr(evaluate, "load_agent", lambda path: (preset("default"), None, checkpoint.resolve(path)))
-    monkeypatch.setattr(evaluate, "evaluate", lambda c, params, **kw: dict(
-        game=c.game, mean=-21.0, std=0.0, min=-21.0, max=-21.0, mean_length=800.0, action_distribution={"NOOP": 1.0}))
+    monkeypatch.setattr(
+        evaluate,
+        "evaluate",
+        lambda c, params, **kw: dict(
+            game=c.game, mean=-21.0, std=0.0, min=-21.0, max=-21.0, mean_length=800.0, action_distribution={"NOOP": 1.0}
+        ),
+    )
     run_dir = tmp_path / "my-run"
     shutil.copytree(PRETRAINED / "pong", run_dir)  # a run directory outside pretrained/
     (ckpt,) = (run_dir / "checkpoints").iterdir()
@@ -302,8 +346,10 @@ def test_default_json_out_rule(tmp_path):
     (run_dir / "config.json").write_text("{}")
     (run_dir / "metrics.jsonl").write_text("")
     assert evaluate.default_json_out(run_dir / "best") == (run_dir / "eval-best.json").resolve()
-    assert (evaluate.default_json_out(run_dir / "checkpoints" / "step_000000001000")
-            == (run_dir / "eval-step_000000001000.json").resolve())
+    assert (
+        evaluate.default_json_out(run_dir / "checkpoints" / "step_000000001000")
+        == (run_dir / "eval-step_000000001000.json").resolve()
+    )
     loose = tmp_path / "downloaded"
     loose.mkdir()
     assert evaluate.default_json_out(loose) is None
@@ -313,6 +359,7 @@ def test_default_json_out_rule(tmp_path):
 
 # --- plot ----------------------------------------------------------------------------------------------------
 
+
 def fake_run(path: Path, evals: list[tuple[int, float, float, float]], scores: list[float]) -> Path:
     """metrics.jsonl with the record shapes loop.py writes: episode, train (wall_s) and eval (mean, std, wall_s)."""
     path.mkdir(parents=True)
@@ -320,8 +367,9 @@ def fake_run(path: Path, evals: list[tuple[int, float, float, float]], scores: l
     for i, score in enumerate(scores):
         records.append(dict(kind="episode", env_step=(i + 1) * 1000, score=score, length=800, episode=i + 1))
         records.append(dict(kind="train", env_step=(i + 1) * 1000, wall_s=(i + 1) * 6.0, loss=0.1))
-    records += [dict(kind="eval", env_step=s, mean=m, std=sd, min=m - sd, max=m + sd, wall_s=w)
-                for s, m, sd, w in evals]
+    records += [
+        dict(kind="eval", env_step=s, mean=m, std=sd, min=m - sd, max=m + sd, wall_s=w) for s, m, sd, w in evals
+    ]
     (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     return path
 

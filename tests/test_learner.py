@@ -32,8 +32,9 @@ class TestDoubleQTargets(chex.TestCase):
         # Online argmax is action 0, target argmax is action 2: a plain max would give 10 + 0.9 * 9.
         q_online = np.array([[5.0, 1.0, 0.0]], np.float32)
         q_target = np.array([[1.0, 3.0, 9.0]], np.float32)
-        f = self.variant(lambda *a: double_q_targets(rewards=a[0], dones=a[1], q_next_online=a[2],
-                                                     q_next_target=a[3], gamma=0.9))
+        f = self.variant(
+            lambda *a: double_q_targets(rewards=a[0], dones=a[1], q_next_online=a[2], q_next_target=a[3], gamma=0.9)
+        )
         y = f(np.array([10.0], np.float32), np.array([0.0], np.float32), q_online, q_target)
         np.testing.assert_allclose(y, [10.0 + 0.9 * 1.0])
         vanilla = 10.0 + 0.9 * q_target.max()
@@ -43,22 +44,27 @@ class TestDoubleQTargets(chex.TestCase):
     def test_terminal_gives_reward_only_bool_or_float(self):
         q = np.array([[1.0, 2.0], [3.0, 4.0]], np.float32)
         for dones in (np.array([True, False]), np.array([1.0, 0.0], np.float32)):
-            y = self.variant(lambda r, d, a, b: double_q_targets(rewards=r, dones=d, q_next_online=a, q_next_target=b,
-                                                                 gamma=0.5))(np.array([1.0, -1.0], np.float32), dones, q, q)
+            y = self.variant(
+                lambda r, d, a, b: double_q_targets(rewards=r, dones=d, q_next_online=a, q_next_target=b, gamma=0.5)
+            )(np.array([1.0, -1.0], np.float32), dones, q, q)
             np.testing.assert_allclose(y, [1.0, -1.0 + 0.5 * 4.0])
             assert y.dtype == jnp.float32 and y.shape == (2,)
 
     def test_ties_take_first_action_like_numpy(self):
         q_online = np.array([[2.0, 2.0, 1.0]], np.float32)
         q_target = np.array([[7.0, -7.0, 0.0]], np.float32)
-        y = double_q_targets(rewards=np.zeros(1, np.float32), dones=np.zeros(1), q_next_online=q_online,
-                             q_next_target=q_target, gamma=1.0)
+        y = double_q_targets(
+            rewards=np.zeros(1, np.float32),
+            dones=np.zeros(1),
+            q_next_online=q_online,
+            q_next_target=q_target,
+            gamma=1.0,
+        )
         np.testing.assert_allclose(y, [7.0])
 
 
 @settings(max_examples=50, deadline=None)
-@given(data=st.data(), batch=st.integers(1, 16), actions=st.integers(1, 8),
-       gamma=st.floats(0.0, 1.0))
+@given(data=st.data(), batch=st.integers(1, 16), actions=st.integers(1, 8), gamma=st.floats(0.0, 1.0))
 def test_double_q_targets_match_numpy_reference(data, batch, actions, gamma):
     floats = st.floats(-100, 100, width=32)
     rewards = data.draw(hnp.arrays(np.float32, batch, elements=floats))
@@ -105,8 +111,9 @@ def test_gradients_reach_only_online_params():
     assert all(jax.tree.leaves(changed))
 
 
-@pytest.mark.parametrize("update_count,expected", [(0, 2.5e-4), (4999, 2.5e-4), (5000, 2.5e-4 * 0.95),
-                                                    (12_000, 2.5e-4 * 0.95**2)])
+@pytest.mark.parametrize(
+    "update_count,expected", [(0, 2.5e-4), (4999, 2.5e-4), (5000, 2.5e-4 * 0.95), (12_000, 2.5e-4 * 0.95**2)]
+)
 def test_step_lr_schedule_like_torch_steplr(update_count, expected):
     c = preset("seed")
     np.testing.assert_allclose(float(lr_schedule(c)(update_count)), expected, rtol=1e-6)
@@ -121,9 +128,14 @@ def test_fused_learn_compiles_once_and_samples_inside_jit():
     add = jax.jit(replay.add, donate_argnums=0)
     learn = jax.jit(learner.learn)
     for i in range(30):
-        row = replay.StepRow(jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
-                             jnp.asarray(rng.integers(0, 4, 4), jnp.int32), jnp.zeros(4, jnp.float32),
-                             jnp.zeros(4, bool), jnp.ones(4, bool), jnp.asarray([i == 0] * 4))
+        row = replay.StepRow(
+            jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
+            jnp.asarray(rng.integers(0, 4, 4), jnp.int32),
+            jnp.zeros(4, jnp.float32),
+            jnp.zeros(4, bool),
+            jnp.ones(4, bool),
+            jnp.asarray([i == 0] * 4),
+        )
         buffer = add(buffer, row)
         if i >= 10:
             state, _, metrics = learn(state, buffer)
@@ -145,8 +157,17 @@ def test_act_is_greedy_at_eps_zero_and_random_at_one():
 
 def test_learns_a_pixel_bandit_through_replay_and_learn():
     """End to end without ALE: the action must match the frame's brightness; rows go through replay."""
-    c = preset("tiny", num_envs=8, env_steps_per_update=1, replay_capacity=800, warmup_env_steps=64, batch_size=32,
-               learning_rate=1e-3, target_update_every_updates=1, gamma=0.0)
+    c = preset(
+        "tiny",
+        num_envs=8,
+        env_steps_per_update=1,
+        replay_capacity=800,
+        warmup_env_steps=64,
+        batch_size=32,
+        learning_rate=1e-3,
+        target_update_every_updates=1,
+        gamma=0.0,
+    )
     learner = make_learner(c, 2)
     state = learner.init(jax.random.PRNGKey(0))
     buffer = replay.init(c.replay_capacity, 8, (42, 42), 4)
@@ -159,8 +180,14 @@ def test_learns_a_pixel_bandit_through_replay_and_learn():
     for i in range(60):
         bright = rng.integers(0, 2, 8)
         action = rng.integers(0, 2, 8)
-        row = replay.StepRow(frames(bright), action, (action == bright).astype(np.float32), np.ones(8, bool),
-                             np.ones(8, bool), np.ones(8, bool))
+        row = replay.StepRow(
+            frames(bright),
+            action,
+            (action == bright).astype(np.float32),
+            np.ones(8, bool),
+            np.ones(8, bool),
+            np.ones(8, bool),
+        )
         buffer = add(buffer, row)
         if i >= 8:
             state, _, _ = learn(state, buffer)

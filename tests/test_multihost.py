@@ -32,8 +32,21 @@ ROOT = Path(__file__).resolve().parents[1]
 # Global agent steps (8 per iteration: 4 lanes on each process's device); warm-up is the preset's 256, so the FIRST
 # checkpoint holds 32 updates and TOTAL 95. 50-step episodes (200 frames): every lane ends one by FIRST.
 FIRST, TOTAL = 512, 1_024
-FLAGS = ["--preset", "tiny", "--num-devices", "2", "--total-steps", str(TOTAL), "--checkpoint-every-env-steps",
-         str(FIRST), "--log-every-env-steps", "128", "--max-episode-frames", "200", "--no-progress"]
+FLAGS = [
+    "--preset",
+    "tiny",
+    "--num-devices",
+    "2",
+    "--total-steps",
+    str(TOTAL),
+    "--checkpoint-every-env-steps",
+    str(FIRST),
+    "--log-every-env-steps",
+    "128",
+    "--max-episode-frames",
+    "200",
+    "--no-progress",
+]
 LAUNCH_TIMEOUT_S = 300  # one launch, compile included (about 100 s on 2 busy cores)
 PEER_LOST_WAIT_S = 60  # how long the survivor may take to notice (it took about 1 s)
 
@@ -49,14 +62,34 @@ def launch(out: Path, name: str, args: list[str]) -> list[subprocess.Popen]:
     # rbg keys for the reason tests/test_parallel.py gives (threefry's network init compiles ~3x slower on XLA:CPU).
     # Not jax_share_binary_between_hosts (one compile instead of two at once): process 1 then waits on the binary
     # while process 0's first collective gives up after gloo's 30 s context timeout.
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_DEFAULT_PRNG_IMPL": "rbg",
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "JAX_DEFAULT_PRNG_IMPL": "rbg",
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+    }
     coordinator, procs = f"localhost:{free_port()}", []
     for i in (0, 1):
         with open(out / f"{name}-{i}.log", "w") as log:
-            procs.append(subprocess.Popen([sys.executable, "train.py", "--coordinator", coordinator, "--num-processes",
-                                           "2", "--process-id", str(i), *args], cwd=ROOT, env=env, stdout=log,
-                                          stderr=subprocess.STDOUT))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "train.py",
+                        "--coordinator",
+                        coordinator,
+                        "--num-processes",
+                        "2",
+                        "--process-id",
+                        str(i),
+                        *args,
+                    ],
+                    cwd=ROOT,
+                    env=env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
     return procs
 
 
@@ -92,9 +125,11 @@ def runs(tmp_path_factory) -> dict:
     killed_at = time.monotonic()
     rc_first = wait_all(first, PEER_LOST_WAIT_S)
     noticed_s = time.monotonic() - killed_at
-    after_kill = {"process0": steps(run_dir), "process1": steps(run_dir / "process1"),
-                  "digests": [learner_digest(d / "checkpoints" / f"step_{FIRST:012d}")
-                              for d in (run_dir, run_dir / "process1")]}
+    after_kill = {
+        "process0": steps(run_dir),
+        "process1": steps(run_dir / "process1"),
+        "digests": [learner_digest(d / "checkpoints" / f"step_{FIRST:012d}") for d in (run_dir, run_dir / "process1")],
+    }
     # Process 0 one checkpoint ahead, as when process 1 dies while both write one: the resume must start both at
     # the step they share. A copy of FIRST's learner under a later step, so a resume from it would also show.
     ahead = run_dir / "checkpoints" / f"step_{FIRST + 256:012d}"
@@ -104,8 +139,14 @@ def runs(tmp_path_factory) -> dict:
     meta["counters"]["iteration"] += 256 // 8
     (ahead / "meta.json").write_text(json.dumps(meta))
     rc_resumed = wait_all(launch(out, "resumed", ["--resume", str(run_dir), "--no-progress"]), LAUNCH_TIMEOUT_S)
-    return {"out": out, "run_dir": run_dir, "rc_first": rc_first, "noticed_s": noticed_s, "after_kill": after_kill,
-            "rc_resumed": rc_resumed}
+    return {
+        "out": out,
+        "run_dir": run_dir,
+        "rc_first": rc_first,
+        "noticed_s": noticed_s,
+        "after_kill": after_kill,
+        "rc_resumed": rc_resumed,
+    }
 
 
 def test_the_survivor_of_a_killed_process_exits_at_once_with_a_clear_message(runs):
@@ -168,11 +209,23 @@ def test_resume_on_both_processes_continues_from_their_last_shared_checkpoint_to
     assert (run_dir / "tb").is_dir() and not (run_dir / "process1" / "tb").exists()
 
 
-@pytest.mark.parametrize("flags,message", [
-    (["--coordinator", "localhost:1234", "--num-processes", "2"], "--coordinator, --num-processes and --process-id go together"),
-    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"], "invalid --coordinator 'localhost': must be HOST:PORT"),
-    (["--coordinator", "localhost:1234", "--num-processes", "2", "--process-id", "2"], "invalid --process-id 2: must be from 0 to 1"),
-])
+@pytest.mark.parametrize(
+    "flags,message",
+    [
+        (
+            ["--coordinator", "localhost:1234", "--num-processes", "2"],
+            "--coordinator, --num-processes and --process-id go together",
+        ),
+        (
+            ["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"],
+            "invalid --coordinator 'localhost': must be HOST:PORT",
+        ),
+        (
+            ["--coordinator", "localhost:1234", "--num-processes", "2", "--process-id", "2"],
+            "invalid --process-id 2: must be from 0 to 1",
+        ),
+    ],
+)
 def test_bad_process_flags_are_refused_before_jax_starts(flags, message, capsys, tmp_path):
     assert train_cli.main([*flags, "--preset", "tiny", "--run-dir", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err

@@ -29,13 +29,16 @@ def test_notebook_executes_and_draws(name, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
     code = [cell for cell in nb.cells if cell.cell_type == "code"]
-    assert not any(cell.outputs or cell.execution_count for cell in code), f"{name} is committed with outputs; clear them"
+    assert not any(cell.outputs or cell.execution_count for cell in code), (
+        f"{name} is committed with outputs; clear them"
+    )
     assert 'os.environ.get("NOTEBOOK_SMALL"' in code[0].source, "the first code cell must hold the SMALL switch"
 
     monkeypatch.setenv("NOTEBOOK_SMALL", "1")  # the kernel inherits this process's environment
     monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # compile fast: see the module docstring
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(ROOT)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+    )
     start = time.perf_counter()
     client.execute()  # raises CellExecutionError, naming the failing cell, on any error
     print(f"{name}: executed in {time.perf_counter() - start:.1f} s")

@@ -23,7 +23,6 @@ from jax_ddqn import replay
 from tests.conftest import ScriptedVectorEnv, frame_id
 from tests.test_replay import fill
 
-
 # One buffer shape for every test, and a few (frame_stack, n_step) pairs that cover each value of
 # both: each pair costs an XLA compile (seconds on 2 shared cores), the cases cost milliseconds.
 SLOTS, LANES = 12, 2
@@ -102,13 +101,20 @@ lane_steps = st.lists(st.lists(st.integers(1, 9), max_size=2), min_size=LANES, m
 
 
 def scripted_env(lengths, frame_stack, life_losses, truncations):
-    return ScriptedVectorEnv(lengths, frame_stack, dict(enumerate(life_losses)),
-                             truncate_at=dict(enumerate(truncations)))
+    return ScriptedVectorEnv(
+        lengths, frame_stack, dict(enumerate(life_losses)), truncate_at=dict(enumerate(truncations))
+    )
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lengths=lane_episodes, truncations=lane_steps, life_losses=lane_steps, pair=st.sampled_from(PAIRS),
-       steps=st.integers(1, 40), gamma=st.floats(0.5, 1.0))
+@given(
+    lengths=lane_episodes,
+    truncations=lane_steps,
+    life_losses=lane_steps,
+    pair=st.sampled_from(PAIRS),
+    steps=st.integers(1, 40),
+    gamma=st.floats(0.5, 1.0),
+)
 def test_windows_match_a_python_walk_over_the_history(lengths, truncations, life_losses, pair, steps, gamma):
     """Terminals, truncations, life losses, and wraparound (up to 40 steps into 12 slots)."""
     frame_stack, n_step = pair
@@ -145,8 +151,14 @@ def assert_bits_equal(old, new, gamma):
 
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lengths=lane_episodes, truncations=lane_steps, life_losses=lane_steps, frame_stack=st.sampled_from([2, 4]),
-       steps=st.integers(1, 40), gamma=st.floats(0.5, 1.0))
+@given(
+    lengths=lane_episodes,
+    truncations=lane_steps,
+    life_losses=lane_steps,
+    frame_stack=st.sampled_from([2, 4]),
+    steps=st.integers(1, 40),
+    gamma=st.floats(0.5, 1.0),
+)
 def test_one_step_is_the_old_transition_bit_for_bit(lengths, truncations, life_losses, frame_stack, steps, gamma):
     """Every field of every slot, also with the rewards negated so that each 0.0 is a -0.0."""
     state, _ = drive(scripted_env(lengths, frame_stack, life_losses, truncations), frame_stack, steps)
@@ -159,8 +171,14 @@ sample = jax.jit(replay.sample, static_argnames=("batch_size", "frame_stack", "d
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lengths=lane_episodes, truncations=lane_steps, life_losses=lane_steps, steps=st.integers(4, 40),
-       gamma=st.floats(0.5, 1.0), seed=st.integers(0, 2**31 - 1))
+@given(
+    lengths=lane_episodes,
+    truncations=lane_steps,
+    life_losses=lane_steps,
+    steps=st.integers(4, 40),
+    gamma=st.floats(0.5, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+)
 def test_sample_draws_the_same_starts_whatever_n(lengths, truncations, life_losses, steps, gamma, seed):
     """With one key, n_step=1 items are the old transitions bit for bit, n_step=3 items the reference's windows."""
     env = scripted_env(lengths, 4, life_losses, truncations)
@@ -171,7 +189,7 @@ def test_sample_draws_the_same_starts_whatever_n(lengths, truncations, life_loss
     by_frame = {old["obs_tm1"][i, -1].tobytes(): i for i in np.flatnonzero(old["mask"])}
     for i in np.flatnonzero(one.mask):
         j = by_frame[one.obs_tm1[i, -1].tobytes()]
-        assert_bits_equal({k: v[j:j + 1] for k, v in old.items()}, jax.tree.map(lambda x: x[i:i + 1], one), gamma)
+        assert_bits_equal({k: v[j : j + 1] for k, v in old.items()}, jax.tree.map(lambda x: x[i : i + 1], one), gamma)
     three = jax.device_get(sample(state, key, batch_size=16, frame_stack=4, n_step=3, gamma=gamma))
     assert np.array_equal(three.mask, one.mask) and np.array_equal(three.obs_tm1, one.obs_tm1)
     ref = reference_windows(env, rows, 4, 3, gamma)

@@ -38,10 +38,25 @@ def config():
     # of the smaller gradients. PER is on for `learn`; `update` is unweighted either way. One update per `learn`
     # call (env_steps_per_update = num_envs), so a call is one `sample_and_update` and its reference is one
     # update: K > 1 is the same scan as on one device (tests/test_update_reference.py checks it there).
-    return preset("tiny", gamma=0.9, huber_delta=0.5, learning_rate=1e-2, lr_decay_every_updates=1,
-                  lr_decay_factor=0.5, adam_eps=1e-4, max_grad_norm=10.0, target_tau=0.3,
-                  target_update_every_updates=1, target_hard_copy_every_updates=2, env_steps_per_update=4,
-                  replay_capacity=200, warmup_env_steps=40, batch_size=8, per_alpha=0.6, per_beta_start=0.4)
+    return preset(
+        "tiny",
+        gamma=0.9,
+        huber_delta=0.5,
+        learning_rate=1e-2,
+        lr_decay_every_updates=1,
+        lr_decay_factor=0.5,
+        adam_eps=1e-4,
+        max_grad_norm=10.0,
+        target_tau=0.3,
+        target_update_every_updates=1,
+        target_hard_copy_every_updates=2,
+        env_steps_per_update=4,
+        replay_capacity=200,
+        warmup_env_steps=40,
+        batch_size=8,
+        per_alpha=0.6,
+        per_beta_start=0.4,
+    )
 
 
 # --- the two-device program (runs in the subprocess) ---------------------------------------------------------
@@ -50,12 +65,17 @@ def config():
 def random_rows(c, seed, count=20) -> list[replay.StepRow]:
     rng = np.random.default_rng(seed)
     lanes = c.num_envs
-    return [replay.StepRow(frame=rng.integers(0, 256, (lanes, c.screen_size, c.screen_size), dtype=np.uint8),
-                           action=rng.integers(0, N_ACTIONS, lanes).astype(np.int32),
-                           reward=rng.choice([-1.0, 0.0, 1.0], lanes).astype(np.float32),
-                           done=rng.random(lanes) < 0.1, valid=rng.random(lanes) < 0.95,
-                           first=(rng.random(lanes) < 0.1) | (i == 0))
-            for i in range(count)]
+    return [
+        replay.StepRow(
+            frame=rng.integers(0, 256, (lanes, c.screen_size, c.screen_size), dtype=np.uint8),
+            action=rng.integers(0, N_ACTIONS, lanes).astype(np.int32),
+            reward=rng.choice([-1.0, 0.0, 1.0], lanes).astype(np.float32),
+            done=rng.random(lanes) < 0.1,
+            valid=rng.random(lanes) < 0.95,
+            first=(rng.random(lanes) < 0.1) | (i == 0),
+        )
+        for i in range(count)
+    ]
 
 
 def reprioritised(buffer: replay.ReplayState, seed: int, low: float, high: float) -> replay.ReplayState:
@@ -64,8 +84,9 @@ def reprioritised(buffer: replay.ReplayState, seed: int, low: float, high: float
     leaves = jnp.arange(capacity, dtype=jnp.int32)
     old = np.asarray(prioritized.get(buffer.priority, leaves))
     new = np.where(old > 0, np.random.default_rng(seed).uniform(low, high, capacity), 0.0).astype(np.float32)
-    return buffer._replace(priority=prioritized.update(buffer.priority, leaves, jnp.asarray(new)),
-                           max_priority=jnp.float32(new.max()))
+    return buffer._replace(
+        priority=prioritized.update(buffer.priority, leaves, jnp.asarray(new)), max_priority=jnp.float32(new.max())
+    )
 
 
 def per_device(prefix: str, tree) -> dict[str, np.ndarray]:
@@ -78,8 +99,10 @@ def per_device(prefix: str, tree) -> dict[str, np.ndarray]:
 
 
 def flat(prefix: str, tree) -> dict[str, np.ndarray]:
-    return {f"{prefix}/{jax.tree_util.keystr(path)}": np.array(x)
-            for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]}
+    return {
+        f"{prefix}/{jax.tree_util.keystr(path)}": np.array(x)
+        for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]
+    }
 
 
 def concatenated(trees):
@@ -105,8 +128,10 @@ def two_device_results() -> dict[str, np.ndarray]:
     sharded_update = jax.jit(on_devices(sharded_learner.update, in_specs=(REP, SHARDED), out_specs=(REP, REP)))
     expected, got = state, parallel.replicate(state, mesh)
     for k in range(2):  # the second update takes the hard target copy
-        halves = [hand_batch(c, seed=2 * k, batch=c.batch_size, masked=(1, 4, 6)),
-                  hand_batch(c, seed=2 * k + 1, batch=c.batch_size, masked=())]
+        halves = [
+            hand_batch(c, seed=2 * k, batch=c.batch_size, masked=(1, 4, 6)),
+            hand_batch(c, seed=2 * k + 1, batch=c.batch_size, masked=()),
+        ]
         expected, expected_metrics = update(expected, concatenated(halves), jnp.ones(2 * c.batch_size))
         got, metrics = sharded_update(got, parallel.shard(halves, mesh))
     results |= flat("update/expected", (expected, expected_metrics)) | per_device("update/got", (got, metrics))
@@ -121,8 +146,9 @@ def two_device_results() -> dict[str, np.ndarray]:
         shards = sharded_add(shards, parallel.shard(step_rows, mesh))
     buffers = []
     for device_rows in rows:
-        buffer = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack,
-                             prioritized=True)
+        buffer = replay.init(
+            c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=True
+        )
         for row in device_rows:
             buffer = add(buffer, row)
         buffers.append(buffer)
@@ -133,11 +159,20 @@ def two_device_results() -> dict[str, np.ndarray]:
     # the global batch's and per-device weight normalisation would be wrong. The expected update draws each
     # device's batch as the learner does (the split key folded with the device index) and weights the
     # concatenation as one batch.
-    per_buffers = [reprioritised(buffers[0], seed=0, low=0.1, high=1.0),
-                   reprioritised(buffers[1], seed=1, low=2.0, high=4.0)]
+    per_buffers = [
+        reprioritised(buffers[0], seed=0, low=0.1, high=1.0),
+        reprioritised(buffers[1], seed=1, low=2.0, high=4.0),
+    ]
     rng, sample_rng = jax.random.split(state.rng)
-    sample = jax.jit(partial(replay.sample_prioritized, batch_size=c.batch_size, frame_stack=c.frame_stack,
-                             n_step=c.n_step, gamma=c.gamma))
+    sample = jax.jit(
+        partial(
+            replay.sample_prioritized,
+            batch_size=c.batch_size,
+            frame_stack=c.frame_stack,
+            n_step=c.n_step,
+            gamma=c.gamma,
+        )
+    )
     draws = [sample(b, jax.random.fold_in(sample_rng, d)) for d, b in enumerate(per_buffers)]
     batch = concatenated([batch for batch, _ in draws])
     drawn = jnp.concatenate([prioritized.get(b.priority, leaves) for b, (_, leaves) in zip(per_buffers, draws)])
@@ -167,16 +202,27 @@ def results(tmp_path_factory) -> dict[str, np.ndarray]:
     # rbg rather than threefry keys: XLA:CPU took ~10 s of CPU to compile threefry's network init and ~3 s for
     # rbg's, and nothing checked here depends on which generator draws the numbers (every key is derived the same
     # way on the devices and in the reference).
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}", "JAX_PLATFORMS": "cpu",
-           "JAX_DEFAULT_PRNG_IMPL": "rbg"}
-    proc = subprocess.run([sys.executable, "-m", "tests.test_parallel", str(out)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600, check=False)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}",
+        "JAX_PLATFORMS": "cpu",
+        "JAX_DEFAULT_PRNG_IMPL": "rbg",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "tests.test_parallel", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-6000:]
     return dict(np.load(out))
 
 
 def group(results, prefix: str) -> dict[str, np.ndarray]:
-    return {k[len(prefix) + 1:]: v for k, v in results.items() if k.startswith(prefix + "/")}
+    return {k[len(prefix) + 1 :]: v for k, v in results.items() if k.startswith(prefix + "/")}
 
 
 def assert_every_device_matches(results, what: str):
@@ -185,8 +231,13 @@ def assert_every_device_matches(results, what: str):
         got = group(results, f"{what}/got/device{d}")
         assert sorted(got) == sorted(expected)
         for name, value in expected.items():
-            np.testing.assert_allclose(got[name].astype(np.float64), value.astype(np.float64), rtol=RTOL, atol=ATOL,
-                                       err_msg=f"{what}, device {d}: {name}")
+            np.testing.assert_allclose(
+                got[name].astype(np.float64),
+                value.astype(np.float64),
+                rtol=RTOL,
+                atol=ATOL,
+                err_msg=f"{what}, device {d}: {name}",
+            )
 
 
 def test_update_on_two_devices_is_the_update_on_their_concatenation(results):
@@ -231,8 +282,9 @@ def test_learn_keeps_both_devices_on_identical_parameters(results):
     for name, value in state0.items():
         np.testing.assert_array_equal(state1[name], value, err_msg=name)
     initial = group(results, "learn/initial")
-    assert all(not np.array_equal(state0[f"[0]{name}"], value) for name, value in initial.items()
-               if name.startswith(".params"))  # it learned
+    assert all(
+        not np.array_equal(state0[f"[0]{name}"], value) for name, value in initial.items() if name.startswith(".params")
+    )  # it learned
     trees = group(results, "learn/priority")
     assert not np.array_equal(trees["device0/.nodes"], trees["device1/.nodes"])
 

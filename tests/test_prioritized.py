@@ -42,7 +42,7 @@ def _build(priorities: np.ndarray, seed: int = 0) -> pr.SumTree:
 
 def _leaves(tree: pr.SumTree, capacity: int) -> np.ndarray:
     """Leaves read on the host: `pr.get` in eager mode would compile its ops afresh for every tree size."""
-    return np.asarray(tree.nodes)[pr.num_leaves(tree) - 1:][:capacity]
+    return np.asarray(tree.nodes)[pr.num_leaves(tree) - 1 :][:capacity]
 
 
 def _assert_sums_exact(tree: pr.SumTree, leaves: np.ndarray) -> None:
@@ -123,8 +123,14 @@ def test_descent_lands_in_its_interval_and_survives_segment_ends():
     starts = np.concatenate([[0.0], np.cumsum(priorities)[:-1]]).astype(np.float32)
     positive = np.flatnonzero(priorities)
     inside = starts[positive] + 0.5
-    edges = np.concatenate([starts, np.nextafter(starts, np.float32(-1)), np.nextafter(starts, np.float32(np.inf)),
-                            [priorities.sum(), np.nextafter(priorities.sum(), np.float32(np.inf)), 1e9]])
+    edges = np.concatenate(
+        [
+            starts,
+            np.nextafter(starts, np.float32(-1)),
+            np.nextafter(starts, np.float32(np.inf)),
+            [priorities.sum(), np.nextafter(priorities.sum(), np.float32(np.inf)), 1e9],
+        ]
+    )
     u = np.concatenate([inside, np.maximum(edges, 0.0)]).astype(np.float32)
     leaves = np.asarray(jax.jit(pr._descend)(tree, jnp.asarray(u)))
     np.testing.assert_array_equal(leaves[: len(inside)], positive)
@@ -137,17 +143,24 @@ def _f32(x: float) -> float:
 
 # No subnormal priorities: XLA on CPU flushes subnormal sums to 0 (update's docstring), so a tree of them is not the
 # numpy sum of its children; PER's priorities are at least per_eps ** per_alpha, far above float32's smallest normal.
-priority = st.one_of(st.just(0.0), st.floats(_f32(1e-30), _f32(1e30), width=32),
-                     st.floats(0.0, 10.0, width=32, allow_subnormal=False))
+priority = st.one_of(
+    st.just(0.0), st.floats(_f32(1e-30), _f32(1e30), width=32), st.floats(0.0, 10.0, width=32, allow_subnormal=False)
+)
 
 
 @st.composite
 def update_sequences(draw):
     capacity = draw(st.sampled_from([1, 3, 7, 8, 13, 33]))  # 5 tree sizes: 5 compiles
-    batches = draw(st.lists(st.tuples(st.lists(st.integers(0, capacity - 1), min_size=UPDATE_BATCH,
-                                               max_size=UPDATE_BATCH),
-                                      st.lists(priority, min_size=UPDATE_BATCH, max_size=UPDATE_BATCH)),
-                            min_size=1, max_size=12))
+    batches = draw(
+        st.lists(
+            st.tuples(
+                st.lists(st.integers(0, capacity - 1), min_size=UPDATE_BATCH, max_size=UPDATE_BATCH),
+                st.lists(priority, min_size=UPDATE_BATCH, max_size=UPDATE_BATCH),
+            ),
+            min_size=1,
+            max_size=12,
+        )
+    )
     return capacity, batches
 
 
@@ -167,7 +180,7 @@ def test_every_internal_node_is_the_exact_sum_of_its_children(sequence):
         leaves[indices] = values
         tree = _update(tree, jnp.asarray(indices, jnp.int32), jnp.asarray(values))
     np.testing.assert_array_equal(_leaves(tree, capacity), leaves)
-    assert np.all(np.asarray(tree.nodes)[pr.num_leaves(tree) - 1 + capacity:] == 0), "padding leaf written"
+    assert np.all(np.asarray(tree.nodes)[pr.num_leaves(tree) - 1 + capacity :] == 0), "padding leaf written"
     _assert_sums_exact(tree, leaves)
 
 
@@ -183,6 +196,7 @@ def test_many_updates_do_not_drift():
     def run(indices, priorities):
         def step(tree, update):
             return pr.update(tree, *update), None
+
         return jax.lax.scan(step, pr.init(capacity), (indices, priorities))[0]
 
     tree = run(indices, priorities)
@@ -202,8 +216,12 @@ _importance_weights = jax.jit(pr.importance_weights)
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.floats(_f32(1e-6), 1e3, width=32), min_size=8, max_size=8), st.floats(1.0, 1e3),
-       st.integers(1, 1_000_000), st.floats(0.0, 1.0))
+@given(
+    st.lists(st.floats(_f32(1e-6), 1e3, width=32), min_size=8, max_size=8),
+    st.floats(1.0, 1e3),
+    st.integers(1, 1_000_000),
+    st.floats(0.0, 1.0),
+)
 def test_importance_weights_match_numpy(p, slack, num_items, beta):
     """The literal DQN Zoo weights (N p / total)^-beta over their batch max, in float64 numpy, for any N and total.
     Kills a missing or wrong normalisation (by the min weight, by the sum), the exponent's sign flipped, and a

@@ -35,18 +35,26 @@ def with_priorities(state, values):
     every = jnp.arange(slots * lanes, dtype=jnp.int32)
     ok = prioritized.get(state.priority, every) > 0
     new = jnp.where(ok, jnp.asarray(values, jnp.float32).ravel(), 0.0)
-    return state._replace(priority=prioritized.update(state.priority, every, new),
-                          max_priority=jnp.maximum(state.max_priority, new.max()))
+    return state._replace(
+        priority=prioritized.update(state.priority, every, new), max_priority=jnp.maximum(state.max_priority, new.max())
+    )
 
 
 episodes = st.lists(st.lists(st.integers(1, 9), min_size=1, max_size=4), min_size=1, max_size=3)
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lengths=episodes, frame_stack=st.integers(1, 4), extra_slots=st.integers(2, 9), steps=st.integers(1, 40),
-       events=st.lists(st.integers(1, 8), max_size=3), seed=st.integers(0, 2**16))
-def test_after_every_add_leaves_are_positive_exactly_where_sampleable(lengths, frame_stack, extra_slots, steps,
-                                                                      events, seed):
+@given(
+    lengths=episodes,
+    frame_stack=st.integers(1, 4),
+    extra_slots=st.integers(2, 9),
+    steps=st.integers(1, 40),
+    events=st.lists(st.integers(1, 8), max_size=3),
+    seed=st.integers(0, 2**16),
+)
+def test_after_every_add_leaves_are_positive_exactly_where_sampleable(
+    lengths, frame_stack, extra_slots, steps, events, seed
+):
     """Over scripted episodes with resets, life losses, truncations and wraparound, after every add a leaf is > 0
     iff `_is_sampleable`, and the newly sampleable row holds the running max priority (raised in between, as the
     learner's updates raise it). Catches: reset steps not zeroed (valid ignored); the newest row made sampleable
@@ -65,8 +73,16 @@ def test_after_every_add_leaves_are_positive_exactly_where_sampleable(lengths, f
             return with_priorities(state, rng.uniform(0.1, 5.0, p.shape))
         return state
 
-    fill(lengths, frame_stack, frame_stack + extra_slots, steps, lives_lost_at, truncate_at=truncate_at,
-         prioritized=True, after_add=check)
+    fill(
+        lengths,
+        frame_stack,
+        frame_stack + extra_slots,
+        steps,
+        lives_lost_at,
+        truncate_at=truncate_at,
+        prioritized=True,
+        after_add=check,
+    )
 
 
 def test_sampling_draws_in_proportion_to_priority():
@@ -98,10 +114,17 @@ def per_buffer(c, rows=24, seed=0):
     rng = np.random.default_rng(seed)
     add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack))
     for i in range(rows):
-        buffer = add(buffer, replay.StepRow(
-            jnp.asarray(rng.integers(0, 256, (c.num_envs, 42, 42), dtype=np.uint8)), rng.integers(0, 6, c.num_envs),
-            rng.choice([-1.0, 1.0], c.num_envs).astype(np.float32), rng.random(c.num_envs) < 0.2,
-            rng.random(c.num_envs) < 0.9, np.full(c.num_envs, i == 0)))
+        buffer = add(
+            buffer,
+            replay.StepRow(
+                jnp.asarray(rng.integers(0, 256, (c.num_envs, 42, 42), dtype=np.uint8)),
+                rng.integers(0, 6, c.num_envs),
+                rng.choice([-1.0, 1.0], c.num_envs).astype(np.float32),
+                rng.random(c.num_envs) < 0.2,
+                rng.random(c.num_envs) < 0.9,
+                np.full(c.num_envs, i == 0),
+            ),
+        )
     return with_priorities(buffer, rng.uniform(0.2, 4.0, buffer.action.shape))
 
 
@@ -118,8 +141,9 @@ def test_per_update_weights_the_loss_and_sets_priorities_from_abs_td():
     buffer = per_buffer(c)
 
     _, sample_key = jax.random.split(state.rng)
-    batch, idx = replay.sample_prioritized(buffer, sample_key, c.batch_size, c.frame_stack, n_step=c.n_step,
-                                           gamma=c.gamma)
+    batch, idx = replay.sample_prioritized(
+        buffer, sample_key, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma
+    )
     p = np.asarray(prioritized.get(buffer.priority, idx), np.float64)
     beta = 0.4 + 0.6 * 218 / 436
     w = (p.min() / p) ** beta
@@ -139,8 +163,9 @@ def test_per_update_weights_the_loss_and_sets_priorities_from_abs_td():
     np.testing.assert_allclose(float(metrics["loss"]), loss, rtol=1e-5)
     expected = (np.abs(td) + c.per_eps) ** c.per_alpha
     np.testing.assert_allclose(np.asarray(prioritized.get(buffer_after.priority, idx)), expected, rtol=1e-5)
-    np.testing.assert_allclose(float(buffer_after.max_priority), max(float(buffer.max_priority), expected.max()),
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        float(buffer_after.max_priority), max(float(buffer.max_priority), expected.max()), rtol=1e-5
+    )
     np.testing.assert_array_equal(buffer_after.frames, buffer.frames)
 
 
@@ -161,8 +186,13 @@ def test_prioritized_buffer_survives_a_checkpoint_and_an_old_uniform_one_still_l
     old = tmp_path / "old"
     checkpoint.save(old, 96, state, dict(config={}))
     ckpt = checkpoint.list_checkpoints(old)[-1]
-    np.savez(ckpt / "replay.npz", **{name: np.asarray(getattr(uniform, name)) for name in
-                                    ("frames", "action", "reward", "done", "valid", "first", "write_index", "size")})
+    np.savez(
+        ckpt / "replay.npz",
+        **{
+            name: np.asarray(getattr(uniform, name))
+            for name in ("frames", "action", "reward", "done", "valid", "first", "write_index", "size")
+        },
+    )
     back = checkpoint.restore_replay(ckpt, template._replace(priority=None, max_priority=None))
     jax.tree.map(np.testing.assert_array_equal, jax.device_get(back), jax.device_get(uniform))
     with pytest.raises(checkpoint.CheckpointError, match="priority_nodes"):

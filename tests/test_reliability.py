@@ -19,8 +19,8 @@ import pytest
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.config import preset
 from jax_ddqn.evaluate import load_agent
-from jax_ddqn.loop import NonFiniteError, next_on_grid, train
 from jax_ddqn.learner import make_learner
+from jax_ddqn.loop import NonFiniteError, next_on_grid, train
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,8 +75,9 @@ def test_sigkill_at_random_points_then_resume(tmp_path):
 @pytest.mark.parametrize("loop", ["host", "compiled"])
 def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path, loop):
     run_dir = tmp_path / "term"
-    proc = start(TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000",
-                         "--loop", loop])
+    proc = start(
+        TINY + ["--run-dir", str(run_dir), "--total-steps", "200000", "--checkpoint-every", "100000", "--loop", loop]
+    )
     deadline = time.time() + 300  # as wait_for_checkpoint's: the wait ends when the record appears
     while not [r for r in read_metrics(run_dir) if r["kind"] == "train"]:
         assert time.time() < deadline and proc.poll() is None
@@ -87,13 +88,22 @@ def test_sigterm_writes_final_checkpoint_and_exits_cleanly(tmp_path, loop):
     assert "stopped (SIGTERM)" in out
     meta = checkpoint.read_meta(checkpoint.resolve(run_dir))
     assert 0 < meta["env_steps"] < 200000
-    assert read_metrics(run_dir)[-1] == {"kind": "end", "env_step": meta["env_steps"], "reason": "SIGTERM",
-                                         "episodes": meta["counters"]["episodes"]}
+    assert read_metrics(run_dir)[-1] == {
+        "kind": "end",
+        "env_step": meta["env_steps"],
+        "reason": "SIGTERM",
+        "episodes": meta["counters"]["episodes"],
+    }
 
 
 def tiny(tmp_path, **kw):
-    return preset("tiny", **{**dict(run_dir=str(tmp_path / "run"), progress=False, total_env_steps=1200,
-                                    checkpoint_every_env_steps=400), **kw})
+    return preset(
+        "tiny",
+        **{
+            **dict(run_dir=str(tmp_path / "run"), progress=False, total_env_steps=1200, checkpoint_every_env_steps=400),
+            **kw,
+        },
+    )
 
 
 def test_full_disk_keeps_previous_checkpoint_and_metrics(tmp_path, monkeypatch):
@@ -132,8 +142,11 @@ def poisoned_after_150_updates(monkeypatch):
             state, buffer, metrics = learner.learn(state, buffer)
             bad = state.update_count > 150
             params = jax.tree.map(lambda p: jax.numpy.where(bad, jax.numpy.nan, p), state.params)
-            return (state._replace(params=params), buffer,
-                    {k: jax.numpy.where(bad, jax.numpy.nan, v) for k, v in metrics.items()})
+            return (
+                state._replace(params=params),
+                buffer,
+                {k: jax.numpy.where(bad, jax.numpy.nan, v) for k, v in metrics.items()},
+            )
 
         return learner._replace(learn=learn)
 
@@ -156,12 +169,22 @@ def metrics_of(tmp_path, name, seed):
     # Logging every 100 steps gives the compiled loop chunks of 25 iterations, as tiny() above (gcd of its 500-step
     # log and 400-step checkpoint intervals): at seed 0 the chunk program is the one the tests above compiled, read
     # from the compilation cache. Every other log interval compiles one more (about 16 s on 2 cores).
-    c = preset("tiny", run_dir=str(tmp_path / name), progress=False, total_env_steps=800, seed=seed,
-               checkpoint_every_env_steps=0, log_every_env_steps=100)
+    c = preset(
+        "tiny",
+        run_dir=str(tmp_path / name),
+        progress=False,
+        total_env_steps=800,
+        seed=seed,
+        checkpoint_every_env_steps=0,
+        log_every_env_steps=100,
+    )
     train(c)
     drop = {"steps_per_s", "wall_s"}
-    return [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / name)
-            if r["kind"] in ("train", "episode")]
+    return [
+        {k: v for k, v in r.items() if k not in drop}
+        for r in read_metrics(tmp_path / name)
+        if r["kind"] in ("train", "episode")
+    ]
 
 
 def test_same_seed_same_numbers_different_seed_different(tmp_path):
@@ -211,15 +234,23 @@ def test_checkpoint_round_trip_returns_the_state_that_was_saved(tmp_path):
     buffer = replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack)
     rng = np.random.default_rng(0)
     for i in range(30):
-        buffer = replay.add(buffer, replay.StepRow(
-            jax.numpy.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)), rng.integers(0, 6, 4),
-            rng.choice([-1.0, 1.0], 4).astype(np.float32), rng.random(4) < 0.2, rng.random(4) < 0.9,
-            np.full(4, i == 0)))
+        buffer = replay.add(
+            buffer,
+            replay.StepRow(
+                jax.numpy.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
+                rng.integers(0, 6, 4),
+                rng.choice([-1.0, 1.0], 4).astype(np.float32),
+                rng.random(4) < 0.2,
+                rng.random(4) < 0.9,
+                np.full(4, i == 0),
+            ),
+        )
     learn = jax.jit(learner.learn)
     for _ in range(4):
         state, _, _ = learn(state, buffer)
-    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.params),
-                                                         jax.tree.leaves(state.target_params)))
+    assert not all(
+        np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(state.target_params))
+    )
     ckpt = checkpoint.save(tmp_path / "run", 120, state, dict(config={}), buffer)
     template = learner.init(jax.random.PRNGKey(2))  # another init: nothing may leak through from it
     restored = checkpoint.restore_learner(ckpt, template)
@@ -236,8 +267,9 @@ def test_nonfinite_without_stop_rolls_back_and_finishes(tmp_path, poisoned_after
     assert result["reason"] == "done" and result["env_steps"] == 1200
     warnings = [r for r in read_metrics(tmp_path / "run") if r["kind"] == "warning"]
     assert warnings and all("rolled back" in w["message"] for w in warnings)
-    final = checkpoint.restore_learner(checkpoint.resolve(tmp_path / "run"),
-                                       make_learner(preset("tiny"), 6).init(jax.random.PRNGKey(0)))
+    final = checkpoint.restore_learner(
+        checkpoint.resolve(tmp_path / "run"), make_learner(preset("tiny"), 6).init(jax.random.PRNGKey(0))
+    )
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(final.params))
     assert int(final.update_count) <= 150
 
@@ -259,8 +291,11 @@ def test_best_eval_learner_is_kept_and_loadable(tmp_path, monkeypatch):
     import jax_ddqn.loop as loop
 
     scores = iter([-5.0, -2.0, -9.0])  # the second evaluation is the best
-    monkeypatch.setattr(loop, "evaluate", lambda *a, **k: dict(mean=next(scores), std=0.0, min=0.0, max=0.0, eps=k["eps"],
-                                                                sticky_action_prob=0.0))
+    monkeypatch.setattr(
+        loop,
+        "evaluate",
+        lambda *a, **k: dict(mean=next(scores), std=0.0, min=0.0, max=0.0, eps=k["eps"], sticky_action_prob=0.0),
+    )
     train(tiny(tmp_path, eval_every_env_steps=400))
     run_dir = tmp_path / "run"
     evals = [r for r in read_metrics(run_dir) if r["kind"] == "eval"]

@@ -17,8 +17,19 @@ from jax_ddqn.envs import AtariEnvs, crop_plan, make_vector_env
 from tests.conftest import ScriptedVectorEnv, frame_id
 
 
-def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=None, prioritized=False,
-         after_add=None, env=None, add=None):
+def fill(
+    lengths,
+    frame_stack,
+    slots,
+    steps,
+    lives_lost_at=None,
+    *,
+    truncate_at=None,
+    prioritized=False,
+    after_add=None,
+    env=None,
+    add=None,
+):
     """Drive AtariEnvs over a scripted env for `steps` steps, adding every row to a fresh buffer.
 
     `prioritized` gives the buffer a sum tree; `after_add(state) -> state`, if given, sees the buffer after every add;
@@ -26,8 +37,15 @@ def fill(lengths, frame_stack, slots, steps, lives_lost_at=None, *, truncate_at=
     the jitted `replay.add` the training loop runs.
     """
     num_envs = len(lengths)
-    c = preset("tiny", num_envs=num_envs, frame_stack=frame_stack, replay_capacity=slots * num_envs,
-               warmup_env_steps=num_envs, batch_size=1, env_steps_per_update=num_envs)
+    c = preset(
+        "tiny",
+        num_envs=num_envs,
+        frame_stack=frame_stack,
+        replay_capacity=slots * num_envs,
+        warmup_env_steps=num_envs,
+        batch_size=1,
+        env_steps_per_update=num_envs,
+    )
     env = env or ScriptedVectorEnv(lengths, frame_stack, lives_lost_at, truncate_at=truncate_at)
     envs = AtariEnvs(c, num_envs, 0, training=True, env=env)
     envs.reset()
@@ -89,7 +107,7 @@ def test_every_valid_slot_is_a_real_transition_and_none_is_missed(lengths, frame
     oldest_step = max(steps - size, 0)
     expected = 0
     for lane in range(len(lengths)):
-        lane_log = [entry for entry in env.log if entry[0] == lane][:steps + 1]
+        lane_log = [entry for entry in env.log if entry[0] == lane][: steps + 1]
         for step in range(oldest_step + frame_stack - 1, steps - 1):
             _, ep, t = lane_log[step]
             _, next_ep, _ = lane_log[step + 1]
@@ -167,8 +185,16 @@ def test_init_rejects_capacity_that_does_not_split_into_lanes():
 @pytest.mark.parametrize("crop", [(0, 0), (34, 16)], ids=["full-frame", "cropped"])
 def test_stacks_match_real_ale_frame_stacking(crop):
     """Frames stored once and restacked equal the stacks AtariVectorEnv itself returns, across resets."""
-    c = preset("tiny", num_envs=2, replay_capacity=400, max_episode_frames=120, warmup_env_steps=2, batch_size=1,
-               crop_top=crop[0], crop_bottom=crop[1])
+    c = preset(
+        "tiny",
+        num_envs=2,
+        replay_capacity=400,
+        max_episode_frames=120,
+        warmup_env_steps=2,
+        batch_size=1,
+        crop_top=crop[0],
+        crop_bottom=crop[1],
+    )
     envs = AtariEnvs(c, 2, 3, training=True)
     obs = envs.reset()
     state = replay.init(c.replay_capacity, 2, (42, 42), 4)
@@ -218,8 +244,15 @@ def test_sampled_actions_rewards_and_terminals_are_what_the_env_produced():
     and done_t whether that step ended the episode. Catches: done_t read one slot late (done[t+1]); rewards clipped
     to [0, 1]; the action of the next or previous slot; rewards stored unclipped."""
     lengths, frame_stack = [[5, 3], [7], [4, 6]], 2
-    c = preset("tiny", num_envs=3, frame_stack=frame_stack, replay_capacity=3 * 40, warmup_env_steps=3,
-               batch_size=1, env_steps_per_update=3)
+    c = preset(
+        "tiny",
+        num_envs=3,
+        frame_stack=frame_stack,
+        replay_capacity=3 * 40,
+        warmup_env_steps=3,
+        batch_size=1,
+        env_steps_per_update=3,
+    )
     env = ScriptedVectorEnv(lengths, frame_stack)
     envs = AtariEnvs(c, 3, 0, training=True, env=env)
     obs = envs.reset()

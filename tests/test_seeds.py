@@ -26,8 +26,15 @@ from jax_ddqn.run_log import read_metrics
 
 # 100-step episodes (400 frames): every lane ends one in each segment, and resets happen mid-chunk. Each segment
 # ends with an evaluation under two protocols (the second: eps 0.05 with sticky actions, config second_eval_eps).
-TINY = dict(max_episode_frames=400, log_every_env_steps=100, checkpoint_every_env_steps=0, progress=False,
-            eval_every_env_steps=600, eval_episodes=2, second_eval_eps=0.05)
+TINY = dict(
+    max_episode_frames=400,
+    log_every_env_steps=100,
+    checkpoint_every_env_steps=0,
+    progress=False,
+    eval_every_env_steps=600,
+    eval_episodes=2,
+    second_eval_eps=0.05,
+)
 FIRST, TOTAL = 600, 1_200
 RTOL, ATOL = 1e-4, 1e-6
 
@@ -96,9 +103,13 @@ def test_each_seed_evaluates_under_both_protocols(runs):
         first = [r for r in records if r["kind"] == "eval"]
         second = [r for r in records if r["kind"] == "eval2"]
         assert [(r["env_step"], r["eps"], r["sticky_action_prob"], r["episodes"]) for r in first] == [
-            (FIRST, 0.01, 0.0, 2), (TOTAL, 0.01, 0.0, 2)]
+            (FIRST, 0.01, 0.0, 2),
+            (TOTAL, 0.01, 0.0, 2),
+        ]
         assert [(r["env_step"], r["eps"], r["sticky_action_prob"], r["episodes"]) for r in second] == [
-            (FIRST, 0.05, 0.25, 2), (TOTAL, 0.05, 0.25, 2)]
+            (FIRST, 0.05, 0.25, 2),
+            (TOTAL, 0.05, 0.25, 2),
+        ]
         # Each pair plays from one seed (the same no-op draws); only the first records value estimates.
         assert [r["seed"] for r in first] == [r["seed"] for r in second]
         assert all("q_taken_mean" in r for r in first) and not any("q_taken_mean" in r for r in second)
@@ -107,15 +118,23 @@ def test_each_seed_evaluates_under_both_protocols(runs):
 def test_seed_configs_name_each_seeds_directory():
     c = preset("tiny", seed=3, num_seeds=3, run_dir="runs/x")
     assert [(s.seed, s.num_seeds, s.run_dir) for s in seed_configs(c)] == [
-        (3, 1, "runs/x/s3"), (4, 1, "runs/x/s4"), (5, 1, "runs/x/s5")]
+        (3, 1, "runs/x/s3"),
+        (4, 1, "runs/x/s4"),
+        (5, 1, "runs/x/s5"),
+    ]
     assert [s.run_dir for s in seed_configs(preset("tiny", seed=0, num_seeds=2))] == [
-        "runs/pong-tiny-s0-1/s0", "runs/pong-tiny-s0-1/s1"]
+        "runs/pong-tiny-s0-1/s0",
+        "runs/pong-tiny-s0-1/s1",
+    ]
 
 
-@pytest.mark.parametrize("overrides,message", [
-    (dict(num_seeds=0), "invalid num_seeds=0: must be >= 1"),
-    (dict(num_seeds=2, loop="host", eps_schedule="linear"), "invalid num_seeds=2: must be 1 with loop='host'"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        (dict(num_seeds=0), "invalid num_seeds=0: must be >= 1"),
+        (dict(num_seeds=2, loop="host", eps_schedule="linear"), "invalid num_seeds=2: must be 1 with loop='host'"),
+    ],
+)
 def test_bad_num_seeds_is_refused(overrides, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         preset("tiny", **overrides)

@@ -29,10 +29,22 @@ def config(**kw):
     # some steps and not others; Adam's eps is the size of the smaller gradients, so the clipped scale shows in
     # the step (with eps ~ 0, Adam's first step is lr * sign(g) whatever the clip did); lr halves every update;
     # a Polyak step every update plus a hard copy every 2nd; K = 4 updates per learn call.
-    base = dict(gamma=0.9, huber_delta=0.5, learning_rate=1e-2, lr_decay_every_updates=1, lr_decay_factor=0.5,
-                adam_eps=1e-4, max_grad_norm=0.5, target_tau=0.3, target_update_every_updates=1,
-                target_hard_copy_every_updates=2, env_steps_per_update=1, replay_capacity=200,
-                warmup_env_steps=40, batch_size=8)
+    base = dict(
+        gamma=0.9,
+        huber_delta=0.5,
+        learning_rate=1e-2,
+        lr_decay_every_updates=1,
+        lr_decay_factor=0.5,
+        adam_eps=1e-4,
+        max_grad_norm=0.5,
+        target_tau=0.3,
+        target_update_every_updates=1,
+        target_hard_copy_every_updates=2,
+        env_steps_per_update=1,
+        replay_capacity=200,
+        warmup_env_steps=40,
+        batch_size=8,
+    )
     return preset("tiny", **{**base, **kw})
 
 
@@ -110,13 +122,18 @@ class ReferenceLearner:
         pick = q_next_online.argmax(axis=1)
         bootstrap = q_next_target[np.arange(len(pick)), pick]
         not_done = 1.0 - np.asarray(batch.done_t, np.float64)
-        return np.asarray(batch.reward_t, np.float64) + self.c.gamma * not_done * bootstrap, q_next_online, q_next_target
+        return (
+            np.asarray(batch.reward_t, np.float64) + self.c.gamma * not_done * bootstrap,
+            q_next_online,
+            q_next_target,
+        )
 
     def loss_and_grad(self, batch):
         y, *_ = self.targets(batch)
         params32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), self.params)
-        (value, td), grad = self.value_and_grad(params32, jnp.asarray(y, jnp.float32), batch.obs_tm1,
-                                                batch.action_tm1, batch.mask)
+        (value, td), grad = self.value_and_grad(
+            params32, jnp.asarray(y, jnp.float32), batch.obs_tm1, batch.action_tm1, batch.mask
+        )
         return float(value), np.asarray(td, np.float64), to64(grad)
 
     def step(self, batch):
@@ -131,7 +148,10 @@ class ReferenceLearner:
         t = self.count
         self.params = jax.tree.map(
             lambda p, m, v: p - lr * (m / (1 - b1**t)) / (np.sqrt(v / (1 - b2**t)) + self.c.adam_eps),
-            self.params, self.mu, self.nu)
+            self.params,
+            self.mu,
+            self.nu,
+        )
         c = self.c
         if t % c.target_update_every_updates == 0:
             self.target = jax.tree.map(lambda p, q: c.target_tau * p + (1 - c.target_tau) * q, self.params, self.target)
@@ -142,8 +162,9 @@ class ReferenceLearner:
 
 def assert_tree_close(actual, expected, rtol=2e-5, atol=1e-6, what=""):
     for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(actual)[0], jax.tree.leaves(expected)):
-        np.testing.assert_allclose(np.asarray(a, np.float64), b, rtol=rtol, atol=atol,
-                                   err_msg=f"{what}{jax.tree_util.keystr(path)}")
+        np.testing.assert_allclose(
+            np.asarray(a, np.float64), b, rtol=rtol, atol=atol, err_msg=f"{what}{jax.tree_util.keystr(path)}"
+        )
 
 
 def test_fixture_exercises_every_branch(setup):
@@ -194,10 +215,17 @@ def test_learn_advances_the_rng_once_per_update(setup):
     buffer = replay.init(c.replay_capacity, c.num_envs, (42, 42), c.frame_stack)
     rng = np.random.default_rng(0)
     for i in range(20):
-        buffer = replay.add(buffer, replay.StepRow(
-            jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)), jnp.asarray(rng.integers(0, 4, 4)),
-            jnp.asarray(rng.choice([-1.0, 1.0], 4), jnp.float32), jnp.zeros(4, bool), jnp.ones(4, bool),
-            jnp.full(4, i == 0)))
+        buffer = replay.add(
+            buffer,
+            replay.StepRow(
+                jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
+                jnp.asarray(rng.integers(0, 4, 4)),
+                jnp.asarray(rng.choice([-1.0, 1.0], 4), jnp.float32),
+                jnp.zeros(4, bool),
+                jnp.ones(4, bool),
+                jnp.full(4, i == 0),
+            ),
+        )
     after, _, _ = setup.learn(state, buffer)
     key, expected = state.rng, state
     for _ in range(4):  # K = num_envs / env_steps_per_update
