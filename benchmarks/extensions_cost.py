@@ -124,7 +124,8 @@ def write_markdown(result: dict, path: Path) -> None:
         "`learner.learn`: K = 8 sampled updates per call, im2col convs, every variant interleaved round by round "
         "from the same start. Ratios are to plain Double DQN in the same run (the range: per round).",
         "",
-        "| case | variant | ms per update (median) | best | x plain (median; rounds) | replay bytes / transition | sum tree bytes / transition |",
+        "| case | variant | ms per update (median) | best | x plain (median; rounds) | replay bytes / transition "
+        "| sum tree bytes / transition |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in result["rows"]:

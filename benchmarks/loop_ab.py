@@ -1,4 +1,5 @@
-"""Both training loops resumed side by side from one real run's checkpoint: late-training steps/s, same machine, same moment.
+"""Both training loops resumed side by side from one real run's checkpoint: late-training steps/s, same machine,
+same moment.
 
     python benchmarks/loop_ab.py runs/default-s2 [--steps 20000 --rounds 2 --out benchmarks/results/loop-ab.json]
 
@@ -83,7 +84,8 @@ def main() -> None:
     for i, l in enumerate(legs):
         print(f"| {i + 1} | {l['loop']} | {l['steps_per_s']:.1f} |")
     print(
-        f"\ncompiled / host: {result['compiled_over_host']:.2f}x (medians {median['compiled']:.1f} vs {median['host']:.1f})"
+        f"\ncompiled / host: {result['compiled_over_host']:.2f}x "
+        f"(medians {median['compiled']:.1f} vs {median['host']:.1f})"
     )
 
 

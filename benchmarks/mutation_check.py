@@ -438,7 +438,8 @@ def main() -> None:
         "# Tests that fail on a wrong update",
         "",
         f"Each row is one plausible wrong implementation, applied alone to a copy of the tree, and the test that must "
-        f"fail with it in. `python benchmarks/mutation_check.py` at commit `{commit}`{' (with local changes)' if dirty else ''}, "
+        f"fail with it in. `python benchmarks/mutation_check.py` at commit `{commit}`"
+        f"{' (with local changes)' if dirty else ''}, "
         f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, on {machine['cpu_model']} "
         f"(family/model {machine['cpu_family_model']}, {machine['logical_cores']} cores). "
         f"Caught {sum(r['verdict'] == 'caught' for r in rows)} of {len(rows)}.",

@@ -1,6 +1,7 @@
 """Two presets' cost per agent step, side by side on one machine: the `fast` preset against `default`.
 
-    python benchmarks/preset_ab.py [--presets default fast --steps 10000 --rounds 2 --out benchmarks/results/preset-ab.json]
+    python benchmarks/preset_ab.py [--presets default fast --steps 10000 --rounds 2]
+        [--out benchmarks/results/preset-ab.json]
 
 The wall-clock target of #20 (half of `default`'s minutes to a first evaluation >= 18, on the same machine) is
 agent steps times the cost of each. The study's runs give the agent steps (a seed replays bit for bit on the

@@ -12,8 +12,8 @@ time-stamped by polling), over that window. One program: its median over its lea
 (compilation) dropped, times S. Per seed: that divided by S. (Run 1 summed each process's own median for S
 processes too, which overstates them where their learning did not overlap; the page says so.) Learning at the
 preset's replay ratio is what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run
-twice: its gap is the noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and machine only), each
-row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
+twice: its gap is the noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and
+machine only), each row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
 """
 
 from __future__ import annotations

@@ -359,8 +359,8 @@ goes (what is left is one level more and a tree twice the size):
 {split}
 
 jaxlib has no flag that turns that pass off. In training it is small: at the default preset one PER update (sample,
-update, weights) costs under 0.6 ms at 100k-1M leaves, against about 29 ms for the update itself as docs/extensions-cost.md measured it
-(docs/extensions-cost.md puts the whole of PER at 1.03x).
+update, weights) costs under 0.6 ms at 100k-1M leaves, against about 29 ms for the update itself as
+docs/extensions-cost.md measured it (docs/extensions-cost.md puts the whole of PER at 1.03x).
 
 ## Fixed sizes: per call from the host (dispatch included) and per operation inside a scan
 

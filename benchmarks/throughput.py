@@ -488,8 +488,8 @@ def bench_replay() -> list[dict]:
 
 
 def bench_end_to_end(preset_name: str, loop: str, steps: int, **overrides) -> dict:
-    """A preset's training steps/s, learner running (a short warm-up and a small replay: neither changes the per-step cost),
-    with config `overrides` on top."""
+    """A preset's training steps/s, learner running (a short warm-up and a small replay: neither changes the
+    per-step cost), with config `overrides` on top."""
     import tempfile
 
     from jax_ddqn.loop import train
@@ -572,8 +572,9 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
             "-"
             if env8[key] >= 0.9 or "policy_ms" not in env8
             else (
-                f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward that picks "
-                f"the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own, on the same "
+                f"each 8-env step costs {gap_ms:.2f} ms more than raw's {raw_step_ms:.2f}; the Q-network forward "
+                f"that picks the actions (raw draws them at random) takes {env8['policy_ms']:.2f} ms of it on its own, "
+                f"on the same "
                 f"2 cores as ALE, so with nothing else added the ratio could reach "
                 f"{raw_step_ms / (raw_step_ms + env8['policy_ms']):.2f}x"
             )
@@ -609,7 +610,8 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
             "-"
             if ratio >= 2.0 or rate[ours] is None
             else (
-                f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; the fastest "
+                f"plain JAX already runs {rate['plain_jax']:.0f} GFLOP/s, so 2x needs {2 * rate['plain_jax']:.0f}; "
+                f"the fastest "
                 f"update measured here ({best}) runs {l['update_gflop'] / best_ms * 1e3:.0f}"
             )
         )
@@ -728,7 +730,8 @@ def write_markdown(result: dict, path: Path) -> None:
         "Q-network forward that picks one step's actions, alone. All the columns of a row were measured "
         "interleaved, round by round.",
         "",
-        "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s | XLA scan / raw | policy ms per step |",
+        "| envs | raw steps/s | host steps/s | host / raw | compiled steps/s | compiled / raw | XLA scan steps/s "
+        "| XLA scan / raw | policy ms per step |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     lines += [
@@ -746,7 +749,8 @@ def write_markdown(result: dict, path: Path) -> None:
         "42x42 network (4 x conv 32 3x3/2 SAME, dense 256).",
         "",
         "fused = our path (add + K updates sampled inside jit per call, in a `lax.scan`, im2col convs); "
-        "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, XLA convs); "
+        "plain JAX = CleanRL pattern (numpy batch sampled on the host and transferred, one jitted update per call, "
+        "XLA convs); "
         "torch = PyTorch CPU, same network and update.",
         "",
         "GFLOP/update is XLA's count for one update (forward, backward, Adam); GFLOP/s divides it by a column's "
@@ -761,7 +765,9 @@ def write_markdown(result: dict, path: Path) -> None:
         "became a `lax.scan`; fused, XLA convs is always unrolled, as XLA's own convolutions crawl inside a scan. "
         "All the columns of a row were measured interleaved, round by round.",
         "",
-        "| network | screen | batch | fused K=8 | fused K=2 | fused K=1 | fused K=2, XLA convs | unrolled K=2 | unrolled K=8 | plain JAX | torch | plain JAX / fused K=8 | torch / fused K=8 | GFLOP/update | GFLOP/s fused K=8 | GFLOP/s torch | faults per call: fused K=1 / K=8 / plain / torch |",
+        "| network | screen | batch | fused K=8 | fused K=2 | fused K=1 | fused K=2, XLA convs | unrolled K=2 "
+        "| unrolled K=8 | plain JAX | torch | plain JAX / fused K=8 | torch / fused K=8 | GFLOP/update "
+        "| GFLOP/s fused K=8 | GFLOP/s torch | faults per call: fused K=1 / K=8 / plain / torch |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
 
@@ -786,7 +792,8 @@ def write_markdown(result: dict, path: Path) -> None:
         "| --- | --- | --- | --- | --- | --- |",
     ]
     lines += [
-        f"| {x['capacity']:,} | {x['screen']} | {x['add_us']:.0f} | {x['sample_us']:.0f} | {x['bytes_per_transition']:.0f} | {x['buffer_gib']:.3f} |"
+        f"| {x['capacity']:,} | {x['screen']} | {x['add_us']:.0f} | {x['sample_us']:.0f} "
+        f"| {x['bytes_per_transition']:.0f} | {x['buffer_gib']:.3f} |"
         for x in r["replay"]
     ]
     lines += [

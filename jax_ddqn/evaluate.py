@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         c, params, ckpt = load_agent(args.path)
     except checkpoint.CheckpointError as e:
-        raise SystemExit(f"error: {e}")
+        raise SystemExit(f"error: {e}") from None
     if args.protocols:
         return _protocols(args, c, params, ckpt)
     result = evaluate(
@@ -289,7 +289,8 @@ def main(argv: list[str] | None = None) -> dict:
     dist = ", ".join(f"{k} {v:.1%}" for k, v in sorted(result["action_distribution"].items(), key=lambda kv: -kv[1]))
     print(
         f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
-        f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) at eps {args.eps}"
+        f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) "
+        f"at eps {args.eps}"
     )
     print(f"actions: {dist}")
     if out is None:

@@ -86,8 +86,9 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
         old = json.loads(config_path.read_text())["config"]
         differing = sorted(k for k, v in to_dict(c).items() if k not in _RESUMABLE_FIELDS and old.get(k) != v)
         if differing or checkpoint.list_checkpoints(run_dir):
+            holds = "settings differ: " + ", ".join(differing) if differing else "it has checkpoints"
             raise RunDirError(
-                f"run directory {run_dir} already holds a run ({'settings differ: ' + ', '.join(differing) if differing else 'it has checkpoints'}); "
+                f"run directory {run_dir} already holds a run ({holds}); "
                 f"use --resume {run_dir} to continue it, --run-dir for a new one, or --overwrite to replace it"
             )
     lock_run_dir(run_dir)  # before anything is written or removed there
@@ -119,7 +120,8 @@ def resume_config(saved: Config, asked: Config) -> Config:
     changed = sorted(k for k, v in new.items() if k not in RESUME_CHANGES and old[k] != v)
     if changed:
         raise RunDirError(
-            f"--resume continues {saved.run_dir} with its own settings, so {', '.join(f'{k}={new[k]!r}' for k in changed)} "
+            f"--resume continues {saved.run_dir} with its own settings, "
+            f"so {', '.join(f'{k}={new[k]!r}' for k in changed)} "
             f"cannot apply (the run has {', '.join(f'{k}={old[k]!r}' for k in changed)}); on resume only "
             f"{', '.join(RESUME_CHANGES)} may change; start a new run with --run-dir for other settings"
         )
@@ -678,7 +680,8 @@ def learner_health(run: Run) -> dict | None:
 
 
 def save(run: Run, best: bool = False) -> bool:
-    """Checkpoint now (or replace RUN_DIR/best); a failed write (full disk, say) is reported and the previous one kept."""
+    """Checkpoint now (or replace RUN_DIR/best); a failed write (full disk, say) is reported and the previous one
+    kept."""
     c, counters = run.config, run.counters
     counters.wall_s = time.perf_counter() - run.t_start
     meta = dict(config=to_dict(c), n_actions=run.n_actions, counters=dataclasses.asdict(counters), **run.info)

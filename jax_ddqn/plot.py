@@ -74,7 +74,8 @@ def plot_runs(
 ) -> Path:
     """Draw every run into one PNG at `out`: panel 1 against agent steps, panel 2 against minutes of training.
     Each run is one colour: its evaluation means (line, markers, +- std band), a second protocol's means if it
-    ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines` marks target scores (Pong's 18 and 20, say).
+    ran one (dash-dot, squares), and its training-episode scores (rolling `window`-episode mean, thin). `hlines`
+    marks target scores (Pong's 18 and 20, say).
     `references` are (label, agent steps, evaluation means) of runs known only by a summary, drawn black on the
     agent-steps panel alone (their minutes came from another machine, say)."""
     try:
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> Path:
     try:
         out = plot_runs(args.run_dirs, args.out, hlines=args.hlines, title=args.title, window=args.window)
     except PlotError as e:
-        raise SystemExit(f"error: {e}")
+        raise SystemExit(f"error: {e}") from None
     print(f"wrote {out}")
     return out
 

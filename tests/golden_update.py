@@ -67,7 +67,8 @@ def recorded_on() -> str:
     import jaxlib
 
     m = machine_info()
-    return f"jaxlib {jaxlib.__version__} on {m['cpu_model']} (family/model {m['cpu_family_model']}; {' '.join(m['cpu_flags'])})"
+    flags = " ".join(m["cpu_flags"])
+    return f"jaxlib {jaxlib.__version__} on {m['cpu_model']} (family/model {m['cpu_family_model']}; {flags})"
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ def reference_windows(env, rows, frame_stack, n_step, gamma):
     for lane in range(LANES):
         log = [entry for entry in env.log if entry[0] == lane]
 
-        def follows(i):
+        def follows(i, log=log):
             return log[i][1] == log[i + 1][1]
 
         for start in range(oldest + frame_stack - 1, newest):
@@ -189,7 +189,8 @@ def test_sample_draws_the_same_starts_whatever_n(lengths, truncations, life_loss
     by_frame = {old["obs_tm1"][i, -1].tobytes(): i for i in np.flatnonzero(old["mask"])}
     for i in np.flatnonzero(one.mask):
         j = by_frame[one.obs_tm1[i, -1].tobytes()]
-        assert_bits_equal({k: v[j : j + 1] for k, v in old.items()}, jax.tree.map(lambda x: x[i : i + 1], one), gamma)
+        got = jax.tree.map(lambda x, i=i: x[i : i + 1], one)
+        assert_bits_equal({k: v[j : j + 1] for k, v in old.items()}, got, gamma)
     three = jax.device_get(sample(state, key, batch_size=16, frame_stack=4, n_step=3, gamma=gamma))
     assert np.array_equal(three.mask, one.mask) and np.array_equal(three.obs_tm1, one.obs_tm1)
     ref = reference_windows(env, rows, 4, 3, gamma)

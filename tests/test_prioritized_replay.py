@@ -30,7 +30,8 @@ def inspect(state, frame_stack):
 
 @jax.jit
 def with_priorities(state, values):
-    """`state` with every sampleable leaf set to `values` [T, N] (> 0) and the max raised to their max, as updates would."""
+    """`state` with every sampleable leaf set to `values` [T, N] (> 0) and the max raised to their max, as updates
+    would."""
     slots, lanes = state.action.shape
     every = jnp.arange(slots * lanes, dtype=jnp.int32)
     ok = prioritized.get(state.priority, every) > 0

@@ -55,7 +55,7 @@ def test_sigkill_at_random_points_then_resume(tmp_path):
     args = ["--run-dir", str(run_dir), "--total-steps", "2400", "--checkpoint-every", "400"]
     proc = start(TINY + args)
     wait_for_checkpoint(run_dir, proc)
-    for attempt in range(2):
+    for _ in range(2):
         time.sleep(float(rng.uniform(0.0, 2.0)))
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
