@@ -1,0 +1,124 @@
+"""Figures in a study's markdown (notes, findings, page templates) are read from the runs, not typed: a
+placeholder `[[what RUN ARG...]]` is replaced by the figure when the page is built, so prose cannot drift from
+the data. Steps are written as agent steps: 75k, 1M or 75000.
+
+    [[eval fast-s0 75k]]          evaluation mean at that step: 2.8
+    [[evalpm fast-s0 150k]]       mean +- std: 19.4 +- 0.9
+    [[evalmin fast-s2 225k]]      the evaluation's worst game (evalmax: its best): -21
+    [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std)
+    [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
+    [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
+    [[best noisy-s0]]             the best evaluation and where: 16.3 at 225k
+    [[minutes fast-s0-25-1 150k]] training minutes at that step: 45.1
+    [[ms noisy-s0 160k]]          median ms per agent step over learning windows after that step: 15.1
+    [[returns noisy-s0 25k 200k 300k]]  training-return means per 25k from 200k to 300k, lowest to highest:
+                                  13.9 to 16.9 (the upper bound is left out; leave it off for the run's end)
+    [[return noisy-s0 25k 200k]]  one such mean
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+import numpy as np
+
+from studies import rundata
+from studies.plans import PlanError
+
+PLACEHOLDER = re.compile(r"\[\[([^\[\]]+)\]\]")
+
+
+class FigureError(ValueError):
+    """A placeholder names no figure the run has."""
+
+
+def steps(text: str) -> int:
+    """75k -> 75000, 1M -> 1000000, 75000 -> 75000."""
+    scale = {"k": 1_000, "M": 1_000_000}.get(text[-1], 1)
+    return int(float(text[:-1] if scale > 1 else text) * scale)
+
+
+def _step_text(s: float) -> str:
+    return f"{s / 1000:.0f}k"
+
+
+def _eval_at(run: str, at: str, kind: str = "eval") -> dict:
+    step = steps(at)
+    hit = next((e for e in rundata.evaluations(run, kind) if e["env_step"] == step), None)
+    if hit is None:
+        have = ", ".join(_step_text(e["env_step"]) for e in rundata.evaluations(run, kind))
+        raise FigureError(f"{run} has no {kind} at {at} ({step} agent steps); it has: {have}")
+    return hit
+
+
+def _pm(e: dict) -> str:
+    return f"{e['mean']:.1f} +- {e['std']:.1f}"
+
+
+def _first(run: str, bar: str) -> str:
+    hit = rundata.first_at(rundata.evaluations(run), float(bar))
+    return "not reached" if hit is None else _step_text(hit["env_step"])
+
+
+def _first_minutes(run: str, bar: str) -> str:
+    hit = rundata.first_at(rundata.evaluations(run), float(bar))
+    if hit is None:
+        raise FigureError(f"{run} has no evaluation >= {bar}, so no minutes to it")
+    return f"{hit['wall_s'] / 60:.0f}"
+
+
+def _buckets(run: str, every: str, start: str, end: str | None) -> list[float]:
+    lo, hi = steps(start), np.inf if end is None else steps(end)
+    means = [m for s, m, _ in rundata.training_returns(run, steps(every)) if lo <= s < hi]
+    if not means:
+        raise FigureError(f"{run} has no training episodes per {every} from {start} to {end or 'its end'}")
+    return means
+
+
+def _returns(run: str, every: str, start: str, end: str | None = None) -> str:
+    means = _buckets(run, every, start, end)
+    return f"{min(means):.1f} to {max(means):.1f}"
+
+
+def _return(run: str, every: str, start: str) -> str:
+    return f"{_buckets(run, every, start, str(steps(start) + steps(every)))[0]:.1f}"
+
+
+def _ms(run: str, after: str | None = None) -> str:
+    ms = rundata.learning_ms_per_step(run, None if after is None else steps(after))
+    if ms is None:
+        raise FigureError(f"{run} has no learning windows after {after}")
+    return f"{ms:.1f}"
+
+
+FIGURES: dict[str, Callable[..., str]] = {
+    "eval": lambda run, at: f"{_eval_at(run, at)['mean']:.1f}",
+    "evalpm": lambda run, at: _pm(_eval_at(run, at)),
+    "evalmin": lambda run, at: f"{_eval_at(run, at)['min']:g}",
+    "evalmax": lambda run, at: f"{_eval_at(run, at)['max']:g}",
+    "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
+    "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
+    "first": _first,
+    "firstmin": _first_minutes,
+    "best": lambda run: rundata.best_eval_text(rundata.evaluations(run)),
+    "minutes": lambda run, at: f"{rundata.minutes_to(run, steps(at)):.1f}",
+    "ms": _ms,
+    "returns": _returns,
+    "return": _return,
+}
+
+
+def render(text: str, where: str) -> str:
+    """`text` with every placeholder replaced by its figure; `where` names the file in errors."""
+
+    def figure(match: re.Match) -> str:
+        what, *args = match.group(1).split()
+        if what not in FIGURES:
+            raise FigureError(f"{where}: unknown figure [[{match.group(1)}]]; known: {', '.join(FIGURES)}")
+        try:
+            return FIGURES[what](*args)
+        except (TypeError, FigureError, PlanError) as err:
+            raise FigureError(f"{where}: [[{match.group(1)}]]: {err}") from err
+
+    return PLACEHOLDER.sub(figure, text)

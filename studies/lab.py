@@ -1,0 +1,130 @@
+"""The lab's runner: every study's planned runs (STUDY/plan.toml), their state, and their pages.
+
+    python studies/lab.py status [STUDY]              # every planned run: state, agent steps, command to go on
+    nohup nice python studies/lab.py run STUDY/RUN &  # start RUN, or resume it from its checkpoint or carry
+    python studies/lab.py archive [STUDY]             # commit-sized copies of the runs into STUDY/runs/
+    python studies/lab.py report                      # every STUDY/README.md, results.md/.json, README's table
+    python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
+
+A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
+metrics.jsonl, checkpoints with the replay), by `python train.py` with the plan's flags. runs/ is not in git and
+may not outlive a machine, so `archive` copies each run's config.json and metrics.jsonl to STUDY/runs/RUN/, which
+is committed and which every page reads when the live directory is gone; a run not yet done also keeps its carry
+there (the newest checkpoint and best/ without the replay, a few MB), from which `run` rebuilds the directory on
+another machine and resumes, its replay refilling from empty (say so in the run's notes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import shutil
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: `python studies/lab.py`
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from jax_ddqn import checkpoint
+from jax_ddqn.machine import describe, machine_info
+from studies import pages, rundata
+from studies.plans import ROOT, RunPlan, every_run, find, runs, studies
+
+CARRY = "carry"  # STUDY/runs/RUN/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
+
+
+def command(run: RunPlan) -> list[str]:
+    """The train.py command that starts the run, or resumes it (to its total steps) from its checkpoint."""
+    live = run.live.relative_to(ROOT)
+    if checkpoint.list_checkpoints(run.live):
+        resume = ["--resume", str(live), "--total-steps", str(run.total_steps), "--no-progress"]
+        return [sys.executable, "train.py", *resume]
+    return [sys.executable, "train.py", *run.train_flags(), "--run-dir", str(live)]
+
+
+def archive(run: RunPlan) -> str | None:
+    """Copy a started run's small files into the repo and, while it is not done, its carry; what it did."""
+    if not (run.live / "metrics.jsonl").exists():
+        return None
+    run.archive.mkdir(parents=True, exist_ok=True)
+    for file in rundata.KEPT_FILES:
+        shutil.copyfile(run.live / file, run.archive / file)
+    state, reached = rundata.progress(run.name)
+    carry = run.archive / CARRY
+    shutil.rmtree(carry, ignore_errors=True)
+    newest = checkpoint.list_checkpoints(run.live)[-1:]
+    if state != "done" and newest:
+        checkpoint.save_learner_copy(newest[0], carry / "checkpoints")
+        if (run.live / checkpoint.BEST / "meta.json").is_file():
+            shutil.copytree(run.live / checkpoint.BEST, carry / checkpoint.BEST)
+    kept = f", carry {newest[0].name}" if carry.is_dir() else ""
+    return f"{run.study}/{run.name}: {state} ({reached:,} agent steps) -> {run.archive.relative_to(ROOT)}{kept}"
+
+
+def restore_from_carry(run: RunPlan) -> bool:
+    """Rebuild the live directory from the committed files and carry when the machine lacks it; True if it did."""
+    carry = run.archive / CARRY
+    if run.live.exists() or not (carry / "checkpoints").is_dir():
+        return False
+    run.live.mkdir(parents=True)
+    for file in rundata.KEPT_FILES:
+        shutil.copyfile(run.archive / file, run.live / file)
+    shutil.copytree(carry / "checkpoints", run.live / "checkpoints")
+    if (carry / checkpoint.BEST).is_dir():
+        shutil.copytree(carry / checkpoint.BEST, run.live / checkpoint.BEST)
+    return True
+
+
+def start(run: RunPlan) -> None:
+    """Become the run's train.py process (so the PID `nohup ... &` prints takes SIGTERM and checkpoints)."""
+    here = machine_info()
+    if run.cpu and here["cpu_family_model"] != run.cpu:
+        sys.exit(f"{run.name} is planned on a CPU of family/model {run.cpu}; this machine is {describe(here)}.")
+    state, reached = rundata.progress(run.name)
+    if state in ("done", "stopped"):
+        sys.exit(f"{run.name} is {state} at {reached:,} agent steps{': ' + run.ended if run.ended else ''}.")
+    if restore_from_carry(run):
+        print(f"{run.name}: {run.live.relative_to(ROOT)} rebuilt from {run.archive / CARRY} (no replay)")
+    run.live.parent.mkdir(parents=True, exist_ok=True)
+    os.chdir(ROOT)
+    cmd = command(run)
+    os.execv(cmd[0], cmd)
+
+
+def report() -> list[Path]:
+    """Every study's page (STUDY/report.py), then the results index and the README's table built from them."""
+    written = []
+    for study in studies():
+        written += importlib.import_module(f"studies.{study}.report").build()
+    return written + importlib.import_module("studies.index").build()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="what", required=True)
+    sub.add_parser("status").add_argument("study", nargs="?", choices=studies())
+    sub.add_parser("run").add_argument("run", help="STUDY/RUN or RUN, as `status` lists them")
+    sub.add_parser("archive").add_argument("study", nargs="?", choices=studies())
+    sub.add_parser("report")
+    returns = sub.add_parser("returns", help="a run's training-return averages and speed, as its notes quote them")
+    returns.add_argument("run")
+    returns.add_argument("--every", type=int, default=25_000, help="agent steps per average")
+    returns.add_argument("--after", type=int, default=0, help="speed from windows after this agent step only")
+    args = parser.parse_args(argv)
+    chosen = [args.study] if getattr(args, "study", None) else studies()
+    if args.what == "status":
+        print("\n\n".join(f"{study}:\n{pages.status_table(runs(study))}" for study in chosen))
+    elif args.what == "run":
+        start(find(args.run))
+    elif args.what == "archive":
+        done = [archive(run) for run in every_run().values() if run.study in chosen]
+        print("\n".join(d for d in done if d) or "no run has a live directory here (runs/studies/)")
+    elif args.what == "report":
+        print("\n".join(f"wrote {p.relative_to(ROOT)}" for p in report()))
+    else:
+        print(rundata.returns_text(find(args.run).name, args.every, args.after))
+
+
+if __name__ == "__main__":
+    main()
