@@ -10,7 +10,9 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
     [[best noisy-s0]]             the best evaluation and where: 16.3 at 225k
     [[minutes fast-s0-25-1 150k]] training minutes at that step: 45.1
-    [[ms noisy-s0 160k]]          median ms per agent step over learning windows after that step: 15.1
+    [[ms noisy-s0 160k]]          median ms per agent step over learning windows after that step: 15.1, what
+                                  `lab.py returns noisy-s0 --after 160000` prints
+    [[ms ddqn-s2 151k 201k]]      the same over windows from 151k up to and including 201k (one leg of a run): 9.7
     [[returns noisy-s0 25k 200k 300k]]  training-return means per 25k from 200k to 300k, lowest to highest:
                                   13.9 to 16.9 (the upper bound is left out; leave it off for the run's end)
     [[return noisy-s0 25k 200k]]  one such mean
@@ -85,10 +87,19 @@ def _return(run: str, every: str, start: str) -> str:
     return f"{_buckets(run, every, start, str(steps(start) + steps(every)))[0]:.1f}"
 
 
-def _ms(run: str, after: str | None = None) -> str:
-    ms = rundata.learning_ms_per_step(run, None if after is None else steps(after))
+def _ms(run: str, after: str | None = None, upto: str | None = None) -> str:
+    if upto is None:
+        ms = rundata.learning_ms_per_step(run, None if after is None else steps(after))
+    else:  # rundata.learning_ms_per_step's windows, cut off at `upto`
+        lo, hi = steps(after), steps(upto)
+        sps = [
+            r["steps_per_s"]
+            for r in rundata.records(run)
+            if r["kind"] == "train" and r["updates"] > 0 and lo < r["env_step"] <= hi
+        ]
+        ms = 1000 / float(np.median(sps)) if sps else None
     if ms is None:
-        raise FigureError(f"{run} has no learning windows after {after}")
+        raise FigureError(f"{run} has no learning windows after {after}{f' up to {upto}' if upto else ''}")
     return f"{ms:.1f}"
 
 
