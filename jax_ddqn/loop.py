@@ -22,6 +22,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import deque
 from functools import partial
 from importlib import metadata
 from pathlib import Path
@@ -56,6 +57,9 @@ from jax_ddqn.stepping import CompiledSteps, HostSteps, compiled_chunk_iteration
 # What --resume may change: how far to go, the display, and which loop steps the same algorithm.
 RESUME_CHANGES = ("total_env_steps", "progress", "loop")
 _RESUMABLE_FIELDS = {*RESUME_CHANGES, "run_dir", "overwrite"}
+# The progress bar's sps= spans at least this long (once the run has): long enough to even out the host loop's
+# per-step jitter, short enough to follow warm-up's end within seconds.
+BAR_RATE_WINDOW_S = 10.0
 
 
 class NonFiniteError(RuntimeError):
@@ -188,6 +192,19 @@ class _StopFlag:
             signal.signal(sig, handler)
 
 
+def recent_rate(marks: deque, t: float, env_steps: int, window_s: float = BAR_RATE_WINDOW_S) -> float:
+    """Agent steps per second up to the mark (t, env_steps), counted from the newest earlier mark that is at least
+    `window_s` old (the oldest one while the run is younger); `marks` (perf_counter seconds, agent steps) gets the
+    new mark and drops the ones before that base. The bar's sps= is this rather than the log window's rate, which
+    is set only every log_every_env_steps: the log at the end of warm-up left the warm-up's 1400 steps/s on the bar
+    through the next 5k steps, 80 s of learning at 60."""
+    marks.append((t, env_steps))
+    while len(marks) > 1 and marks[1][0] <= t - window_s:
+        marks.popleft()
+    t0, steps0 = marks[0]
+    return (env_steps - steps0) / (t - t0) if t > t0 else math.nan
+
+
 def _progress_bar(c: Config, start: int, runs: int = 1):
     from tqdm import tqdm
 
@@ -225,6 +242,8 @@ class Run:
     next_ckpt: float = math.inf
     t_window: float = 0.0  # steps/s over the last logging window
     steps_window: int = 0
+    rate_marks: deque = dataclasses.field(default_factory=deque)  # (t, env_steps) behind the bar's sps=
+    bar_fields: dict = dataclasses.field(default_factory=dict)  # the bar's postfix, each field as last set
 
 
 def train(c: Config, *, resume: bool = False) -> dict:
@@ -417,6 +436,7 @@ def start_run(c: Config, opened: Opened, n_actions: int, steps: HostSteps | Comp
         next_ckpt=next_on_grid(at, c.checkpoint_every_env_steps),
         t_window=now,
         steps_window=at,
+        rate_marks=deque([(now, at)]),
     )
 
 
@@ -511,6 +531,9 @@ def count(run: Run, bar, metrics: dict | None, iterations: int, eps: float, epis
     counters.iteration += iterations
     counters.env_steps += iterations * env_steps_per_iteration(c)
     bar.update(iterations * env_steps_per_iteration(c))
+    sps = recent_rate(run.rate_marks, time.perf_counter(), counters.env_steps)
+    run.bar_fields.update(sps=f"{sps:.0f}")
+    bar.set_postfix(run.bar_fields, refresh=False)
     for episode in episodes:
         counters.episodes += 1
         counters.episodes_learning += episode.env_step > c.warmup_env_steps
@@ -549,14 +572,13 @@ def log_if_due(run: Run, bar) -> str | None:
     record.update(host)
     run.log.write("train", counters.env_steps, **record)
     rolling = np.mean(counters.recent_returns) if counters.recent_returns else float("nan")
-    bar.set_postfix(
-        sps=f"{sps:.0f}",
+    run.bar_fields.update(
         ep=counters.episodes,
         score=(counters.recent_returns or [float("nan")])[-1],
         avg100=f"{rolling:.1f}",
         eps=f"{run.epsilon:.2f}",
-        refresh=False,
     )
+    bar.set_postfix(run.bar_fields, refresh=False)
     return None
 
 

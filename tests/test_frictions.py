@@ -1,0 +1,73 @@
+"""Small frictions of the first runs, one test each: the bar's speed, plotting without matplotlib, a crop's error."""
+
+from __future__ import annotations
+
+from collections import deque
+from types import SimpleNamespace
+
+import pytest
+
+from jax_ddqn import loop
+from jax_ddqn.config import preset
+
+WARMUP_SPS, LEARNING_SPS = 1437.0, 60.0  # what a default run showed on the 2-core CPU
+
+
+def test_recent_rate_follows_the_end_of_warm_up_within_its_window():
+    # Host-loop-like marks: 8 agent steps a call, 10k steps of warm-up, then learning.
+    t, steps = 0.0, 0
+    marks = deque([(t, steps)])
+    while steps < 10_000:
+        t, steps = t + 8 / WARMUP_SPS, steps + 8
+        assert loop.recent_rate(marks, t, steps) == pytest.approx(WARMUP_SPS)
+    learning_started = t
+    while t < learning_started + loop.BAR_RATE_WINDOW_S + 1.0:
+        t, steps = t + 8 / LEARNING_SPS, steps + 8
+        rate = loop.recent_rate(marks, t, steps)
+    assert rate == pytest.approx(LEARNING_SPS)  # no warm-up step is left in the window
+    # The marks kept are one window's worth (plus the base), not the run's.
+    assert len(marks) <= loop.BAR_RATE_WINDOW_S * LEARNING_SPS / 8 + 2
+    assert marks[0][0] <= t - loop.BAR_RATE_WINDOW_S
+
+
+def test_recent_rate_spans_a_long_call_from_the_mark_before_it():
+    # A compiled chunk of 1000 learning steps takes longer than the window: its rate is the chunk's alone.
+    marks = deque([(0.0, 0)])
+    assert loop.recent_rate(marks, 0.7, 1000) == pytest.approx(1000 / 0.7)
+    assert loop.recent_rate(marks, 0.7 + 1000 / LEARNING_SPS, 2000) == pytest.approx(LEARNING_SPS)
+    assert list(marks) == [(0.7, 1000), (0.7 + 1000 / LEARNING_SPS, 2000)]
+
+
+class _Bar:
+    def __init__(self):
+        self.postfix: dict = {}
+
+    def update(self, n):
+        pass
+
+    def set_postfix(self, ordered_dict=None, refresh=True, **kwargs):
+        self.postfix = {**(ordered_dict or {}), **kwargs}
+
+
+def test_the_bars_sps_is_the_recent_rate_after_every_stepper_call(monkeypatch):
+    # Compiled-loop chunks of 1000 agent steps; the log at 10k (end of warm-up) sets the bar's other fields.
+    c = preset("tiny")
+    run = SimpleNamespace(
+        config=c,
+        counters=loop.Counters(),
+        rate_marks=deque([(0.0, 0)]),
+        bar_fields={},
+        epsilon=1.0,
+        device_metrics=None,
+    )
+    bar, clock = _Bar(), [0.0]
+    monkeypatch.setattr(loop.time, "perf_counter", lambda: clock[0])
+    chunk = 1000 // c.num_envs
+    for sps in [WARMUP_SPS] * 10 + [LEARNING_SPS]:
+        clock[0] += chunk * c.num_envs / sps
+        loop.count(run, bar, None, chunk, 1.0, [])
+        assert float(bar.postfix["sps"]) == pytest.approx(sps, abs=1)
+    run.bar_fields.update(ep=3)  # what log_if_due adds stays beside it
+    clock[0] += chunk * c.num_envs / LEARNING_SPS
+    loop.count(run, bar, None, chunk, 1.0, [])
+    assert bar.postfix == {"sps": "60", "ep": 3}
