@@ -2,7 +2,8 @@
 
     python -m jax_ddqn.plot RUN_DIR [RUN_DIR ...] --out curve.png [--hlines 18 20] [--title TEXT]
 
-Reads only metrics.jsonl, so it draws a run while it trains. Needs matplotlib (the dev and notebooks extras).
+Reads only metrics.jsonl, so it draws a run while it trains. Needs matplotlib: the plot extra
+(`pip install -e '.[plot]'`), also in dev and notebooks.
 """
 
 from __future__ import annotations
@@ -82,8 +83,8 @@ def plot_runs(
         import matplotlib
     except ImportError as e:
         raise PlotError(
-            "plotting needs matplotlib, which is not a core dependency: "
-            "pip install matplotlib (or pip install -e '.[dev]')"
+            "plotting needs matplotlib, which `pip install -e .` does not bring: "
+            "pip install -e '.[plot]' (or pip install 'matplotlib>=3.8')"
         ) from e
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

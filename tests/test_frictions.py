@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import sys
+import tomllib
 from collections import deque
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
-from jax_ddqn import loop
+from jax_ddqn import loop, plot
 from jax_ddqn.config import preset
 
+ROOT = Path(__file__).resolve().parents[1]
 WARMUP_SPS, LEARNING_SPS = 1437.0, 60.0  # what a default run showed on the 2-core CPU
 
 
@@ -71,3 +75,16 @@ def test_the_bars_sps_is_the_recent_rate_after_every_stepper_call(monkeypatch):
     clock[0] += chunk * c.num_envs / LEARNING_SPS
     loop.count(run, bar, None, chunk, 1.0, [])
     assert bar.postfix == {"sps": "60", "ep": 3}
+
+
+def test_plot_without_matplotlib_says_which_extra_brings_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if not installed
+    with pytest.raises(plot.PlotError) as raised:
+        plot.plot_runs([tmp_path], tmp_path / "x.png")
+    message = str(raised.value)
+    assert "pip install -e '.[plot]'" in message
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    (requirement,) = extras["plot"]  # the extra the message names brings matplotlib, and only it
+    assert requirement.startswith("matplotlib") and f"pip install '{requirement}'" in message
+    for extra in ("dev", "notebooks"):  # which keep it, at the same version
+        assert requirement in extras[extra]
