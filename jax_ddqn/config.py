@@ -118,7 +118,8 @@ class Config:
     # --- network ---------------------------------------------------------------
     architecture: Architecture = "a3c42"
     """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text);
-    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for tests."""
+    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for
+    tests."""
     conv_impl: ConvImpl = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
     compute_dtype: ComputeDtype = "float32"
@@ -178,7 +179,8 @@ class Config:
 
     # --- exploration -----------------------------------------------------------
     eps_schedule: EpsSchedule = "linear"
-    """linear: anneal over eps_decay_env_steps; per-episode: multiply by eps_decay_factor per finished episode (report)."""
+    """linear: anneal over eps_decay_env_steps; per-episode: multiply by eps_decay_factor per finished episode
+    (report)."""
     eps_start: float = 1.0
     """Initial exploration rate (after warm-up, which is uniformly random)."""
     eps_end: float = 0.01
@@ -310,12 +312,14 @@ def validate(c: Config) -> None:
             getattr(c, name),
             "must be an int >= 0 (or unset for the game's)",
         )
+    # The larger crop is named: `--crop-top 300` on Pong is about crop_top, not the game's crop_bottom of 16.
+    name, other = ("crop_top", "crop_bottom") if c.crop_top > c.crop_bottom else ("crop_bottom", "crop_top")
     _require(
         NATIVE_HEIGHT - c.crop_top - c.crop_bottom >= MIN_KEPT_ROWS,
-        "crop_bottom",
-        c.crop_bottom,
-        f"crop_top + crop_bottom must leave at least {MIN_KEPT_ROWS} of the {NATIVE_HEIGHT} native rows "
-        f"(crop_top={c.crop_top})",
+        name,
+        getattr(c, name),
+        f"crop_top + crop_bottom must leave at least {MIN_KEPT_ROWS} of the {NATIVE_HEIGHT} native rows, so "
+        f"{name} <= {max(NATIVE_HEIGHT - MIN_KEPT_ROWS - getattr(c, other), 0)} with {other}={getattr(c, other)}",
     )
     _require(c.screen_size >= 36, "screen_size", c.screen_size, "must be >= 36 (the conv stack needs it)")
     _require(0.0 <= c.gamma <= 1.0, "gamma", c.gamma, "must be in [0, 1]")

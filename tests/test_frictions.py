@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import pytest
 
 from jax_ddqn import loop, plot
-from jax_ddqn.config import preset
+from jax_ddqn.config import ConfigError, preset
 
 ROOT = Path(__file__).resolve().parents[1]
 WARMUP_SPS, LEARNING_SPS = 1437.0, 60.0  # what a default run showed on the 2-core CPU
@@ -88,3 +88,18 @@ def test_plot_without_matplotlib_says_which_extra_brings_it(tmp_path, monkeypatc
     assert requirement.startswith("matplotlib") and f"pip install '{requirement}'" in message
     for extra in ("dev", "notebooks"):  # which keep it, at the same version
         assert requirement in extras[extra]
+
+
+def test_too_large_a_crop_top_is_named_with_what_is_allowed():
+    # Pong's default crop drops 16 rows at the bottom: 144 at the top leaves the 50 rows the nets need.
+    with pytest.raises(ConfigError, match=r"invalid crop_top=300: .* 50 of the 210 .*, so crop_top <= 144 with crop_"):
+        preset("default", crop_top=300)
+    assert preset("default", crop_top=144).crop_top == 144
+
+
+def test_too_large_a_crop_bottom_is_named_with_what_is_allowed():
+    with pytest.raises(ConfigError, match=r"invalid crop_bottom=200: .*, so crop_bottom <= 160 with crop_top=0$"):
+        preset("tiny", crop_bottom=200)
+    # Both past half: the larger is named first.
+    with pytest.raises(ConfigError, match=r"invalid crop_top=90: .*, so crop_top <= 80 with crop_bottom=80$"):
+        preset("tiny", crop_top=90, crop_bottom=80)
