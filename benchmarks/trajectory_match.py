@@ -98,7 +98,7 @@ episodes (agent step, score, length) and its learner logs (loss, Q of the taken 
 
 {table}
 
-The probes (`probe-*`, 20k agent steps, committed under docs/results/trajectory/) were made with
+The probes (`probe-*`, 20k agent steps, committed under benchmarks/results/trajectory/) were made with
 
 ```bash
 git worktree add /tmp/wt COMMIT && cd /tmp/wt && python train.py --seed 0 --total-steps 20000 --eval-every 25000 \\

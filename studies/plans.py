@@ -75,7 +75,9 @@ def runs(study: str) -> dict[str, RunPlan]:
     for name, fields in plan.get("runs", {}).items():
         unknown = set(fields) - RUN_FIELDS
         if unknown:
-            raise PlanError(f"{study}/plan.toml: run {name} has unknown fields {sorted(unknown)}; allowed: {sorted(RUN_FIELDS)}")
+            raise PlanError(
+                f"{study}/plan.toml: run {name} has unknown fields {sorted(unknown)}; allowed: {sorted(RUN_FIELDS)}"
+            )
         fields = {"total_steps": plan["total_steps"], "eval_every": plan["eval_every"], **fields}
         out[name] = RunPlan(study=study, name=name, **{**fields, "flags": tuple(fields["flags"])})
     return out

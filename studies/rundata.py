@@ -100,9 +100,7 @@ def learning_ms_per_step(ref: str, after: int | None = None) -> float | None:
     if after is None:
         after = saved_config(ref)["config"]["warmup_env_steps"] + 5_000
     sps = [
-        r["steps_per_s"]
-        for r in records(ref)
-        if r["kind"] == "train" and r["updates"] > 0 and r["env_step"] > after
+        r["steps_per_s"] for r in records(ref) if r["kind"] == "train" and r["updates"] > 0 and r["env_step"] > after
     ]
     return 1000 / float(np.median(sps)) if sps else None
 

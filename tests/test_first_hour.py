@@ -3,9 +3,7 @@ recorded, and the plot of a run. Fast: nothing here trains."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import importlib.util
 import json
 import shutil
 import struct
@@ -16,9 +14,8 @@ import numpy as np
 import pytest
 
 import train
-from jax_ddqn import checkpoint, evaluate, plot, replay
+from jax_ddqn import checkpoint, evaluate, plot
 from jax_ddqn.config import GAME_CROPS, PRESETS, ConfigError, from_dict, game_crop, preset, to_dict
-from jax_ddqn.learner import LearnerState
 from jax_ddqn.loop import load_run_config, run_info, start_lines
 from jax_ddqn.machine import FLAGS, machine_info
 
@@ -109,158 +106,6 @@ def test_help_states_the_per_game_crop_and_run_length(capsys):
     with pytest.raises(SystemExit):
         train.parse(["--preset", "seed", "--help"])
     assert "(default: 0)" in capsys.readouterr().out
-
-
-def load_study():
-    spec = importlib.util.spec_from_file_location("study", ROOT / "benchmarks/study.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    return study
-
-
-def test_overestimation_rows_average_the_seeds_that_reached_each_step():
-    """A seed still running must not cut the finished seeds' curves short (it did: steps were intersected)."""
-    study = load_study()
-    done = {"env_step": np.array([25_000, 50_000, 75_000]), "gap": np.array([1.0, 2.0, 3.0])}
-    running = {"env_step": np.array([25_000]), "gap": np.array([5.0])}
-    steps, at = study.across_seeds([done, running], ("gap",))
-    assert steps == [25_000, 50_000, 75_000]
-    assert [v.tolist() for v in at["gap"]] == [[1.0, 5.0], [2.0], [3.0]]
-
-
-def test_overestimation_per_run_row_averages_from_gap_from_and_names_its_span(monkeypatch):
-    """Each run's single gap figure leaves out the random-play evaluations before GAP_FROM and says which it
-    averaged, so a run still running is not read as covering the whole span."""
-    study = load_study()
-    steps = np.array([25_000, 50_000, 75_000, 100_000])
-    d = {
-        "env_step": steps,
-        "q_taken_mean": np.array([9.0, 1.0, 2.0, 3.0]),
-        "overestimation": np.array([9.0, 0.5, 1.0, 1.5]),
-        "mean": np.array([-21.0, -5.0, 18.5, 12.0]),
-    }
-    evals = [{"kind": "eval", "env_step": int(s), "mean": float(m)} for s, m in zip(steps, d["mean"])]
-    monkeypatch.setattr(study, "records", lambda name: evals)
-    header, rule, row = study.per_run_gap_rows({"dqn-s0": d})
-    assert row == "| dqn-s0 | 3 (50k-100k) | 2.000 | +1.000 | 75k | 12.0 (100k) |"
-
-
-def test_fast_preset_is_the_config_the_study_measured():
-    """Its figures (config.py, README) come from the study runs fast-s0..2, which ran the default preset with
-    study.FAST_FLAGS: the preset must be that config, or the figures beside it describe another one."""
-    study = load_study()
-    measured, _ = train.parse([*study.FAST_FLAGS, "--seed", "0"])
-    fast, _ = train.parse(["--preset", "fast", "--seed", "0"])
-    assert dataclasses.replace(measured, preset="fast") == fast
-
-
-@pytest.mark.parametrize(
-    "runs, expected",
-    [
-        # (state, agent steps now, agent steps of the first eval >= 18 or None) per seed; 10 s per 1k agent steps
-        (
-            {"a": ("done", 300_000, 100_000), "b": ("done", 300_000, 225_000), "c": ("done", 300_000, 150_000)},
-            "150k, 25 min",
-        ),
-        (
-            {"a": ("done", 300_000, None), "b": ("done", 300_000, None), "c": ("partial", 50_000, None)},
-            "not reached by 300k on 2 of 3 seeds",
-        ),
-        (
-            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, None), "c": ("partial", 250_000, None)},
-            "pending (1 seed(s) still running)",
-        ),
-        (
-            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 100_000, None)},
-            "pending (1 seed(s) still running)",
-        ),
-        (
-            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 250_000, None)},
-            "200k, 33 min",
-        ),
-    ],
-)
-def test_study_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, expected, monkeypatch):
-    """The preset's 'median of 3 seeds' on the results page is computed, not written in: a seed still running
-    counts only once neither its best nor its worst outcome could change the median."""
-    study = load_study()
-
-    def records(name):
-        _, now, hit = runs[name]
-        evals = [
-            {"kind": "eval", "env_step": step, "mean": 18.5 if step == hit else 0.0, "wall_s": step / 100}
-            for step in range(25_000, now + 1, 25_000)
-        ]
-        return [*evals, {"kind": "train", "env_step": now, "wall_s": now / 100}]
-
-    monkeypatch.setattr(study, "records", records)
-    monkeypatch.setattr(study, "progress", lambda name: runs[name][:2])
-    assert study.seed_median(list(runs), 18) == expected
-
-
-def test_study_returns_averages_training_scores_by_bucket_and_speed_after_a_step(monkeypatch):
-    """The training-return averages and ms per agent step the run notes quote come from `study.py returns`,
-    checked here against numbers worked by hand."""
-    study = load_study()
-    rs = [
-        {"kind": "episode", "env_step": step, "score": score}
-        for step, score in ((10, 1.0), (40, 3.0), (50, 10.0), (99, 20.0), (100, -4.0))
-    ]
-    rs += [
-        {"kind": "train", "env_step": step, "updates": updates, "steps_per_s": sps}
-        for step, updates, sps in ((20, 0, 1.0), (60, 5, 100.0), (120, 9, 200.0), (140, 12, 400.0))
-    ]
-    monkeypatch.setattr(study, "records", lambda name: rs)
-    assert study.training_returns("x", 50) == [(0, 2.0, 2), (50, 15.0, 2), (100, -4.0, 1)]
-    text = study.returns_text("x", 50, after=100)
-    assert "50 15.0 (2 episodes)" in " ".join(text.split()) and text.endswith("after 100): 3.3")  # 1000/300
-
-
-def test_study_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, monkeypatch):
-    """runs/ does not outlive a session's machine: `archive` commits a partial run's newest learner and best/
-    without the replay, and `run` rebuilds the run directory from them, so the next session resumes where this
-    one stopped instead of starting over (test_reliability resumes a checkpoint without replay: the buffer
-    refills from empty). A done run keeps no carry."""
-    study = load_study()
-    monkeypatch.setattr(study, "RUNS", tmp_path / "runs")
-    monkeypatch.setattr(study, "ARCHIVE", tmp_path / "archive")
-    monkeypatch.setattr(study, "ROOT", tmp_path)
-    monkeypatch.setattr(study, "PLANNED", {"a-s0": ["--seed", "0"]})
-    run_dir = tmp_path / "runs/a-s0"
-    run_dir.mkdir(parents=True)
-    (run_dir / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
-    (run_dir / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
-    state = LearnerState(
-        params={"w": np.arange(6.0).reshape(2, 3)},
-        target_params={"w": np.zeros((2, 3))},
-        opt_state=(),
-        update_count=np.int32(7),
-        rng=np.zeros(2, np.uint32),
-    )
-    buffer = replay.init(16, 2, (4, 4), 2)
-    saved = [
-        checkpoint.save(run_dir, steps, state, {"counters": {"env_steps": steps}}, buffer) for steps in (500, 1_000)
-    ]
-    checkpoint.save_best(run_dir, 500, state, {})
-
-    study.archive()
-    carry = tmp_path / "archive/a-s0/carry"
-    assert sorted(p.name for p in (carry / "checkpoints").iterdir()) == [saved[-1].name]
-    assert not list(carry.rglob("replay.npz")) and (carry / "best/learner.msgpack").is_file()
-    newest = carry / "checkpoints" / saved[-1].name
-    assert checkpoint.read_meta(newest) == {**checkpoint.read_meta(saved[-1]), "has_replay": False}
-    assert (newest / "learner.msgpack").read_bytes() == (saved[-1] / "learner.msgpack").read_bytes()
-
-    shutil.rmtree(tmp_path / "runs")  # the next session's machine
-    assert "rebuilds runs/study/a-s0 from its carry" in study.status({"a-s0": study.progress("a-s0")})
-    assert study.restore_from_carry("a-s0") and not study.restore_from_carry("a-s0")
-    assert study.command("a-s0")[2:4] == ["--resume", "runs/a-s0"]
-    assert checkpoint.resolve(run_dir).name == saved[-1].name and (run_dir / "best/meta.json").is_file()
-    assert (run_dir / "config.json").is_file() and study.progress("a-s0") == ("partial", 1_000)
-
-    (run_dir / "metrics.jsonl").write_text(json.dumps({"kind": "end", "env_step": study.STEPS}) + "\n")
-    study.archive()
-    assert not carry.exists()
 
 
 def test_default_run_length_and_presets_that_set_their_own():

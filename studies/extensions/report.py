@@ -76,7 +76,8 @@ def same_cpu(plan: dict, planned: dict[str, RunPlan]) -> tuple[dict[str, str], s
         state, reached = rundata.progress(name)
         machine = rundata.machine(name) if state != "not started" else "-"
         table.append(
-            f"| {run.rerun_of.removeprefix('fast-s')} | {rundata.first_at_text(rundata.evaluations(run.rerun_of), 18)} | "
+            f"| {run.rerun_of.removeprefix('fast-s')} | "
+            f"{rundata.first_at_text(rundata.evaluations(run.rerun_of), 18)} | "
             f"{state} ({reached:,} steps) | {rundata.first_at_text(rundata.evaluations(name), 18)} | "
             f"{evaluations_match(name, run.rerun_of)} | {machine} |"
         )

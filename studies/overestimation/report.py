@@ -26,7 +26,10 @@ def across_seeds(tables: list[dict[str, np.ndarray]], keys) -> tuple[list[int], 
     table's seeds column): a seed still running never hides the finished seeds' later steps."""
     steps = sorted(set().union(*(t["env_step"].tolist() for t in tables)))
     at = {
-        key: [np.array([t[key][t["env_step"].tolist().index(s)] for t in tables if s in t["env_step"].tolist()]) for s in steps]
+        key: [
+            np.array([t[key][t["env_step"].tolist().index(s)] for t in tables if s in t["env_step"].tolist()])
+            for s in steps
+        ]
         for key in keys
     }
     return steps, at
@@ -48,7 +51,8 @@ def per_run_gap_rows(data: dict[str, dict[str, np.ndarray]], gap_from: int) -> l
         span = f"{gap_from // 1000}k-{int(d['env_step'][kept].max()) // 1000}k"
         rows.append(
             f"| {name} | {int(kept.sum())} ({span}) | {d['q_taken_mean'][kept].mean():.3f} | "
-            f"{d['overestimation'][kept].mean():+.3f} | {first} | {d['mean'][-1]:.1f} ({int(d['env_step'][-1]) // 1000}k) |"
+            f"{d['overestimation'][kept].mean():+.3f} | {first} | "
+            f"{d['mean'][-1]:.1f} ({int(d['env_step'][-1]) // 1000}k) |"
         )
     return rows
 
@@ -60,7 +64,9 @@ def per_algorithm(data: dict[str, dict[str, np.ndarray]], algorithms: dict[str, 
         seeds = [d for n, d in data.items() if n.startswith(f"{algo}-s")]
         if seeds:
             steps, at = across_seeds(seeds, KEYS[1:5])
-            mean, low, high = ({k: np.array([reduce(v) for v in at[k]]) for k in at} for reduce in (np.mean, np.min, np.max))
+            mean, low, high = (
+                {k: np.array([reduce(v) for v in at[k]]) for k in at} for reduce in (np.mean, np.min, np.max)
+            )
             out[label] = (steps, mean, low, high, [len(v) for v in at["mean"]])
     return out
 
@@ -76,7 +82,11 @@ def draw(curves: dict[str, tuple], path: Path) -> None:
         for key, style, what in (("q_taken_mean", "-", "predicted Q(s, a)"), ("return_mean", "--", "realised G")):
             ax_q.plot(steps, mean[key], style, color=color, label=f"{label}: {what}")
             ax_q.fill_between(steps, low[key], high[key], color=color, alpha=0.15, lw=0)
-        shown = f"{max(seeds)} seed{'s' if max(seeds) > 1 else ''}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)} seeds"
+        shown = (
+            f"{max(seeds)} seed{'s' if max(seeds) > 1 else ''}"
+            if min(seeds) == max(seeds)
+            else f"{min(seeds)}-{max(seeds)} seeds"
+        )
         ax_score.plot(steps, mean["mean"], "-o", ms=3, color=color, label=f"{label} ({shown})")
         ax_score.fill_between(steps, low["mean"], high["mean"], color=color, alpha=0.15, lw=0)
     ax_q.set(
@@ -101,7 +111,8 @@ def build() -> list[Path]:
     curves = per_algorithm(data, plan["algorithms"])
     draw(curves, HERE / "overestimation.png")
     summary = {
-        name: {k: v.tolist() for k, v in d.items()} | {"machine": rundata.machine_and_commit(name), "state": where[name][0]}
+        name: {k: v.tolist() for k, v in d.items()}
+        | {"machine": rundata.machine_and_commit(name), "state": where[name][0]}
         for name, d in data.items()
     }
     (HERE / "overestimation-data.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -114,12 +125,14 @@ def build() -> list[Path]:
         for i, s in enumerate(steps):
             table.append(
                 f"| {label} | {int(s):,} | {seeds[i]} | {mean['q_taken_mean'][i]:.3f} | {mean['return_mean'][i]:.3f} | "
-                f"{mean['overestimation'][i]:+.3f} | {low['overestimation'][i]:+.3f} .. {high['overestimation'][i]:+.3f} | "
+                f"{mean['overestimation'][i]:+.3f} | "
+                f"{low['overestimation'][i]:+.3f} .. {high['overestimation'][i]:+.3f} | "
                 f"{mean['mean'][i]:.1f} |"
             )
     run_rows = [
         f"| {name} | {where[name][0]} ({where[name][1]:,} steps) | {rundata.machine_and_commit(name)} | "
-        f"`python train.py {' '.join(planned[name].train_flags())} --run-dir {planned[name].live.relative_to(LAB.parent)}` |"
+        f"`python train.py {' '.join(planned[name].train_flags())} "
+        f"--run-dir {planned[name].live.relative_to(LAB.parent)}` |"
         for name in data
     ]
     done = sum(state == "done" for state, _ in where.values())

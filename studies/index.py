@@ -1,0 +1,169 @@
+"""The results index: the headline figures, computed from the committed runs, written once into
+studies/results.json and studies/results.md, and the README's table between its markers."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from studies import pages, rundata
+from studies.plans import LAB, ROOT, settings
+
+PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
+SAME_CPU = "25/1"  # the CPU model (family/model) with the most runs of the presets: its minutes compare
+README_BLOCK = re.compile(r"(<!-- results:begin[^\n]*-->\n)(.*?)(<!-- results:end -->)", re.S)
+PRETRAINED = ROOT / "pretrained/pong"
+
+
+def steps_text(steps: float) -> str:
+    """Agent steps and the emulator frames they are (frame skip 4)."""
+    return f"{steps / 1000:.0f}k ({steps * 4 / 1e6:.1f}M frames)"
+
+
+def on_same_cpu(name: str) -> bool:
+    return rundata.saved_config(name).get("machine", {}).get("cpu_family_model") == SAME_CPU
+
+
+def eval_at(name: str, step: float) -> dict:
+    return next(e for e in rundata.evaluations(name) if e["env_step"] == step)
+
+
+def fast_row() -> dict:
+    plan = settings("extensions")
+    seeds = plan["fast_seeds"]
+    steps, minutes = rundata.seed_median_figures(seeds, 18)
+    median_seed = next(n for n in seeds if rundata.first_steps_to(n, 18) == steps)
+    score = eval_at(median_seed, steps)
+    rerun = plan["median_rerun"]
+    hit = rundata.first_at(rundata.evaluations(rerun), 18)
+    return dict(
+        game="Pong",
+        preset="fast",
+        result=f"first eval >= 18: {score['mean']:.1f} +- {score['std']:.1f}, median of {len(seeds)} seeds",
+        agent_steps=steps,
+        minutes_same_cpu=hit["wall_s"] / 60 if hit and on_same_cpu(rerun) else None,
+        minutes_note="the median seed",
+        page="studies/extensions/README.md",
+        runs=seeds,
+    )
+
+
+def default_row() -> dict:
+    plan = settings("extensions")
+    seeds = [*plan["default_seeds"], *plan["tuning_seeds"]]
+    firsts = sorted(rundata.first_steps_to(n, 18) for n in seeds)
+    reached = [f for f in firsts if np.isfinite(f)]
+    lower = firsts[len(firsts) // 2 - 1]
+    bounds = [rundata.minutes_to(n, s) for n, s in plan["default_on_same_cpu"].items()]
+    return dict(
+        game="Pong",
+        preset="default",
+        result=f"first eval >= 18 on {len(reached)} of {len(seeds)} seeds by 300k: median at least the steps shown",
+        agent_steps=lower,
+        minutes_same_cpu=None,
+        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (not at 18 by 300k there)",
+        page="studies/extensions/README.md",
+        runs=seeds,
+    )
+
+
+def pretrained_row() -> dict:
+    result = json.loads((PRETRAINED / "eval.json").read_text())
+    step = int(result["checkpoint"].rsplit("_", 1)[1])
+    return dict(
+        game="Pong",
+        preset="shipped agent",
+        result=f"{result['mean']:.1f} +- {result['std']:.1f} on fresh seeds",
+        agent_steps=step,
+        minutes_same_cpu=None,
+        minutes_note="- (trained on another CPU)",
+        page="pretrained/pong/README.md",
+        runs=["tuneJ"],
+    )
+
+
+def breakout_row() -> dict:
+    name = "breakout-s0"
+    evals = rundata.evaluations(name)
+    best = max(evals, key=lambda e: e["mean"])
+    total = rundata.progress(name)[1]
+    return dict(
+        game="Breakout",
+        preset="fast, replay 100k",
+        result=f"best eval in {total / 1e6:.0f}M steps: {best['mean']:.1f} +- {best['std']:.1f}, one seed",
+        agent_steps=best["env_step"],
+        minutes_same_cpu=best["wall_s"] / 60 if on_same_cpu(name) else None,
+        minutes_note="",
+        page="studies/breakout/README.md",
+        runs=[name],
+    )
+
+
+def rows() -> list[dict]:
+    return [fast_row(), default_row(), pretrained_row(), breakout_row()]
+
+
+def table(entries: list[dict], page: Path) -> str:
+    """The headline table, its links relative to `page`, the file it goes into."""
+    lines = [
+        f"Protocol of every row: {PROTOCOL}.",
+        "",
+        f"| game | preset | result | agent steps (frames) | minutes on an AMD EPYC {SAME_CPU}, 2 cores |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for e in entries:
+        minutes = f"{e['minutes_same_cpu']:.0f}" if e["minutes_same_cpu"] is not None else e["minutes_note"]
+        if e["minutes_same_cpu"] is not None and e["minutes_note"]:
+            minutes += f" ({e['minutes_note']})"
+        link = os.path.relpath(ROOT / e["page"], page.parent)
+        lines.append(
+            f"| {e['game']} | [{e['preset']}]({link}) | {e['result']} | {steps_text(e['agent_steps'])} | {minutes} |"
+        )
+    return "\n".join(lines)
+
+
+def protocols_table() -> str:
+    """The shipped agent under every protocol (pretrained/pong/eval-protocols.json)."""
+    protocols = json.loads((PRETRAINED / "eval-protocols.json").read_text())["protocols"]
+    lines = ["| eps | sticky actions | episodes | mean +- std | min | max |", "| --- | --- | --- | --- | --- | --- |"]
+    lines += [
+        f"| {p['eps']} | p = {p['sticky_action_prob']} | {p['episodes']} | {p['mean']:.1f} +- {p['std']:.1f} | "
+        f"{p['min']:g} | {p['max']:g} |"
+        for p in protocols
+    ]
+    return "\n".join(lines)
+
+
+def build() -> list[Path]:
+    entries = rows()
+    (LAB / "results.json").write_text(
+        json.dumps({"protocol": PROTOCOL, "same_cpu": SAME_CPU, "rows": entries}, indent=1) + "\n"
+    )
+    page = LAB / "results.md"
+    fields = dict(headline=table(entries, page), protocols=protocols_table())
+    for study in ("overestimation", "extensions", "sticky", "breakout", "pong_tuning"):
+        fields[f"{study}_status"] = (
+            ", ".join(
+                f"{n} {rundata.progress(n)[0]}"
+                for n in settings(study)["runs"]
+                if rundata.progress(n)[0] not in ("done", "stopped")
+            )
+            or "none"
+        )
+    template = (LAB / "results-page.md").read_text()
+    page.write_text(
+        pages.GENERATED.format(sources="studies/results-page.md, studies/index.py and the runs")
+        + template.format(**fields)
+    )
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    if not README_BLOCK.search(text):
+        raise ValueError("README.md has no results:begin / results:end markers for the results table")
+    readme.write_text(
+        README_BLOCK.sub(lambda m: m.group(1) + table(entries, ROOT / "README.md") + "\n" + m.group(3), text)
+    )
+    return [LAB / "results.json", page, readme]

@@ -1,0 +1,221 @@
+"""The lab's own tests: its plans, its arithmetic (checked against numbers worked by hand), its figure
+placeholders, the carry that moves a run across machines, and that the committed pages are what the committed
+runs give."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import train
+from jax_ddqn import checkpoint, replay
+from jax_ddqn.learner import LearnerState
+from studies import figures, lab, pages, plans, rundata
+from studies.overestimation import report as overestimation
+
+
+def test_every_plan_loads_and_names_each_run_once():
+    runs = plans.every_run()
+    assert {run.study for run in runs.values()} == set(plans.studies())
+    assert "fast-s0" in runs and runs["fast-s0-25-1"].cpu == "25/1"
+
+
+def test_a_plan_with_an_unknown_field_is_refused_naming_it(tmp_path, monkeypatch):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x/plan.toml").write_text("total_steps = 1\neval_every = 1\n[runs.a]\nflags = []\nstep = 3\n")
+    monkeypatch.setattr(plans, "LAB", tmp_path)
+    plans.settings.cache_clear()
+    try:
+        with pytest.raises(plans.PlanError, match=r"run a has unknown fields \['step'\]"):
+            plans.runs("x")
+    finally:
+        plans.settings.cache_clear()
+
+
+def test_every_planned_run_parses_as_train_py_flags():
+    """A plan's flags are train.py's: a misspelt flag fails here, not hours into a session."""
+    for run in plans.every_run().values():
+        if not run.ended:  # the tuning history's flags name fields of its day
+            train.parse([*run.train_flags(), "--run-dir", "/tmp/x"])
+
+
+def test_fast_preset_is_the_config_the_study_measured():
+    """Its figures come from the runs fast-s0..2, which ran the default preset with these flags: the preset must
+    be that config, or the figures beside it describe another one."""
+    fast_s0 = plans.find("extensions/fast-s0")
+    measured, _ = train.parse(list(fast_s0.flags))
+    shipped, _ = train.parse(["--preset", "fast", "--seed", "0"])
+    assert dataclasses.replace(measured, preset="fast") == shipped
+
+
+def test_overestimation_rows_average_the_seeds_that_reached_each_step():
+    """A seed still running must not cut the finished seeds' curves short (it did: steps were intersected)."""
+    done = {"env_step": np.array([25_000, 50_000, 75_000]), "gap": np.array([1.0, 2.0, 3.0])}
+    running = {"env_step": np.array([25_000]), "gap": np.array([5.0])}
+    steps, at = overestimation.across_seeds([done, running], ("gap",))
+    assert steps == [25_000, 50_000, 75_000]
+    assert [v.tolist() for v in at["gap"]] == [[1.0, 5.0], [2.0], [3.0]]
+
+
+def test_overestimation_per_run_row_averages_from_gap_from_and_names_its_span(monkeypatch):
+    """Each run's single gap figure leaves out the random-play evaluations before gap_from and says which it
+    averaged, so a run still running is not read as covering the whole span."""
+    steps = np.array([25_000, 50_000, 75_000, 100_000])
+    d = {
+        "env_step": steps,
+        "q_taken_mean": np.array([9.0, 1.0, 2.0, 3.0]),
+        "overestimation": np.array([9.0, 0.5, 1.0, 1.5]),
+        "mean": np.array([-21.0, -5.0, 18.5, 12.0]),
+    }
+    evals = [{"kind": "eval", "env_step": int(s), "mean": float(m)} for s, m in zip(steps, d["mean"])]
+    monkeypatch.setattr(rundata, "records", lambda name: evals)
+    _, _, row = overestimation.per_run_gap_rows({"dqn-s0": d}, 50_000)
+    assert row == "| dqn-s0 | 3 (50k-100k) | 2.000 | +1.000 | 75k | 12.0 (100k) |"
+
+
+@pytest.mark.parametrize(
+    "runs, expected",
+    [
+        # (state, agent steps now, agent steps of the first eval >= 18 or None) per seed; 10 s per 1k agent steps
+        (
+            {"a": ("done", 300_000, 100_000), "b": ("done", 300_000, 225_000), "c": ("done", 300_000, 150_000)},
+            "150k, 25 min",
+        ),
+        (
+            {"a": ("done", 300_000, None), "b": ("done", 300_000, None), "c": ("partial", 50_000, None)},
+            "not reached by 300k on 2 of 3 seeds",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, None), "c": ("partial", 250_000, None)},
+            "pending (1 seed(s) still running)",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 100_000, None)},
+            "pending (1 seed(s) still running)",
+        ),
+        (
+            {"a": ("done", 300_000, 150_000), "b": ("done", 300_000, 200_000), "c": ("partial", 250_000, None)},
+            "200k, 33 min",
+        ),
+    ],
+)
+def test_seed_median_is_final_only_once_no_running_seed_can_move_it(runs, expected, monkeypatch):
+    """A preset's 'median of 3 seeds' is computed, not written in: a seed still running counts only once neither
+    its best nor its worst outcome could change the median."""
+
+    def records(name):
+        _, now, hit = runs[name]
+        evals = [
+            {"kind": "eval", "env_step": step, "mean": 18.5 if step == hit else 0.0, "wall_s": step / 100}
+            for step in range(25_000, now + 1, 25_000)
+        ]
+        return [*evals, {"kind": "train", "env_step": now, "wall_s": now / 100}]
+
+    planned = {n: plans.RunPlan("s", n, (), 300_000, 25_000) for n in runs}
+    monkeypatch.setattr(rundata, "records", records)
+    monkeypatch.setattr(rundata, "progress", lambda name: runs[name][:2])
+    monkeypatch.setattr(rundata, "find", planned.__getitem__)
+    assert rundata.seed_median(list(runs), 18) == expected
+
+
+def fake_run(monkeypatch, records: list[dict]) -> None:
+    monkeypatch.setattr(rundata, "records", lambda name: records)
+    monkeypatch.setattr(rundata, "saved_config", lambda name: {"config": {"warmup_env_steps": 0}})
+
+
+def test_returns_average_training_scores_by_bucket_and_speed_after_a_step(monkeypatch):
+    """The training-return averages and ms per agent step the notes quote come from `lab.py returns`, checked
+    here against numbers worked by hand."""
+    rs = [
+        {"kind": "episode", "env_step": step, "score": score}
+        for step, score in ((10, 1.0), (40, 3.0), (50, 10.0), (99, 20.0), (100, -4.0))
+    ]
+    rs += [
+        {"kind": "train", "env_step": step, "updates": updates, "steps_per_s": sps}
+        for step, updates, sps in ((20, 0, 1.0), (60, 5, 100.0), (120, 9, 200.0), (140, 12, 400.0))
+    ]
+    fake_run(monkeypatch, rs)
+    assert rundata.training_returns("x", 50) == [(0, 2.0, 2), (50, 15.0, 2), (100, -4.0, 1)]
+    text = rundata.returns_text("x", 50, after=100)
+    assert "50 15.0 (2 episodes)" in " ".join(text.split()) and text.endswith("after 100): 3.3")  # 1000/300
+    assert figures.render("[[returns x 50 0 100]], [[return x 50 50]], [[ms x 100]]", "t") == "2.0 to 15.0, 15.0, 3.3"
+
+
+def test_figures_read_the_evaluation_at_a_step_and_refuse_a_step_it_lacks(monkeypatch):
+    evals = [
+        {"kind": "eval", "env_step": 75_000, "mean": 2.84, "std": 9.0, "min": -21.0, "max": 20.0, "wall_s": 600.0},
+        {"kind": "eval", "env_step": 150_000, "mean": 19.4, "std": 0.94, "min": 18.0, "max": 21.0, "wall_s": 1200.0},
+    ]
+    fake_run(monkeypatch, evals)
+    text = "[[eval r 75k]]; [[evalpm r 150k]]; [[evalmin r 75k]] beside [[evalmax r 75k]]; [[first r 18]] in "
+    text += "[[firstmin r 18]] min; [[best r]]; [[first r 20]]"
+    assert figures.render(text, "t") == "2.8; 19.4 +- 0.9; -21 beside 20; 150k in 20 min; 19.4 at 150k; not reached"
+    with pytest.raises(
+        figures.FigureError, match=r"t: \[\[eval r 100k\]\]: r has no eval at 100k .* it has: 75k, 150k"
+    ):
+        figures.render("[[eval r 100k]]", "t")
+    with pytest.raises(figures.FigureError, match="unknown figure"):
+        figures.render("[[mean r 75k]]", "t")
+
+
+def test_sections_split_a_markdown_file_by_run(tmp_path, monkeypatch):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s/notes.md").write_text("# Notes\n\nintro\n\n## a-s0\n\nfirst\nsecond\n\n## b-s0\n\nthird\n")
+    monkeypatch.setattr(pages, "LAB", tmp_path)
+    monkeypatch.setattr(pages.figures, "render", lambda text, where: text)
+    assert pages.sections("s", "notes.md") == {"a-s0": "first\nsecond", "b-s0": "third"}
+
+
+def test_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, monkeypatch):
+    """runs/ does not outlive a session's machine: `archive` commits a partial run's newest learner and best/
+    without the replay, and `run` rebuilds the run directory from them, so the next session resumes where this
+    one stopped instead of starting over (tests/test_reliability.py resumes a checkpoint without replay: the
+    buffer refills from empty). A done run keeps no carry."""
+    monkeypatch.setattr(plans, "LAB", tmp_path / "studies")
+    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
+    monkeypatch.setattr(lab, "ROOT", tmp_path)
+    run = plans.RunPlan("s", "a-s0", ("--seed", "0"), 2_000, 500)
+    monkeypatch.setattr(rundata, "find", lambda name: run)
+    run.live.mkdir(parents=True)
+    (run.live / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
+    (run.live / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+    state = LearnerState(
+        params={"w": np.arange(6.0).reshape(2, 3)},
+        target_params={"w": np.zeros((2, 3))},
+        opt_state=(),
+        update_count=np.int32(7),
+        rng=np.zeros(2, np.uint32),
+    )
+    buffer = replay.init(16, 2, (4, 4), 2)
+    saved = [checkpoint.save(run.live, s, state, {"counters": {"env_steps": s}}, buffer) for s in (500, 1_000)]
+    checkpoint.save_best(run.live, 500, state, {})
+
+    assert "partial (1,000 agent steps)" in lab.archive(run)
+    carry = run.archive / lab.CARRY
+    assert sorted(p.name for p in (carry / "checkpoints").iterdir()) == [saved[-1].name]
+    assert not list(carry.rglob("replay.npz")) and (carry / "best/learner.msgpack").is_file()
+    newest = carry / "checkpoints" / saved[-1].name
+    assert checkpoint.read_meta(newest) == {**checkpoint.read_meta(saved[-1]), "has_replay": False}
+    assert (newest / "learner.msgpack").read_bytes() == (saved[-1] / "learner.msgpack").read_bytes()
+
+    shutil.rmtree(tmp_path / "runs")  # the next session's machine
+    assert lab.command(run)[2:] == [*run.train_flags(), "--run-dir", "runs/studies/s/a-s0"]
+    assert lab.restore_from_carry(run) and not lab.restore_from_carry(run)
+    assert lab.command(run)[2:4] == ["--resume", "runs/studies/s/a-s0"]
+    assert checkpoint.resolve(run.live).name == saved[-1].name and (run.live / "best/meta.json").is_file()
+    assert rundata.progress("a-s0") == ("partial", 1_000)
+
+
+def test_status_lists_every_planned_run_with_the_command_that_continues_it():
+    out = subprocess.run(
+        [sys.executable, "studies/lab.py", "status"], capture_output=True, text=True, check=True, cwd=plans.ROOT
+    ).stdout
+    for name in plans.every_run():
+        assert name in out
+    assert "python studies/lab.py run extensions/fast-s1-25-1   (on a CPU of family/model 25/1 only)" in out
