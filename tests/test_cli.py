@@ -215,6 +215,7 @@ def test_refuses_to_overwrite_a_different_run(trained_run):
         (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
         (["--preset", "turbo"], "invalid preset='turbo'"),
         (["--crop-top", "100", "--crop-bottom", "100"], "invalid crop_bottom=100: crop_top + crop_bottom must leave"),
+        (["--crop-top", "300"], "invalid crop_top=300: crop_top + crop_bottom must leave at least 50 of the 210"),
     ],
 )
 def test_bad_input_fails_early_naming_the_field(args, message, tmp_path):
