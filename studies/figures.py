@@ -5,6 +5,7 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[eval fast-s0 75k]]          evaluation mean at that step: 2.8
     [[evalpm fast-s0 150k]]       mean +- std: 19.4 +- 0.9
     [[evalmin fast-s2 225k]]      the evaluation's worst game (evalmax: its best): -21
+    [[games fast-s0 250k]]        the evaluation's games, lowest first, repeats counted: -21 x7, -15, 20 x2
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -16,11 +17,14 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[returns noisy-s0 25k 200k 300k]]  training-return means per 25k from 200k to 300k, lowest to highest:
                                   13.9 to 16.9 (the upper bound is left out; leave it off for the run's end)
     [[return noisy-s0 25k 200k]]  one such mean
+    [[episodes lean-s0 162.5k 212.5k]]  the lowest and highest training episode score from the first step to
+                                  the second (left out): 7 to 21
 """
 
 from __future__ import annotations
 
 import re
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -58,6 +62,13 @@ def _pm(e: dict) -> str:
     return f"{e['mean']:.1f} +- {e['std']:.1f}"
 
 
+def _games(run: str, at: str) -> str:
+    scores = _eval_at(run, at).get("returns")
+    if not scores:
+        raise FigureError(f"{run}'s evaluation at {at} records no games")
+    return ", ".join(f"{s:g}" + (f" x{n}" if n > 1 else "") for s, n in sorted(Counter(scores).items()))
+
+
 def _first(run: str, bar: str) -> str:
     hit = rundata.first_at(rundata.evaluations(run), float(bar))
     return "not reached" if hit is None else _step_text(hit["env_step"])
@@ -87,6 +98,14 @@ def _return(run: str, every: str, start: str) -> str:
     return f"{_buckets(run, every, start, str(steps(start) + steps(every)))[0]:.1f}"
 
 
+def _episodes(run: str, start: str, end: str) -> str:
+    lo, hi = steps(start), steps(end)
+    scores = [r["score"] for r in rundata.records(run) if r["kind"] == "episode" and lo <= r["env_step"] < hi]
+    if not scores:
+        raise FigureError(f"{run} has no training episodes from {start} to {end}")
+    return f"{min(scores):g} to {max(scores):g}"
+
+
 def _ms(run: str, after: str | None = None, upto: str | None = None) -> str:
     if upto is None:
         ms = rundata.learning_ms_per_step(run, None if after is None else steps(after))
@@ -108,6 +127,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "evalpm": lambda run, at: _pm(_eval_at(run, at)),
     "evalmin": lambda run, at: f"{_eval_at(run, at)['min']:g}",
     "evalmax": lambda run, at: f"{_eval_at(run, at)['max']:g}",
+    "games": _games,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "first": _first,
@@ -117,6 +137,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "ms": _ms,
     "returns": _returns,
     "return": _return,
+    "episodes": _episodes,
 }
 
 
