@@ -163,7 +163,7 @@ def seed_median_figures(refs: list[str], bar: float) -> tuple[float, float] | No
         hit = first_at([r for r in rs if r["kind"] == "eval"], bar)
         if hit is not None:
             known.append((hit["env_step"], hit["wall_s"] / 60))
-        elif state == "done":
+        elif state in ("done", "stopped"):  # it will not get there
             known.append((np.inf, np.inf))
         else:
             soonest.append((steps_now, max((r.get("wall_s", 0) for r in rs), default=0) / 60))
@@ -175,11 +175,12 @@ def seed_median(refs: list[str], bar: float) -> str:
     """`seed_median_figures` as a cell, or why there is none."""
     figures = seed_median_figures(refs, bar)
     if figures is None:
-        running = sum(progress(r)[0] != "done" and first_at(evaluations(r), bar) is None for r in refs)
+        running = sum(progress(r)[0] == "partial" and first_at(evaluations(r), bar) is None for r in refs)
         return f"pending ({running} seed(s) still running)"
     steps, minutes = figures
     if not np.isfinite(steps):
-        missed = sum(progress(r)[0] == "done" and first_at(evaluations(r), bar) is None for r in refs)
-        longest = max(find(r).total_steps for r in refs)
-        return f"not reached by {longest // 1000}k on {missed} of {len(refs)} seeds"
+        missed = sum(progress(r)[0] in ("done", "stopped") and first_at(evaluations(r), bar) is None for r in refs)
+        ends = sorted({progress(r)[1] // 1000 for r in refs})
+        by = f"{ends[0]}k" if len(ends) == 1 else f"the end ({ends[0]}k-{ends[-1]}k)"
+        return f"not reached by {by} on {missed} of {len(refs)} seeds"
     return f"{steps / 1000:.0f}k, {minutes:.0f} min"

@@ -7,8 +7,6 @@ import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
-
 from jax_ddqn.config import Config
 from studies import pages, rundata
 from studies.plans import LAB, ROOT, runs, settings
@@ -78,20 +76,6 @@ def days_table(plan: dict) -> str:
     return "\n".join(lines)
 
 
-def median_text(refs: list[str], bar: float) -> str:
-    """rundata.seed_median, or, where a stopped seed never got there (seed_median reads a stopped run as one that
-    may still get there), the median with that seed counted as later than any that did."""
-    if rundata.seed_median_figures(refs, bar) is not None:
-        return rundata.seed_median(refs, bar)
-    firsts = [rundata.first_at(rundata.evaluations(r), bar) for r in refs]
-    steps = sorted(np.inf if f is None else f["env_step"] for f in firsts)[len(refs) // 2]
-    minutes = sorted(np.inf if f is None else f["wall_s"] / 60 for f in firsts)[len(refs) // 2]
-    missed = sum(f is None for f in firsts)
-    if not np.isfinite(steps):
-        return f"not reached on {missed} of {len(refs)} seeds (each stopped)"
-    return f"{steps / 1000:.0f}k, {minutes:.0f} min"
-
-
 def seeds_table(refs: list[str]) -> str:
     lines = ["| run | first eval >= 18: agent steps (minutes) | first eval >= 20 | best eval (at) | last eval at |"]
     lines.append("| --- | --- | --- | --- | --- |")
@@ -101,7 +85,7 @@ def seeds_table(refs: list[str]) -> str:
             f"| {name} | {rundata.first_at_text(evals, 18)} | {rundata.first_at_text(evals, 20)} | "
             f"{rundata.best_eval_text(evals)} | {evals[-1]['env_step'] / 1000:.0f}k |"
         )
-    lines.append(f"| median of {len(refs)} | {median_text(refs, 18)} | {median_text(refs, 20)} | | |")
+    lines.append(f"| median of {len(refs)} | {rundata.seed_median(refs, 18)} | {rundata.seed_median(refs, 20)} | | |")
     return "\n".join(lines)
 
 
