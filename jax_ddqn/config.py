@@ -12,13 +12,11 @@ import tyro
 # Each choice is named once, as a Literal (tyro's --help and choices); the tuples are for validation messages.
 Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"]
 ConvImpl = Literal["im2col", "xla"]
-ComputeDtype = Literal["float32", "bfloat16"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
 TargetRule = Literal["double", "max"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
-COMPUTE_DTYPES: tuple[str, ...] = get_args(ComputeDtype)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
 TARGET_RULES: tuple[str, ...] = get_args(TargetRule)
@@ -122,9 +120,6 @@ class Config:
     tests."""
     conv_impl: ConvImpl = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
-    compute_dtype: ComputeDtype = "float32"
-    """What the network's layers compute in; params, optimizer state, targets and the loss stay float32 either way
-    (bfloat16 made the update 1.6-2.3x slower on this 2-core CPU: benchmarks/compute_dtype.py)."""
 
     # --- replay ----------------------------------------------------------------
     replay_capacity: int = 10_000
@@ -241,7 +236,6 @@ def validate(c: Config) -> None:
     _require(c.preset in PRESET_NAMES, "preset", c.preset, f"must be one of {PRESET_NAMES}")
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
     _require(c.conv_impl in CONV_IMPLS, "conv_impl", c.conv_impl, f"must be one of {CONV_IMPLS}")
-    _require(c.compute_dtype in COMPUTE_DTYPES, "compute_dtype", c.compute_dtype, f"must be one of {COMPUTE_DTYPES}")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
@@ -517,6 +511,19 @@ def to_dict(c: Config) -> dict:
     return dataclasses.asdict(c)
 
 
+# Fields that old config.json and meta.json files still hold, each with the one value the code now always uses, so
+# those run directories (pretrained/pong, the studies' runs) still resume and evaluate.
+RETIRED_FIELDS: dict[str, object] = {
+    # bfloat16 layers made the update 1.6-2.3x slower on the 2-core CPU (README, implementation notes).
+    "compute_dtype": "float32",
+}
+
+
 def from_dict(d: dict) -> Config:
+    """A saved config (config.json, a checkpoint's meta.json): keys that name no field are dropped, and a retired
+    field must hold the value the code now always uses."""
+    for name, kept in RETIRED_FIELDS.items():
+        if name in d and d[name] != kept:
+            raise ConfigError(f"invalid {name}={d[name]!r}: the option was removed; the code runs {name}={kept!r}")
     fields = {f.name for f in dataclasses.fields(Config)}
     return Config(**{k: v for k, v in d.items() if k in fields})

@@ -112,7 +112,6 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         c.architecture,
         n_actions,
         c.conv_impl,
-        c.compute_dtype,
         dueling=c.dueling,
         noisy=c.noisy,
         noisy_sigma0=c.noisy_sigma0,

@@ -9,7 +9,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jax_ddqn.config import ARCHITECTURES, COMPUTE_DTYPES, CONV_IMPLS
+from jax_ddqn.config import ARCHITECTURES, CONV_IMPLS
 
 # (features, kernel, stride) per conv layer, the hidden dense width, and the conv padding.
 ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] = {
@@ -36,7 +36,6 @@ class Im2ColConv(nn.Module):
     kernel_size: int
     stride: int
     padding: str = "VALID"
-    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -46,7 +45,7 @@ class Im2ColConv(nn.Module):
             x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return im2col_conv(x.astype(self.dtype), kernel.astype(self.dtype), s) + bias.astype(self.dtype)
+        return im2col_conv(x, kernel, s) + bias
 
 
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
@@ -70,7 +69,6 @@ class NoisyDense(nn.Module):
 
     features: int
     sigma0: float = 0.5
-    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array, key: jax.Array | None) -> jax.Array:
@@ -88,7 +86,7 @@ class NoisyDense(nn.Module):
             f = lambda e: jnp.sign(e) * jnp.sqrt(jnp.abs(e))  # noqa: E731
             e_in, e_out = f(jax.random.normal(k_in, (fan_in,))), f(jax.random.normal(k_out, (self.features,)))
             w, b = w + sigma_w * jnp.outer(e_in, e_out), b + sigma_b * e_out
-        return jnp.dot(x.astype(self.dtype), w.astype(self.dtype)) + b.astype(self.dtype)
+        return jnp.dot(x, w) + b
 
 
 def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
@@ -101,7 +99,6 @@ def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
 class QNetwork(nn.Module):
     """uint8 frame stacks [B, C, H, W] in, Q-values [B, n_actions] float32 out.
 
-    `dtype` is what the layers compute in (flax's convention); params and Q-values stay float32 either way.
     `dueling` splits the dense part into a value and an advantage stream of the same width; `noisy` makes the
     dense layers `NoisyDense`, whose noise comes from `noise_key` (None: the mean network, as evaluation uses).
     """
@@ -109,15 +106,14 @@ class QNetwork(nn.Module):
     n_actions: int
     architecture: str = "nature"
     conv_impl: str = "im2col"
-    dtype: jnp.dtype = jnp.float32
     dueling: bool = False
     noisy: bool = False
     noisy_sigma0: float = 0.5
 
     def _dense(self, x: jax.Array, features: int, name: str, key: jax.Array | None) -> jax.Array:
         if self.noisy:
-            return NoisyDense(features, self.noisy_sigma0, self.dtype, name=name)(x, key)
-        return nn.Dense(features, dtype=self.dtype, name=name)(x)
+            return NoisyDense(features, self.noisy_sigma0, name=name)(x, key)
+        return nn.Dense(features, name=name)(x)
 
     @nn.compact
     def __call__(self, obs: jax.Array, noise_key: jax.Array | None = None) -> jax.Array:
@@ -125,32 +121,29 @@ class QNetwork(nn.Module):
         chex.assert_type(obs, jnp.uint8)
         convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
         # Scaling inside the net keeps the replay buffer and host transfers in uint8.
-        x = jnp.transpose(obs, (0, 2, 3, 1)).astype(self.dtype) / 255.0  # [B, H, W, C]
+        x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
         for i, (features, kernel, stride) in enumerate(convs):
             if self.conv_impl == "xla":
-                conv = nn.Conv(
-                    features, (kernel, kernel), (stride, stride), padding=padding, dtype=self.dtype, name=f"conv_{i}"
-                )
+                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=f"conv_{i}")
             else:
-                conv = Im2ColConv(features, kernel, stride, padding, self.dtype, name=f"conv_{i}")
+                conv = Im2ColConv(features, kernel, stride, padding, name=f"conv_{i}")
             x = nn.relu(conv(x))
         x = x.reshape((x.shape[0], -1))
         keys = list(jax.random.split(noise_key, 4)) if noise_key is not None else [None] * 4
         if not self.dueling:
             x = nn.relu(self._dense(x, hidden, "hidden", keys[0]))
-            return self._dense(x, self.n_actions, "q", keys[1]).astype(jnp.float32)
+            return self._dense(x, self.n_actions, "q", keys[1])
         value = self._dense(nn.relu(self._dense(x, hidden, "value_hidden", keys[0])), 1, "value", keys[1])
         advantage = self._dense(
             nn.relu(self._dense(x, hidden, "advantage_hidden", keys[2])), self.n_actions, "advantage", keys[3]
         )
-        return dueling_q(value.astype(jnp.float32), advantage.astype(jnp.float32))
+        return dueling_q(value, advantage)
 
 
 def make_network(
     architecture: str,
     n_actions: int,
     conv_impl: str = "im2col",
-    compute_dtype: str = "float32",
     *,
     dueling: bool = False,
     noisy: bool = False,
@@ -160,13 +153,10 @@ def make_network(
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")
-    if compute_dtype not in COMPUTE_DTYPES:
-        raise ValueError(f"unknown compute_dtype {compute_dtype!r}: must be one of {COMPUTE_DTYPES}")
     return QNetwork(
         n_actions=n_actions,
         architecture=architecture,
         conv_impl=conv_impl,
-        dtype=jnp.dtype(compute_dtype),
         dueling=dueling,
         noisy=noisy,
         noisy_sigma0=noisy_sigma0,

@@ -40,19 +40,3 @@ def test_rejects_float_input_and_unknown_architecture():
 def test_layer_table_has_exactly_the_configurable_architectures():
     # config.Architecture is what the CLI offers; a name missing from the table would fail only at network build.
     assert tuple(ARCHITECTURE_LAYERS) == ARCHITECTURES
-
-
-@pytest.mark.parametrize("conv_impl", ["im2col", "xla"])
-def test_bfloat16_compute_stays_close_to_float32_with_float32_params_and_outputs(conv_impl):
-    obs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (8, 4, 42, 42), dtype=np.uint8))
-    f32, bf16 = make_network("a3c42", 6, conv_impl), make_network("a3c42", 6, conv_impl, "bfloat16")
-    params = f32.init(jax.random.PRNGKey(0), obs)
-    assert jax.tree.leaves(bf16.init(jax.random.PRNGKey(0), obs))[0].dtype == jnp.float32
-    q32, q16 = f32.apply(params, obs), bf16.apply(params, obs)
-    assert q16.dtype == jnp.float32
-    scale = float(jnp.max(jnp.abs(q32)))
-    error = float(jnp.max(jnp.abs(q16 - q32)))
-    # bfloat16 keeps 8 mantissa bits (relative step 2^-8 = 0.4%): outputs move, but only at that scale.
-    assert 0 < error < 0.05 * scale
-    hlo = jax.jit(bf16.apply).lower(params, obs).as_text()
-    assert "bf16" in hlo
