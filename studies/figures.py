@@ -6,7 +6,7 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[evalpm fast-s0 150k]]       mean +- std: 19.4 +- 0.9
     [[evalmin fast-s2 225k]]      the evaluation's worst game (evalmax: its best): -21
     [[games fast-s0 250k]]        the evaluation's games, lowest first, repeats counted: -21 x7, -15, 20 x2
-    [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std)
+    [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
     [[best noisy-s0]]             the best evaluation and where: 16.3 at 225k
@@ -130,6 +130,8 @@ FIGURES: dict[str, Callable[..., str]] = {
     "games": _games,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
+    "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",
+    "eval2max": lambda run, at: f"{_eval_at(run, at, 'eval2')['max']:g}",
     "first": _first,
     "firstmin": _first_minutes,
     "best": lambda run: rundata.best_eval_text(rundata.evaluations(run)),
