@@ -514,7 +514,7 @@ def to_dict(c: Config) -> dict:
 # Fields that old config.json and meta.json files still hold, each with the one value the code now always uses, so
 # those run directories (pretrained/pong, the studies' runs) still resume and evaluate.
 RETIRED_FIELDS: dict[str, object] = {
-    # bfloat16 layers made the update 1.6-2.3x slower on the 2-core CPU (README, implementation notes).
+    # bfloat16 layers made the update 1.6-2.3x slower on the 2-core CPU (docs/design.md, implementation notes).
     "compute_dtype": "float32",
 }
 
