@@ -75,7 +75,7 @@ class Config:
     JAX_NUM_CPU_DEVICES=D simulates D devices."""
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
     """Agent steps to train for, summed over all envs (600k: the default preset's Pong seeds first reached an
-    evaluation >= 20 at 501k-551k agent steps, docs/results/pong.md)."""
+    evaluation >= 20 at 501k-551k agent steps, studies/pong_tuning/README.md)."""
     run_dir: str = ""
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
@@ -411,11 +411,11 @@ def seed_configs(c: Config) -> list[Config]:
 
 
 PRESETS: dict[str, dict] = {
-    # Pure Double DQN tuned for fast Pong on 2 CPU cores (docs/results/pong-tuning.md, run tuneJ): the field
+    # Pure Double DQN tuned for fast Pong on 2 CPU cores (studies/pong_tuning/README.md, run tuneJ): the field
     # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
     # elsewhere, network and crop included.
     "default": {},
-    # The Pong study's fastest to a first evaluation >= 18 (docs/results/extensions.md, runs fast-s0..2): the
+    # The Pong study's fastest to a first evaluation >= 18 (studies/extensions/README.md, runs fast-s0..2): the
     # default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a 2-core
     # AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0-2: first >= 18 at 150k,
     # 225k and 100k agent steps (the default's same seeds: 225k, 300k, 275k), a median of 150k in 72 minutes
