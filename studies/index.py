@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies import pages, rundata
+from studies import pages, plans, rundata
 from studies.plans import LAB, ROOT, settings
 
 PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
@@ -145,7 +145,7 @@ def build() -> list[Path]:
     )
     page = LAB / "results.md"
     fields = dict(headline=table(entries, page), protocols=protocols_table())
-    for study in ("overestimation", "extensions", "sticky", "breakout", "pong_tuning"):
+    for study in plans.studies():
         fields[f"{study}_status"] = (
             ", ".join(
                 f"{n} {rundata.progress(n)[0]}"

@@ -29,6 +29,19 @@ def bullets(texts: dict[str, str], names, empty: str) -> str:
     return out or empty
 
 
+def milestone_row(label: str, flags: str, name: str) -> str:
+    """A run's table row: state, first evaluations >= 18 and >= 20, best, speed, machine and commit."""
+    state, reached = rundata.progress(name)
+    evals = rundata.evaluations(name)
+    has_log = (rundata.files(find(name)) / "metrics.jsonl").exists()
+    ms = rundata.learning_ms_per_step(name) if has_log else None
+    return (
+        f"| {label} | `{flags}` | {state} ({reached:,} steps) | {rundata.first_at_text(evals, 18)} | "
+        f"{rundata.first_at_text(evals, 20)} | {rundata.best_eval_text(evals)} | {rundata.ms_text(ms)} | "
+        f"{rundata.machine_and_commit(name)} |"
+    )
+
+
 def status_table(planned: dict[str, RunPlan]) -> str:
     """Every planned run's state and agent steps, and the command that continues it."""
     lines = [f"{'run':<16} {'state':<12} {'agent steps':>11}  command to continue"]

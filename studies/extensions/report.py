@@ -16,22 +16,10 @@ STUDY = "extensions"
 HERE = LAB / STUDY
 
 
-def row(label: str, flags: str, name: str) -> str:
-    """A table row: the run's milestones, speed and machine."""
-    state, reached = rundata.progress(name)
-    evals = rundata.evaluations(name)
-    ms = rundata.learning_ms_per_step(name) if (rundata.files(rundata.find(name)) / "metrics.jsonl").exists() else None
-    return (
-        f"| {label} | `{flags}` | {state} ({reached:,} steps) | {rundata.first_at_text(evals, 18)} | "
-        f"{rundata.first_at_text(evals, 20)} | {rundata.best_eval_text(evals)} | {rundata.ms_text(ms)} | "
-        f"{rundata.machine_and_commit(name)} |"
-    )
-
-
 def rows(planned: dict[str, RunPlan]) -> list[str]:
     """A row for each started run."""
     return [
-        row(run.label, " ".join(run.flags), name)
+        pages.milestone_row(run.label, " ".join(run.flags), name)
         for name, run in planned.items()
         if rundata.progress(name)[0] != "not started"
     ]
@@ -168,11 +156,17 @@ def build() -> list[Path]:
     else:
         headline = "**In progress: not every planned run has finished (status below). Not yet a result.**"
     findings = pages.sections(STUDY, "findings.md")
-    tuned = row(f"none (`default`, run {base})", "--seed 0", base)
+    tuned = pages.milestone_row(f"none (`default`, run {base})", "--seed 0", base)
     page = pages.write(
         STUDY,
         headline=headline,
-        rows="\n".join([tuned, row(f"none (`default`, run {now})", "--target double --seed 0", now), *rows(singles)]),
+        rows="\n".join(
+            [
+                tuned,
+                pages.milestone_row(f"none (`default`, run {now})", "--target double --seed 0", now),
+                *rows(singles),
+            ]
+        ),
         baseline=base,
         default_now=now,
         findings=pages.bullets(findings, started, "- no run has finished yet"),
