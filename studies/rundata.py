@@ -179,8 +179,8 @@ def seed_median(refs: list[str], bar: float) -> str:
         return f"pending ({running} seed(s) still running)"
     steps, minutes = figures
     if not np.isfinite(steps):
-        missed = sum(progress(r)[0] in ("done", "stopped") and first_at(evaluations(r), bar) is None for r in refs)
-        ends = sorted({progress(r)[1] // 1000 for r in refs})
+        missed = [r for r in refs if progress(r)[0] in ("done", "stopped") and first_at(evaluations(r), bar) is None]
+        ends = sorted({progress(r)[1] // 1000 for r in missed})
         by = f"{ends[0]}k" if len(ends) == 1 else f"the end ({ends[0]}k-{ends[-1]}k)"
-        return f"not reached by {by} on {missed} of {len(refs)} seeds"
+        return f"not reached by {by} on {len(missed)} of {len(refs)} seeds"
     return f"{steps / 1000:.0f}k, {minutes:.0f} min"

@@ -1,6 +1,6 @@
 """Package a training run's best-evaluated learner as a shippable agent directory, then evaluate it.
 
-    python benchmarks/ship_agent.py runs/NAME pretrained/pong [--episodes 10 --eps 0.01 --seed 1000]
+    python studies/ship_agent.py runs/NAME pretrained/pong [--episodes 10 --eps 0.01 --seed 1000]
 
 DEST gets the run's config.json and metrics.jsonl (the real curve the notebooks plot),
 summary.json and curve.png when the run has them, `checkpoints/step_<N>/` copied from

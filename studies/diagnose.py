@@ -1,6 +1,6 @@
 """Has a checkpoint learned values, actions, both or neither? One near-greedy episode, read against its own returns.
 
-    python benchmarks/diagnose.py RUN_OR_CHECKPOINT [--eps 0.05] [--seed 123]
+    python studies/diagnose.py RUN_OR_CHECKPOINT [--eps 0.05] [--seed 123]
 
 Prints, as JSON: the episode's score and length; the correlation between max_a Q(s, a) and the realised
 discounted return-to-go G_t (near 1 when the value function is right, whatever the policy); and the mean
