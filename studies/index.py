@@ -19,9 +19,10 @@ README_BLOCK = re.compile(r"(<!-- results:begin[^\n]*-->\n)(.*?)(<!-- results:en
 PRETRAINED = ROOT / "pretrained/pong"
 
 
-def steps_text(steps: float) -> str:
+def steps_text(entry: dict) -> str:
     """Agent steps and the emulator frames they are (frame skip 4)."""
-    return f"{steps / 1000:.0f}k ({steps * 4 / 1e6:.1f}M frames)"
+    steps = entry["agent_steps"]
+    return f"{entry.get('agent_steps_note', '')} {steps / 1000:.0f}k ({steps * 4 / 1e6:.1f}M)".strip()
 
 
 def on_same_cpu(name: str) -> bool:
@@ -62,10 +63,11 @@ def default_row() -> dict:
     return dict(
         game="Pong",
         preset="default",
-        result=f"first eval >= 18 on {len(reached)} of {len(seeds)} seeds by 300k: median at least the steps shown",
+        result=f"first eval >= 18 on {len(reached)} of {len(seeds)} seeds by 300k",
         agent_steps=lower,
+        agent_steps_note="median at least",
         minutes_same_cpu=None,
-        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (not at 18 by 300k there)",
+        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (no seed at 18 there)",
         page="studies/extensions/README.md",
         runs=seeds,
     )
@@ -80,7 +82,7 @@ def pretrained_row() -> dict:
         result=f"{result['mean']:.1f} +- {result['std']:.1f} on fresh seeds",
         agent_steps=step,
         minutes_same_cpu=None,
-        minutes_note="- (trained on another CPU)",
+        minutes_note="- (another CPU)",
         page="pretrained/pong/README.md",
         runs=["tuneJ"],
     )
@@ -108,22 +110,61 @@ def rows() -> list[dict]:
 
 
 def table(entries: list[dict], page: Path) -> str:
-    """The headline table, its links relative to `page`, the file it goes into."""
+    """The headline table, its links (reference-style, so rows stay short) relative to `page`, the file it goes
+    into."""
     lines = [
         f"Protocol of every row: {PROTOCOL}.",
         "",
-        f"| game | preset | result | agent steps (frames) | minutes on an AMD EPYC {SAME_CPU}, 2 cores |",
+        f"| game | preset | result | agent steps (frames) | minutes, AMD EPYC {SAME_CPU} |",
         "| --- | --- | --- | --- | --- |",
     ]
+    links = {}
     for e in entries:
         minutes = f"{e['minutes_same_cpu']:.0f}" if e["minutes_same_cpu"] is not None else e["minutes_note"]
         if e["minutes_same_cpu"] is not None and e["minutes_note"]:
             minutes += f" ({e['minutes_note']})"
-        link = os.path.relpath(ROOT / e["page"], page.parent)
-        lines.append(
-            f"| {e['game']} | [{e['preset']}]({link}) | {e['result']} | {steps_text(e['agent_steps'])} | {minutes} |"
-        )
-    return "\n".join(lines)
+        ref = Path(e["page"]).parent.name
+        links[ref] = os.path.relpath(ROOT / e["page"], page.parent)
+        lines.append(f"| {e['game']} | [{e['preset']}][{ref}] | {e['result']} | {steps_text(e)} | {minutes} |")
+    return "\n".join([*lines, "", *(f"[{ref}]: {link}" for ref, link in links.items())])
+
+
+def draw(path: Path) -> None:
+    """The front page's picture: evaluation means of the fast and default presets' seeds against agent steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plan = settings("extensions")
+    groups = (
+        ("fast", plan["fast_seeds"], "tab:blue"),
+        ("default", [*plan["default_seeds"], *plan["tuning_seeds"]], "tab:gray"),
+    )
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for label, names, color in groups:
+        for i, name in enumerate(names):
+            evals = [e for e in rundata.evaluations(name) if e["env_step"] <= 300_000]
+            steps, means = [e["env_step"] for e in evals], [e["mean"] for e in evals]
+            ax.plot(
+                steps,
+                means,
+                "-o",
+                ms=2.5,
+                lw=1.2,
+                color=color,
+                alpha=0.8,
+                label=f"{label}, {len(names)} seeds" if i == 0 else None,
+            )
+    for bar in (18, 20):
+        ax.axhline(bar, color="black", lw=0.6, ls=":")
+    ax.set(xlabel="agent steps", ylabel="evaluation mean (10 episodes, eps 0.01)", ylim=(-21.5, 21.5))
+    ax.set_title("Pong: each seed's evaluations, 2-core CPU", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def protocols_table() -> str:
@@ -166,4 +207,5 @@ def build() -> list[Path]:
     readme.write_text(
         README_BLOCK.sub(lambda m: m.group(1) + table(entries, ROOT / "README.md") + "\n" + m.group(3), text)
     )
-    return [LAB / "results.json", page, readme]
+    draw(LAB / "pong.png")
+    return [LAB / "results.json", page, readme, LAB / "pong.png"]
