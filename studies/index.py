@@ -67,7 +67,7 @@ def default_row() -> dict:
         agent_steps=lower,
         agent_steps_note="median at least",
         minutes_same_cpu=None,
-        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (no seed at 18 there)",
+        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (none at 18)",
         page="studies/extensions/README.md",
         runs=seeds,
     )
