@@ -171,6 +171,11 @@ class Config:
     """Importance-weight exponent at the first update, annealed linearly to 1 at total_env_steps."""
     per_eps: float = 1e-6
     """Added to |TD| before the exponent, so no transition's priority is exactly zero."""
+    augment_pad: int = 0
+    """Random-shift augmentation of every sampled batch (DrQ, Kostrikov et al. 2020; DrQ(eps), Agarwal et al. 2021):
+    obs_tm1 and obs_t, each with its own shifts, are edge-padded by this many pixels and cropped back to screen_size
+    at an offset uniform on 0..2*augment_pad per axis, one per stack, shared by its frames (0 = off). DrQ pads 4 at
+    84x84; 2 is the same fraction of a 42x42 frame."""
 
     # --- exploration -----------------------------------------------------------
     eps_schedule: EpsSchedule = "linear"
@@ -336,6 +341,12 @@ def validate(c: Config) -> None:
     )
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")
+    _require(
+        isinstance(c.augment_pad, int) and 0 <= c.augment_pad < c.screen_size,
+        "augment_pad",
+        c.augment_pad,
+        f"must be an int in [0, screen_size={c.screen_size}) (0 = no augmentation)",
+    )
     _require(0.0 <= c.sticky_action_prob < 1.0, "sticky_action_prob", c.sticky_action_prob, "must be in [0, 1)")
     if c.second_eval_eps is not None:
         _require(0.0 <= c.second_eval_eps <= 1.0, "second_eval_eps", c.second_eval_eps, "must be in [0, 1] (or unset)")

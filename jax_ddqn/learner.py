@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jax_ddqn import prioritized, replay
+from jax_ddqn import augment, prioritized, replay
 from jax_ddqn.config import Config, updates_per_iteration
 from jax_ddqn.networks import make_network
 
@@ -196,10 +196,23 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         progress = jnp.minimum(1.0, update_count.astype(jnp.float32) / total_updates)
         return jnp.float32(c.per_beta_start) + (1.0 - c.per_beta_start) * progress
 
-    def prioritized_sample_and_update(state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey):
+    def shifted(batch: replay.Batch, shift_key: chex.PRNGKey | None) -> replay.Batch:
+        """DrQ's random shift of obs_tm1 and obs_t, each with its own shifts (no key: the batch as sampled)."""
+        if shift_key is None:
+            return batch
+        k_tm1, k_t = jax.random.split(shift_key)
+        return batch._replace(
+            obs_tm1=augment.random_shift(k_tm1, batch.obs_tm1, c.augment_pad),
+            obs_t=augment.random_shift(k_t, batch.obs_t, c.augment_pad),
+        )
+
+    def prioritized_sample_and_update(
+        state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey, shift_key: chex.PRNGKey | None
+    ):
         batch, leaves = replay.sample_prioritized(
             buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma
         )
+        batch = shifted(batch, shift_key)
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
         per_beta = beta(state.update_count)
         # Only an empty tree draws zero priorities (all masked): weights of 1 keep that batch finite.
@@ -222,10 +235,13 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         state = state._replace(rng=rng)
         if data_axis is not None:  # each device draws its own batch; state.rng (and noisy nets' noise) stays shared
             sample_rng = jax.random.fold_in(sample_rng, jax.lax.axis_index(data_axis))
+        # Split only with augmentation on: off, every key is the one drawn before augmentation existed. After the
+        # fold_in, so each device shifts its own batch its own way.
+        sample_rng, shift_key = jax.random.split(sample_rng) if c.augment_pad else (sample_rng, None)
         if c.per_alpha > 0:
-            return prioritized_sample_and_update(state, buffer, sample_rng)
+            return prioritized_sample_and_update(state, buffer, sample_rng, shift_key)
         batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma)
-        state, metrics = update(state, batch)
+        state, metrics = update(state, shifted(batch, shift_key))
         return state, buffer, metrics
 
     def learn(state: LearnerState, buffer: replay.ReplayState):
