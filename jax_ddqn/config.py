@@ -74,8 +74,8 @@ class Config:
     _env_steps schedules count every device's agent steps (D x num_envs per iteration). On a CPU,
     JAX_NUM_CPU_DEVICES=D simulates D devices."""
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
-    """Agent steps to train for, summed over all envs (600k: the default preset's Pong seeds first reached an
-    evaluation >= 20 at 501k-551k agent steps, studies/pong_tuning/README.md)."""
+    """Agent steps to train for, summed over all envs (the default's 600k: past where its Pong seeds first
+    evaluated >= 20, studies/pong_tuning/README.md)."""
     run_dir: str = ""
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
     overwrite: bool = False
@@ -426,13 +426,9 @@ PRESETS: dict[str, dict] = {
     # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
     # elsewhere, network and crop included.
     "default": {},
-    # The Pong study's fastest to a first evaluation >= 18 (studies/extensions/README.md, runs fast-s0..2): the
-    # default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k. Measured on a 2-core
-    # AMD EPYC (10 episodes, eps 0.01, no sticky actions, evaluation returns), seeds 0-2: first >= 18 at 150k,
-    # 225k and 100k agent steps (the default's same seeds: 225k, 300k, 275k), a median of 150k in 72 minutes
-    # (the target: 150k); none reached 20 by 300k (the target: 300k). Half the default's minutes on one machine:
-    # not measured as full runs; estimated at most 0.46 of them (0.44-0.50 round by round) from the two presets'
-    # cost per agent step side by side (benchmarks/preset_ab.py) times their agent steps to 18.
+    # The default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k: the extensions
+    # study's fastest candidate to a first evaluation >= 18 over three seeds (runs fast-s0..2; its figures are on
+    # studies/extensions/README.md and the results index, studies/results.md).
     "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
@@ -525,7 +521,7 @@ def to_dict(c: Config) -> dict:
 # Fields that old config.json and meta.json files still hold, each with the one value the code now always uses, so
 # those run directories (pretrained/pong, the studies' runs) still resume and evaluate.
 RETIRED_FIELDS: dict[str, object] = {
-    # bfloat16 layers made the update 1.6-2.3x slower on the 2-core CPU (docs/design.md, implementation notes).
+    # bfloat16 layers made the update slower on the 2-core CPU, so the option went (docs/design.md).
     "compute_dtype": "float32",
 }
 
