@@ -7,9 +7,10 @@ returns the learner state, the metrics and the replay's priorities (prioritized 
 program; the frames are an input, not an output, so nothing copies them). Also reports the bytes each variant's
 replay keeps per transition and the sum tree's own bytes.
 
-    python benchmarks/extensions_cost.py [--rounds 7] [--calls 8]
+    python benchmarks/extensions_cost.py [--rounds 7] [--calls 8] [--from-json]
 
-Writes benchmarks/results/extensions-cost.json and docs/extensions-cost.md.
+Writes benchmarks/results/extensions-cost.json and docs/extensions-cost.md from it; `--from-json` measures nothing
+and rewrites the page from the JSON.
 """
 
 from __future__ import annotations
@@ -144,6 +145,13 @@ def write_markdown(result: dict, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
-if __name__ == "__main__":
+PAGE = ROOT / "docs" / "extensions-cost.md"
+
+
+def main() -> None:
     out = run_cases_and_write(__doc__, run_case, "extensions-cost.json")
-    write_markdown(json.loads(Path(out).read_text()), ROOT / "docs" / "extensions-cost.md")
+    write_markdown(json.loads(Path(out).read_text()), PAGE)
+
+
+if __name__ == "__main__":
+    main()

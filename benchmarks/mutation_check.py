@@ -7,12 +7,12 @@ exactly once is reported as stale rather than silently skipped. Writes docs/upda
 
     python benchmarks/mutation_check.py              # every mutation (about 30 pytest runs)
     python benchmarks/mutation_check.py --only clip  # the mutations whose name contains "clip"
+    python benchmarks/mutation_check.py --from-json  # runs nothing: the page again from its JSON
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import shutil
 import subprocess
@@ -400,11 +400,52 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
     return proc.returncode == 0, time.perf_counter() - start, tail[0]
 
 
+def page(result: dict) -> str:
+    """docs/update-tests.md from the results JSON alone (it records no date, so the page gives none)."""
+    rows, machine = result["rows"], result["machine"]
+    lines = [
+        "# Tests that fail on a wrong update",
+        "",
+        f"Each row is one plausible wrong implementation, applied alone to a copy of the tree, and the test that must "
+        f"fail with it in. `python benchmarks/mutation_check.py` at commit `{result['commit']}`"
+        f"{' (with local changes)' if result['dirty'] else ''}, on {machine['cpu_model']} "
+        f"(family/model {machine['cpu_family_model']}, {machine['logical_cores']} cores). "
+        f"Caught {sum(r['verdict'] == 'caught' for r in rows)} of {len(rows)}.",
+        "",
+        "| wrong implementation | where | test that must fail | verdict |",
+        "| --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        tests = "<br>".join(f"`{t.split('::', 1)[1]}`" for t in r["tests"])
+        lines.append(f"| {r['name']} | `{r['path']}` | {tests} | {r['verdict']} |")
+    lines += [
+        "",
+        "The edits themselves (old and new text) are in `benchmarks/mutation_check.py`; its JSON output, "
+        "with each run's last pytest line, is `benchmarks/results/mutation-check.json`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def results_path(out: str) -> Path:
+    """The JSON beside a page written elsewhere than the default, else benchmarks/results/mutation-check.json."""
+    return (
+        Path(out).with_suffix(".json")
+        if out != DEFAULT_OUT
+        else ROOT / "benchmarks" / "results" / "mutation-check.json"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", default="", help="run only the mutations whose name contains this text")
     parser.add_argument("--out", default=DEFAULT_OUT, help="markdown page (its JSON goes beside it unless default)")
+    parser.add_argument("--from-json", action="store_true", help="run nothing: rewrite --out from its JSON")
     args = parser.parse_args()
+    if args.from_json:  # the same verdicts, the text from this commit's template
+        Path(args.out).write_text(page(json.loads(results_path(args.out).read_text())))
+        print(f"wrote {args.out}")
+        return
     chosen = [m for m in MUTATIONS if args.only in m.name]
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
@@ -433,36 +474,10 @@ def main() -> None:
             verdict = "missed" if passed else "caught"
             rows.append(dict(m._asdict(), verdict=verdict, seconds=seconds, tail=tail))
             print(f"{verdict.upper():7} {m.name} ({seconds:.0f} s): {tail}", flush=True)
-    machine = machine_info()
-    lines = [
-        "# Tests that fail on a wrong update",
-        "",
-        f"Each row is one plausible wrong implementation, applied alone to a copy of the tree, and the test that must "
-        f"fail with it in. `python benchmarks/mutation_check.py` at commit `{commit}`"
-        f"{' (with local changes)' if dirty else ''}, "
-        f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, on {machine['cpu_model']} "
-        f"(family/model {machine['cpu_family_model']}, {machine['logical_cores']} cores). "
-        f"Caught {sum(r['verdict'] == 'caught' for r in rows)} of {len(rows)}.",
-        "",
-        "| wrong implementation | where | test that must fail | verdict |",
-        "| --- | --- | --- | --- |",
-    ]
-    for r in rows:
-        tests = "<br>".join(f"`{t.split('::', 1)[1]}`" for t in r["tests"])
-        lines.append(f"| {r['name']} | `{r['path']}` | {tests} | {r['verdict']} |")
-    lines += [
-        "",
-        "The edits themselves (old and new text) are in `benchmarks/mutation_check.py`; its JSON output, "
-        "with each run's last pytest line, is `benchmarks/results/mutation-check.json`.",
-        "",
-    ]
-    Path(args.out).write_text("\n".join(lines))
-    results = (
-        Path(args.out).with_suffix(".json")
-        if args.out != DEFAULT_OUT
-        else ROOT / "benchmarks" / "results" / "mutation-check.json"
-    )
-    results.write_text(json.dumps(dict(commit=commit, dirty=bool(dirty), machine=machine, rows=rows), indent=1))
+    result = dict(commit=commit, dirty=bool(dirty), machine=machine_info(), rows=rows)
+    Path(args.out).write_text(page(result))
+    results = results_path(args.out)
+    results.write_text(json.dumps(result, indent=1))
     print(f"wrote {args.out} and {results}")
     if any(r["verdict"] != "caught" for r in rows):
         raise SystemExit(1)

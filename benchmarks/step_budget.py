@@ -1,6 +1,6 @@
 """Where an agent step's time goes at the default preset, its parts measured side by side in one run.
 
-    python benchmarks/step_budget.py [--steps 10000]
+    python benchmarks/step_budget.py [--steps 10000] [--from-json]
 
 For one gradient update per 1, 2 and 4 agent steps (`env_steps_per_update`), on the compiled loop:
 - end to end: median training steps/s while learning, the preset's own replay (10k), a 2k warm-up;
@@ -11,7 +11,8 @@ The residual, measured ms per step minus env half minus the update's share, is w
 It also times one update at batch 16, 32, 48 and 64, to show where the update's cost stops being linear in batch,
 and one update of each 42x42 network.
 
-Writes benchmarks/results/step-budget.json and docs/step-budget.md.
+Writes benchmarks/results/step-budget.json and docs/step-budget.md; `--from-json` measures nothing and rewrites
+the page from the JSON.
 """
 
 from __future__ import annotations
@@ -130,7 +131,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=10_000, help="agent steps per end-to-end run (2k of them warm-up)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "step-budget.json"))
     ap.add_argument("--markdown", default=str(ROOT / "docs" / "step-budget.md"))
+    ap.add_argument("--from-json", action="store_true", help="measure nothing: rewrite --markdown from --out")
     args = ap.parse_args()
+    if args.from_json:  # the same measurements, the text rewritten by this commit's generator
+        write_markdown(json.loads(Path(args.out).read_text()), Path(args.markdown))
+        print(f"wrote {args.markdown}")
+        return
     result = measure(args.steps)
     Path(args.out).write_text(json.dumps(result, indent=1))
     write_markdown(result, Path(args.markdown))

@@ -1,8 +1,10 @@
 """Sum tree: float32 sums stay exact over a million updates, and add / sample / update stay O(log N).
 
     python benchmarks/sum_tree.py [--updates 1000000] [--quick] [--out benchmarks/results/sum-tree.json]
+        [--from-json]
 
-Writes the JSON and, unless --quick, docs/sum-tree.md from it.
+Writes the JSON and, unless --quick, docs/sum-tree.md from it; `--from-json` measures nothing and rewrites the page
+from --out.
 
 (a) Drift: `--updates` priority updates in jitted batches of 32 on a 100k-leaf tree, then every internal node
     is checked against the float32 sum of its children and the root against the float64 sum of the leaves. For
@@ -32,7 +34,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_ddqn import prioritized as pr
-from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe, machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -245,7 +246,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run: 64k updates, fewer timing rounds")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/sum-tree.json")
     parser.add_argument("--one-size", type=int, default=0, help=argparse.SUPPRESS)  # partition_check's child
+    parser.add_argument("--from-json", action="store_true", help="measure nothing: rewrite the page from --out")
     args = parser.parse_args()
+    if args.from_json:
+        PAGE.write_text(page(json.loads(args.out.read_text())))
+        print(f"wrote {PAGE}")
+        return
     if args.one_size:
         print(json.dumps(one_size(args.one_size)))
         return
@@ -299,12 +305,14 @@ def main() -> None:
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
     if not args.quick:
-        PAGE.write_text(page(result, commit=(run_info()["git_commit"] or "")[:7]))
+        PAGE.write_text(page(result))
         print(f"wrote {PAGE}")
 
 
-def page(result: dict, commit: str) -> str:
-    """docs/sum-tree.md: the sweep's table first, then the drift check and the fixed-size timings."""
+def page(result: dict) -> str:
+    """docs/sum-tree.md: the sweep's table first, then the drift check and the fixed-size timings. Only what the
+    JSON holds: it records no commit, so the page names none (the HEAD at the time the page is written need not
+    be the code that ran, and a later regeneration would stamp another)."""
     d, t = result["drift"], result["timing"]
     rows = "\n".join(
         f"| {r['leaves']:,} | {r['depth']} | {r['tree_bytes'] / 2**20:.2f} | {r['sample_us']:.1f} | "
@@ -322,7 +330,7 @@ def page(result: dict, commit: str) -> str:
         for key in t["us_per_call_host"]
     )
     return SUM_TREE_PAGE.format(
-        commit=commit or "?",
+        commit=f" at commit `{result['git_commit'][:7]}`" if result.get("git_commit") else "",
         date=result["date"],
         machine=describe(result["machine"]),
         jax=result["jax"],
@@ -330,6 +338,10 @@ def page(result: dict, commit: str) -> str:
         fixed=fixed,
         split=split,
         scan_ops=result["sweep"]["scan_ops_per_call"],
+        per_update_ms=max(
+            t["us_per_op_in_scan"][f"sample@{c}"] + t["us_per_op_in_scan"][f"update@{c}"] for c in CAPACITIES[1:]
+        )
+        / 1e3,
         **d,
     )
 
@@ -337,7 +349,7 @@ def page(result: dict, commit: str) -> str:
 PAGE = ROOT / "docs/sum-tree.md"
 SUM_TREE_PAGE = """# Prioritized replay's sum tree: cost per operation and float drift
 
-`python benchmarks/sum_tree.py` at commit `{commit}`, {date}, on {machine}, jax {jax}; raw numbers in
+`python benchmarks/sum_tree.py`{commit}, {date}, on {machine}, jax {jax}; raw numbers in
 `benchmarks/results/sum-tree.json`. Batch 32 (a PER sample or a priority update of one learner batch).
 
 ## Cost against the number of leaves (in a jitted scan of {scan_ops} operations, no dispatch)
@@ -358,9 +370,9 @@ goes (what is left is one level more and a tree twice the size):
 | --- | --- | --- | --- |
 {split}
 
-jaxlib has no flag that turns that pass off. In training it is small: at the default preset one PER update (sample,
-update, weights) costs under 0.6 ms at 100k-1M leaves, against about 29 ms for the update itself as
-docs/extensions-cost.md measured it (docs/extensions-cost.md puts the whole of PER at 1.03x).
+jaxlib has no flag that turns that pass off. In training it is small: a sample and a priority update of one batch
+cost at most {per_update_ms:.2f} ms together at 100k-1M leaves (in a scan, below), a small part of the learner's update
+that [extensions-cost.md](extensions-cost.md) times with prioritized replay on and off.
 
 ## Fixed sizes: per call from the host (dispatch included) and per operation inside a scan
 

@@ -704,12 +704,7 @@ def write_markdown(result: dict, path: Path) -> None:
         "absolute times are context only. What each extension switch (n-step, dueling, noisy, prioritized "
         "replay, the max target) costs per update: [extensions-cost.md](extensions-cost.md); prioritized "
         "replay's sum tree per operation, 2^10 to 2^21 leaves: [sum-tree.md](sum-tree.md); S seeds in one "
-        "program (`--num-seeds`) against S processes: [seeds.md](seeds.md)."
-        + (
-            f" The text was regenerated from the run's JSON by `--from-json` at commit `{r['regenerated_at']}`."
-            if r.get("regenerated_at")
-            else ""
-        ),
+        "program (`--num-seeds`) against S processes: [seeds.md](seeds.md).",
         "",
         f"Versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; torch: {r['torch'] or 'not installed'}.",
         "",
@@ -829,9 +824,9 @@ def main() -> None:
     ap.add_argument("--from-json", action="store_true", help="only regenerate the markdown from --out")
     args = ap.parse_args()
     if args.from_json:  # the same measurements, the text rewritten by this commit's generator
-        write_markdown(
-            {**json.loads(Path(args.out).read_text()), "regenerated_at": run_info()["git_commit"]}, Path(args.markdown)
-        )
+        # Nothing of this checkout (its commit, the date) goes on the page, so a later commit regenerates it
+        # byte for byte (benchmarks/tests/test_pages.py).
+        write_markdown(json.loads(Path(args.out).read_text()), Path(args.markdown))
         return
     try:
         import torch

@@ -84,11 +84,14 @@ def main() -> None:
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--upto", type=int, default=20_000)
     args = ap.parse_args()
-    table = page(args.runs, args.upto)
-    command = "python benchmarks/trajectory_match.py " + " ".join(label(r) for r in args.runs)
-    PAGE.write_text(PAGE_TEXT.format(table=table, command=f"{command} --upto {args.upto}"))
-    print(table)
+    PAGE.write_text(full_page(args.runs, args.upto))
     print(f"wrote {PAGE}")
+
+
+def full_page(runs: list[Path], upto: int) -> str:
+    """docs/reproducibility.md: the table under the command that made it."""
+    command = "python benchmarks/trajectory_match.py " + " ".join(label(r) for r in runs)
+    return PAGE_TEXT.format(table=page(runs, upto), command=f"{command} --upto {upto}")
 
 
 PAGE_TEXT = """# Same seed, same run?

@@ -30,12 +30,15 @@ def case_config(overrides: dict) -> Config:
 
 def run_cases_and_write(doc: str, run_case, out_name: str) -> str:
     """The command line of an update benchmark: every case of CASES through `run_case`, rows to a results JSON
-    (its path is returned)."""
+    (its path is returned, for the caller to write its page from; with `--from-json`, measured nothing)."""
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=8, help="learn calls (K=8 updates each) per timed round")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / out_name))
+    ap.add_argument("--from-json", action="store_true", help="measure nothing: rewrite the page from --out")
     args = ap.parse_args()
+    if args.from_json:
+        return args.out
     rows = [row for name, overrides in CASES.items() for row in run_case(name, overrides, args.rounds, args.calls)]
     result = dict(
         run_info(),
