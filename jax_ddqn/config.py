@@ -165,6 +165,11 @@ class Config:
     """Factorised-Gaussian noisy dense layers (Fortunato et al. 2018), fresh noise per update and acting step."""
     noisy_sigma0: float = 0.5
     """Initial noise scale of the noisy layers (sigma0 / sqrt(fan_in))."""
+    layer_norm: bool = False
+    """LayerNorm between each conv or hidden dense layer and its ReLU (over the channels at each position of a conv
+    map, over the units of a dense layer; learned scale and bias); the output layer is left alone. As in PQN's
+    network (Gallici et al. 2024, purejaxql's pqn_atari.py), which leans on it to drop the target network; here
+    the target network stays."""
     per_alpha: float = 0.0
     """Prioritized replay exponent: sample in proportion to |TD|^alpha (0 = uniform replay, no sum tree)."""
     per_beta_start: float = 0.4

@@ -115,6 +115,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         dueling=c.dueling,
         noisy=c.noisy,
         noisy_sigma0=c.noisy_sigma0,
+        layer_norm=c.layer_norm,
     )
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)

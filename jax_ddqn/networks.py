@@ -101,6 +101,9 @@ class QNetwork(nn.Module):
 
     `dueling` splits the dense part into a value and an advantage stream of the same width; `noisy` makes the
     dense layers `NoisyDense`, whose noise comes from `noise_key` (None: the mean network, as evaluation uses).
+    `layer_norm` puts a LayerNorm between every conv or hidden dense layer and its ReLU, as PQN's network does
+    (Gallici et al. 2024): over the channels at each position of a conv map, over the units of a hidden layer. The
+    output layers (q, value, advantage) stay unnormalised. Off, the params tree is the one without the switch.
     """
 
     n_actions: int
@@ -109,6 +112,14 @@ class QNetwork(nn.Module):
     dueling: bool = False
     noisy: bool = False
     noisy_sigma0: float = 0.5
+    layer_norm: bool = False
+
+    def _norm_relu(self, x: jax.Array, name: str) -> jax.Array:
+        # flax's LayerNorm reduces over the last axis only, as PQN's `nn.LayerNorm()`: channels, for a conv map.
+        return nn.relu(nn.LayerNorm(name=f"{name}_norm")(x) if self.layer_norm else x)
+
+    def _hidden(self, x: jax.Array, features: int, name: str, key: jax.Array | None) -> jax.Array:
+        return self._norm_relu(self._dense(x, features, name, key), name)
 
     def _dense(self, x: jax.Array, features: int, name: str, key: jax.Array | None) -> jax.Array:
         if self.noisy:
@@ -127,15 +138,14 @@ class QNetwork(nn.Module):
                 conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=f"conv_{i}")
             else:
                 conv = Im2ColConv(features, kernel, stride, padding, name=f"conv_{i}")
-            x = nn.relu(conv(x))
+            x = self._norm_relu(conv(x), f"conv_{i}")
         x = x.reshape((x.shape[0], -1))
         keys = list(jax.random.split(noise_key, 4)) if noise_key is not None else [None] * 4
         if not self.dueling:
-            x = nn.relu(self._dense(x, hidden, "hidden", keys[0]))
-            return self._dense(x, self.n_actions, "q", keys[1])
-        value = self._dense(nn.relu(self._dense(x, hidden, "value_hidden", keys[0])), 1, "value", keys[1])
+            return self._dense(self._hidden(x, hidden, "hidden", keys[0]), self.n_actions, "q", keys[1])
+        value = self._dense(self._hidden(x, hidden, "value_hidden", keys[0]), 1, "value", keys[1])
         advantage = self._dense(
-            nn.relu(self._dense(x, hidden, "advantage_hidden", keys[2])), self.n_actions, "advantage", keys[3]
+            self._hidden(x, hidden, "advantage_hidden", keys[2]), self.n_actions, "advantage", keys[3]
         )
         return dueling_q(value, advantage)
 
@@ -148,6 +158,7 @@ def make_network(
     dueling: bool = False,
     noisy: bool = False,
     noisy_sigma0: float = 0.5,
+    layer_norm: bool = False,
 ) -> QNetwork:
     if architecture not in ARCHITECTURE_LAYERS:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
@@ -160,4 +171,5 @@ def make_network(
         dueling=dueling,
         noisy=noisy,
         noisy_sigma0=noisy_sigma0,
+        layer_norm=layer_norm,
     )
