@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studies import lab
+from studies import lab, rundata
 
 
 def snapshot() -> dict[Path, bytes]:
@@ -15,7 +15,8 @@ def snapshot() -> dict[Path, bytes]:
     return {p: p.read_bytes() for p in files if "runs" not in p.relative_to(lab.ROOT).parts}
 
 
-def test_every_generated_page_regenerates_unchanged_from_the_committed_data():
+def test_every_generated_page_regenerates_unchanged_from_the_committed_data(monkeypatch):
+    monkeypatch.setattr(rundata, "files", lambda run: run.archive)  # the committed copies, not a run training here
     before = snapshot()
     try:
         written = lab.report()
