@@ -167,6 +167,17 @@ def draw(path: Path) -> None:
     plt.close(fig)
 
 
+def default_pace() -> str:
+    """How long `python train.py` takes: the default's seeds' minutes to 300k agent steps on the same CPU model."""
+    plan = settings("extensions")
+    spent = {n: rundata.minutes_to(n, s) for n, s in plan["default_on_same_cpu"].items() if s == 300_000}
+    minutes = ", ".join(f"{m:.0f}" for m in spent.values())
+    return (
+        f"`python train.py` (the `default` preset, 600k agent steps): its seeds ran their first 300k agent steps in "
+        f"{minutes} minutes on the AMD EPYC {SAME_CPU}, evaluations included ({', '.join(spent)})."
+    )
+
+
 def protocols_table() -> str:
     """The shipped agent under every protocol (pretrained/pong/eval-protocols.json)."""
     protocols = json.loads((PRETRAINED / "eval-protocols.json").read_text())["protocols"]
@@ -185,7 +196,7 @@ def build() -> list[Path]:
         json.dumps({"protocol": PROTOCOL, "same_cpu": SAME_CPU, "rows": entries}, indent=1) + "\n"
     )
     page = LAB / "results.md"
-    fields = dict(headline=table(entries, page), protocols=protocols_table())
+    fields = dict(headline=table(entries, page), protocols=protocols_table(), pace=default_pace())
     for study in plans.studies():
         fields[f"{study}_status"] = (
             ", ".join(

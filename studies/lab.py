@@ -3,7 +3,7 @@
     python studies/lab.py status [STUDY]              # every planned run: state, agent steps, command to go on
     nohup nice python studies/lab.py run STUDY/RUN &  # start RUN, or resume it from its checkpoint or carry
     python studies/lab.py archive [STUDY]             # commit-sized copies of the runs into STUDY/runs/
-    python studies/lab.py report                      # every STUDY/README.md, results.md/.json, README's table
+    python studies/lab.py report [--committed]        # every STUDY/README.md, results.md/.json, README's table
     python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
 
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
@@ -106,7 +106,9 @@ def main(argv: list[str] | None = None) -> None:
     sub.add_parser("status").add_argument("study", nargs="?", choices=studies())
     sub.add_parser("run").add_argument("run", help="STUDY/RUN or RUN, as `status` lists them")
     sub.add_parser("archive").add_argument("study", nargs="?", choices=studies())
-    sub.add_parser("report")
+    sub.add_parser("report").add_argument(
+        "--committed", action="store_true", help="read every run from its committed copy, not a live directory"
+    )
     returns = sub.add_parser("returns", help="a run's training-return averages and speed, as its notes quote them")
     returns.add_argument("run")
     returns.add_argument("--every", type=int, default=25_000, help="agent steps per average")
@@ -121,6 +123,7 @@ def main(argv: list[str] | None = None) -> None:
         done = [archive(run) for run in every_run().values() if run.study in chosen]
         print("\n".join(d for d in done if d) or "no run has a live directory here (runs/studies/)")
     elif args.what == "report":
+        rundata.READ_LIVE = not args.committed
         print("\n".join(f"wrote {p.relative_to(ROOT)}" for p in report()))
     else:
         print(rundata.returns_text(find(args.run).name, args.every, args.after))

@@ -17,9 +17,14 @@ KEPT_FILES = ("config.json", "metrics.jsonl")  # what `archive` commits of a run
 SUMMARY = "summary.json"  # the tuning history's record of a run (benchmarks/pong_solve.py wrote it)
 
 
+# Whether a run is read from its live directory while that exists (a page shows a run as it trains), or from its
+# committed copy only (`lab.py report --committed`, and the page test: what a clean clone regenerates).
+READ_LIVE = True
+
+
 def files(run: RunPlan) -> Path:
-    """The run's own directory while it exists, else its committed copy."""
-    return run.live if (run.live / "metrics.jsonl").exists() else run.archive
+    """The run's own directory while it exists (and READ_LIVE), else its committed copy."""
+    return run.live if READ_LIVE and (run.live / "metrics.jsonl").exists() else run.archive
 
 
 @cache

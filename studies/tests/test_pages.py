@@ -16,7 +16,7 @@ def snapshot() -> dict[Path, bytes]:
 
 
 def test_every_generated_page_regenerates_unchanged_from_the_committed_data(monkeypatch):
-    monkeypatch.setattr(rundata, "files", lambda run: run.archive)  # the committed copies, not a run training here
+    monkeypatch.setattr(rundata, "READ_LIVE", False)  # the committed copies, not a run training here
     before = snapshot()
     try:
         written = lab.report()
