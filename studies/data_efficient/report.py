@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from jax_ddqn.plot import plot_runs
 from studies import pages, rundata
 from studies.plans import LAB, runs, settings
@@ -29,8 +31,12 @@ def build() -> list[Path]:
         )
         picture, written = "![curves](screens.png)", [HERE / "screens.png"]
     done = all(rundata.progress(n)[0] == "done" for n in planned)
+    first, name = min((rundata.first_steps_to(n, 18), n) for n in planned)
+    soonest = f"{first / 1000:.0f}k ({name})" if np.isfinite(first) else "none"
+    met = "met" if first <= 100_000 else "not met"
     headline = (
-        "**Screens done; see the findings.**" if done else "**In progress: not every screen has run (status below).**"
+        f"**{'Screens done' if done else 'In progress (status below)'}, one seed each to 150k agent steps: the "
+        f"soonest first evaluation >= 18 of a screen is at {soonest}; the target of 100k is {met} so far.**"
     )
     page = pages.write(
         STUDY,
