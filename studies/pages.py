@@ -48,7 +48,7 @@ def status_table(planned: dict[str, RunPlan]) -> str:
     for name, run in planned.items():
         state, reached = rundata.progress(name)
         if state in ("done", "stopped"):
-            cmd = find(name).ended
+            cmd = run.ended
         else:
             cmd = f"python studies/lab.py run {run.study}/{name}"
             if run.cpu:

@@ -9,10 +9,9 @@ from pathlib import Path
 
 from jax_ddqn.config import Config
 from studies import pages, rundata
-from studies.plans import LAB, ROOT, runs, settings
+from studies.plans import ROOT, runs, settings
 
 STUDY = "pong_tuning"
-HERE = LAB / STUDY
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}
 
 
@@ -52,7 +51,7 @@ def command_today(plan: dict, name: str) -> str:
 
 def files_cell(name: str) -> str:
     links = [f"[curve](runs/{name}/curve.png)"]
-    if (HERE / "runs" / name / "diagnose.json").exists():
+    if (runs(STUDY)[name].archive / "diagnose.json").exists():
         links.append(f"[diagnosis](runs/{name}/diagnose.json)")
     return ", ".join(links)
 
@@ -127,7 +126,7 @@ def diagnoses(names: list[str]) -> str:
     ]
     lines.append("| --- | --- | --- | --- | --- | --- | --- |")
     for name in names:
-        path = HERE / "runs" / name / "diagnose.json"
+        path = runs(STUDY)[name].archive / "diagnose.json"
         if path.exists():
             d = json.loads(path.read_text())
             step = int(d["checkpoint"].rsplit("_", 1)[-1])
@@ -167,7 +166,7 @@ def evaluation_tables(names: list[str]) -> str:
 
 
 def versions(names: list[str]) -> str:
-    seen = {json.dumps(json.loads((HERE / "runs" / n / "summary.json").read_text())["versions"]) for n in names}
+    seen = {json.dumps(rundata.saved_config(n)["versions"]) for n in names}
     return "; ".join(", ".join(f"{k} {v}" for k, v in json.loads(s).items()) for s in sorted(seen))
 
 
