@@ -7,10 +7,13 @@ returns the learner state, the metrics and the replay's priorities (prioritized 
 program; the frames are an input, not an output, so nothing copies them). Also reports the bytes each variant's
 replay keeps per transition and the sum tree's own bytes.
 
-    python benchmarks/extensions_cost.py [--rounds 7] [--calls 8] [--from-json]
+    python benchmarks/extensions_cost.py [--rounds 7] [--calls 8] [--only VARIANT ... --add] [--note TEXT]
+        [--from-json]
 
 Writes benchmarks/results/extensions-cost.json and docs/extensions-cost.md from it; `--from-json` measures nothing
-and rewrites the page from the JSON.
+and rewrites the page from the JSON. `--only` measures the variants named and plain Double DQN, the baseline every
+run measures, so a new variant's rows need no rerun of the rest; `--add` keeps the runs already in the JSON, each
+on the page with its own machine and commit. `--note` says on the page what the run shared the machine with.
 """
 
 from __future__ import annotations
@@ -18,16 +21,18 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import shlex
 from pathlib import Path
 
 import jax
 import numpy as np
 from throughput import ROOT, interleaved_ms
-from update_cases import case_config, run_cases_and_write
+from update_cases import case_config, run_cases_and_write, runs_of
 
 from jax_ddqn import replay
 from jax_ddqn.config import updates_per_iteration
 from jax_ddqn.learner import make_learner
+from jax_ddqn.machine import describe
 
 VARIANTS = {
     "plain Double DQN": {},
@@ -37,6 +42,8 @@ VARIANTS = {
     "noisy": dict(noisy=True),
     "prioritized (alpha 0.6)": dict(per_alpha=0.6),
     "all together": dict(n_step=3, dueling=True, noisy=True, per_alpha=0.6),
+    "random shift (pad 2)": dict(augment_pad=2),
+    "layer norm": dict(layer_norm=True),
 }
 
 
@@ -71,11 +78,11 @@ def learn_keeping_priorities(learner):
     return learn
 
 
-def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
+def run_case(name: str, overrides: dict, variants: list[str], rounds: int, calls: int) -> list[dict]:
     base = case_config(overrides)
     programs, extra = {}, {}
-    for variant, switches in VARIANTS.items():
-        c = dataclasses.replace(base, **switches)
+    for variant in variants:
+        c = dataclasses.replace(base, **VARIANTS[variant])
         learner = make_learner(c, 6)
         start, buffer = learner.init(jax.random.PRNGKey(0)), filled_buffer(c)
         compiled = jax.jit(learn_keeping_priorities(learner)).lower(start, buffer).compile()
@@ -114,32 +121,54 @@ def run_case(name: str, overrides: dict, rounds: int, calls: int) -> list[dict]:
     return rows
 
 
+def command(run: dict) -> str:
+    """The command line that measured `run` (its note aside, which its line on the page gives)."""
+    args = ["--rounds", str(run["rounds"]), "--calls", str(run["calls"])]
+    args += ["--only", *run["only"]] if run.get("only") else []
+    args += ["--add"] if run.get("added") else []
+    return shlex.join(["python", "benchmarks/extensions_cost.py", *args])
+
+
+def run_line(i: int, run: dict) -> str:
+    load = run.get("load_before")
+    return " ".join(
+        [
+            f"Run {i}: `{command(run)}` at commit `{(run['git_commit'] or '?')[:7]}`, {run['date']}, on "
+            f"{describe(run['machine'])}.",
+            *([f"The 1-minute load average before it: {load:.2f} (0 on an idle machine)."] if load is not None else []),
+            *([run["note"]] if run.get("note") else []),
+        ]
+    )
+
+
 def write_markdown(result: dict, path: Path) -> None:
-    m = result["machine"]
+    runs = runs_of(result)
     lines = [
         "# What each extension switch costs per update",
         "",
-        f"`python benchmarks/extensions_cost.py --rounds {result['rounds']} --calls {result['calls']}` at commit "
-        f"`{(result['git_commit'] or '')[:7]}`, {result['date']}, on {m['cpu_model']} (family/model "
-        f"{m['cpu_family_model']}, {m['logical_cores']} cores, {' '.join(m['cpu_flags'])}). The package's own "
-        "`learner.learn`: K = 8 sampled updates per call, im2col convs, every variant interleaved round by round "
-        "from the same start. Ratios are to plain Double DQN in the same run (the range: per round).",
+        "The package's own `learner.learn`: K = 8 sampled updates per call, im2col convs, every variant of a run "
+        "interleaved round by round from the same start. Ratios are to plain Double DQN in the same run (the range: "
+        "per round); every run measured it, so a ratio compares across runs, a time only within its run.",
         "",
-        "| case | variant | ms per update (median) | best | x plain (median; rounds) | replay bytes / transition "
-        "| sum tree bytes / transition |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        *(line for i, run in enumerate(runs, 1) for line in (run_line(i, run), "")),
+        "| case | run | variant | ms per update (median) | best | x plain (median; rounds) "
+        "| replay bytes / transition | sum tree bytes / transition |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for r in result["rows"]:
-        lo, hi = min(r["round_ratios"]), max(r["round_ratios"])
-        lines.append(
-            f"| {r['case']} | {r['variant']} | {r['median_ms_per_update']:.2f} | {r['best_ms_per_update']:.2f} "
-            f"| {r['over_plain']:.2f} ({lo:.2f}-{hi:.2f}) | {r['bytes_per_transition']:.0f} "
-            f"| {r['sum_tree_bytes_per_transition']:.1f} |"
-        )
+    cases = list(dict.fromkeys(r["case"] for run in runs for r in run["rows"]))
+    for case in cases:
+        for i, run in enumerate(runs, 1):
+            for r in (r for r in run["rows"] if r["case"] == case):
+                lo, hi = min(r["round_ratios"]), max(r["round_ratios"])
+                lines.append(
+                    f"| {r['case']} | {i} | {r['variant']} | {r['median_ms_per_update']:.2f} "
+                    f"| {r['best_ms_per_update']:.2f} | {r['over_plain']:.2f} ({lo:.2f}-{hi:.2f}) "
+                    f"| {r['bytes_per_transition']:.0f} | {r['sum_tree_bytes_per_transition']:.1f} |"
+                )
     lines += [
         "",
-        "n-step windows are read at sample time, so no variant stores more per transition; prioritized "
-        "replay adds its sum tree (two float32 nodes per leaf, leaves rounded up to a power of two).",
+        "n-step windows and random shifts are made at sample time, so no variant stores more per transition; "
+        "prioritized replay adds its sum tree (two float32 nodes per leaf, leaves rounded up to a power of two).",
         "",
     ]
     path.write_text("\n".join(lines))
@@ -149,7 +178,7 @@ PAGE = ROOT / "docs" / "extensions-cost.md"
 
 
 def main() -> None:
-    out = run_cases_and_write(__doc__, run_case, "extensions-cost.json")
+    out = run_cases_and_write(__doc__, run_case, "extensions-cost.json", list(VARIANTS))
     write_markdown(json.loads(Path(out).read_text()), PAGE)
 
 
