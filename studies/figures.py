@@ -19,10 +19,20 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[return noisy-s0 25k 200k]]  one such mean
     [[episodes lean-s0 162.5k 212.5k]]  the lowest and highest training episode score from the first step to
                                   the second (left out): 7 to 21
+
+Not from a run: `cost` reads benchmarks/results/extensions-cost.json, the data of docs/extensions-cost.md.
+
+    [[cost prioritized a3c42]]    an extension's median ms per update over plain Double DQN's in the same run, the
+                                  page's "x plain" column: 1.03. VARIANT and CASE are the first words of a variant's
+                                  and a case's name there, `_` for a space (noisy, n-step, layer_norm; a3c42,
+                                  nature); each must name one. The run is the one whose rows hold that variant in
+                                  that case; where several do, the placeholder stops, naming them, until a third
+                                  argument picks one by its number on the page: [[cost plain a3c42 2]]
 """
 
 from __future__ import annotations
 
+import json
 import re
 from collections import Counter
 from collections.abc import Callable
@@ -30,9 +40,10 @@ from collections.abc import Callable
 import numpy as np
 
 from studies import rundata
-from studies.plans import PlanError
+from studies.plans import ROOT, PlanError
 
 PLACEHOLDER = re.compile(r"\[\[([^\[\]]+)\]\]")
+EXTENSIONS_COST = ROOT / "benchmarks" / "results" / "extensions-cost.json"  # benchmarks/extensions_cost.py writes it
 
 
 class FigureError(ValueError):
@@ -122,6 +133,36 @@ def _ms(run: str, after: str | None = None, upto: str | None = None) -> str:
     return f"{ms:.1f}"
 
 
+def _one_named(what: str, words: str, names: list[str], where: str = "") -> str:
+    """The one name of `names` whose first words are `words` (`_` for a space); `what` and `where` for errors."""
+    start, names = words.replace("_", " "), list(dict.fromkeys(names))
+    hits = [start] if start in names else [n for n in names if n.startswith(start + " ")]
+    if len(hits) != 1:
+        found = "no" if not hits else "more than one"
+        raise FigureError(f"{EXTENSIONS_COST.name} has {found} {what} {words!r}{where}; it has: {', '.join(names)}")
+    return hits[0]
+
+
+def _cost(variant: str, case: str, run: str | None = None) -> str:
+    result = json.loads(EXTENSIONS_COST.read_text())
+    runs = result.get("runs", [result])  # benchmarks/update_cases.py's runs_of: an older file is one run
+    rows = [(i, r) for i, one in enumerate(runs, 1) for r in one["rows"]]  # i: the run's number on the page
+    case = _one_named("case", case, [r["case"] for _, r in rows])
+    in_case = [(i, r) for i, r in rows if r["case"] == case]
+    name = _one_named("variant", variant, [r["variant"] for _, r in in_case], f" in case {case!r}")
+    held = [(i, r) for i, r in in_case if r["variant"] == name]
+    if run is not None:
+        held = [(i, r) for i, r in held if str(i) == run]
+        if not held:
+            raise FigureError(f"run {run} of {EXTENSIONS_COST.name} has no {name!r} in case {case!r}")
+    elif len(held) > 1:
+        raise FigureError(
+            f"{name!r} in case {case!r} is in runs {', '.join(str(i) for i, _ in held)} of "
+            f"{EXTENSIONS_COST.name}: name one with a third argument, its number on the page"
+        )
+    return f"{held[0][1]['over_plain']:.2f}"  # as the page's "x plain" column writes it
+
+
 FIGURES: dict[str, Callable[..., str]] = {
     "eval": lambda run, at: f"{_eval_at(run, at)['mean']:.1f}",
     "evalpm": lambda run, at: _pm(_eval_at(run, at)),
@@ -140,6 +181,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "returns": _returns,
     "return": _return,
     "episodes": _episodes,
+    "cost": _cost,
 }
 
 
