@@ -45,8 +45,8 @@ MUTATIONS = [
     Mutation(
         "online and target nets swapped in the double-Q target",
         "jax_ddqn/learner.py",
-        "q_next_online=q_t,\n                                      q_next_target=q_t_target",
-        "q_next_online=q_t_target,\n                                      q_next_target=q_t",
+        "q_next_online=q_t,\n                q_next_target=q_t_target,",
+        "q_next_online=q_t_target,\n                q_next_target=q_t,",
         (REF + "test_update_matches_the_reference_over_several_steps",),
     ),
     Mutation(
@@ -179,8 +179,8 @@ MUTATIONS = [
     Mutation(
         "skip-and-continue keeps the non-finite learner",
         "jax_ddqn/loop.py",
-        "run.state = run.last_good_state  # skip-and-continue",
-        "run.state = run.state  # skip-and-continue",
+        "run.state._replace(learner=run.last_finite)",
+        "run.state._replace(learner=run.state.learner)",
         ("tests/test_reliability.py::test_nonfinite_without_stop_rolls_back_and_finishes",),
     ),
     Mutation(
@@ -228,8 +228,8 @@ MUTATIONS = [
     Mutation(
         "the learner bootstraps with the config's gamma, not the batch's gamma^k",
         "jax_ddqn/learner.py",
-        "q_next_target=q_t_target, gamma=batch.discount_t)",
-        "q_next_target=q_t_target, gamma=c.gamma)",
+        "q_next_target=q_t_target,\n                gamma=batch.discount_t,",
+        "q_next_target=q_t_target,\n                gamma=c.gamma,",
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
