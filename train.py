@@ -20,7 +20,8 @@ from jax_ddqn import parallel
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
-from jax_ddqn.loop import NonFiniteError, RunDirError, load_run_config, resume_config, train
+from jax_ddqn.loop import NonFiniteError, train
+from jax_ddqn.run_dir import RunDirError, load_run_config, resume_config
 from jax_ddqn.run_lock import RunDirInUseError
 
 

@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from jax_ddqn import checkpoint
-from jax_ddqn.loop import load_run_config, run_info
+from jax_ddqn.run_dir import load_run_config, run_info
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from jax_ddqn.config import preset
-from jax_ddqn.loop import run_info
+from jax_ddqn.run_dir import run_info
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]

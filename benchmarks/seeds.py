@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from jax_ddqn.config import preset
-from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe
+from jax_ddqn.run_dir import run_info
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -25,8 +25,8 @@ from pathlib import Path
 from throughput import ROOT, bench_end_to_end, bench_env_compiled, bench_fused, update_flops
 
 from jax_ddqn.config import preset
-from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe
+from jax_ddqn.run_dir import run_info
 
 RATIOS = (1, 2, 4)
 BATCHES = (16, 32, 48, 64)

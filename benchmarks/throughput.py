@@ -28,12 +28,12 @@ from seeds import table as seeds_table
 
 from jax_ddqn import replay
 from jax_ddqn.config import preset
-from jax_ddqn.envs import AtariEnvs, make_vector_env
+from jax_ddqn.envs import make_vector_env
 from jax_ddqn.learner import make_learner
-from jax_ddqn.loop import run_info
 from jax_ddqn.machine import describe
 from jax_ddqn.networks import ARCHITECTURE_LAYERS
-from jax_ddqn.stepping import CompiledSteps, make_actor
+from jax_ddqn.run_dir import run_info
+from jax_ddqn.stepping import HostSteps, RunStart, compiled_steps, zero_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,35 +85,33 @@ def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
     raw = make_vector_env(c, num_envs)
     raw.reset(seed=0)
 
-    # Ours: the host loop's env half, acting with the jitted policy and adding to replay, no learning.
-    envs = AtariEnvs(c, num_envs, 0, training=True)
-    learner = make_learner(c, envs.n_actions)
-    params = learner.init(jax.random.PRNGKey(0)).params
-    actor = make_actor(learner, jax.random.PRNGKey(1), c.frame_stack)
-    obs = envs.reset()
-    state = {"buffer": replay.init(c.replay_capacity, num_envs, (42, 42), 4), "i": 1}
-    state["obs"], state["row"], _ = envs.step(np.asarray(actor.act(params, obs, 0, 1.0)))
+    # Ours: the host loop's env half (HostSteps before warm-up ends): act with the jitted policy, add to replay, step.
+    learner = make_learner(c, int(raw.single_action_space.n))
+    learner_state = learner.init(jax.random.PRNGKey(0))
+    params, act = learner_state.params, jax.jit(learner.act)
+    host = HostSteps(dataclasses.replace(c, total_env_steps=10**9), make_vector_env(c, num_envs), learner, 0)
+    start = RunStart(learner_state, replay.for_config(c), jax.random.PRNGKey(1), 0)
+    state = {"runs": [host.start(start, zero_metrics(c, int(raw.single_action_space.n), learner_state))], "i": 0}
 
-    def host_step():
-        actions, state["buffer"] = actor.act_and_add(
-            params, state["buffer"], state["obs"], state["row"], state["i"], 1.0
-        )
-        state["obs"], state["row"], _ = envs.step(np.asarray(actions))
-        state["i"] += 1
+    def host_step():  # the agent step count stays at 0, inside warm-up, so no update runs
+        stepped = host.advance(state["runs"], state["i"], 0, 0)
+        state["runs"], state["i"] = stepped.states, state["i"] + 1
 
     compiled_chunk, close_compiled = compiled_env_program(c, num_envs, chunk)
     xla_chunk, close_xla = xla_env_program(c, num_envs, chunk)
     programs = dict(
         raw=repeated(lambda: raw.step(rng.integers(0, 6, num_envs).astype(np.int32)), chunk),
         host=repeated(host_step, chunk),
-        policy=repeated(lambda: jax.block_until_ready(actor.act(params, state["obs"], 0, 1.0)), chunk),
+        policy=repeated(
+            lambda: jax.block_until_ready(act(params, state["runs"][0].lanes.obs, start.act_key, 1.0)), chunk
+        ),
         compiled=compiled_chunk,
         xla_scan=xla_chunk,
     )
     for run in programs.values():
         run()  # compile and warm
     ms = {name: statistics.median(v) / chunk for name, v in interleaved_ms(programs, 5, max(1, steps // chunk)).items()}
-    for close in (raw.close, envs.close, close_compiled, close_xla):
+    for close in (raw.close, host.close, close_compiled, close_xla):
         close()
     sps = {name: num_envs * 1e3 / v for name, v in ms.items()}
     return dict(
@@ -134,16 +132,17 @@ def compiled_env_program(c, num_envs: int, chunk: int = 64):
     step and replay add in one jitted scan."""
     c = dataclasses.replace(c, num_envs=num_envs, loop="compiled", total_env_steps=10**9)
     learner = make_learner(c, 6)
-    state = learner.init(jax.random.PRNGKey(0))
-    holder = {"buf": replay.init(c.replay_capacity, num_envs, (c.screen_size, c.screen_size), c.frame_stack), "i": 0}
-    stepper = CompiledSteps(
-        c, make_vector_env(c, num_envs), learner, jax.random.PRNGKey(1), 0, 0, state, holder["buf"], chunk
-    )
+    learner_state = learner.init(jax.random.PRNGKey(0))
+    start = RunStart(learner_state, replay.for_config(c), jax.random.PRNGKey(1), 0)
+    metrics = zero_metrics(c, 6, learner_state)
+    stepper, states = compiled_steps(c, [make_vector_env(c, num_envs)], learner, [start], metrics, None, 0)
+    stepper.chunk = chunk
+    holder = {"states": states, "i": 0}
 
-    def call():  # the iteration stays below warm-up, so no update runs
-        _, holder["buf"], _, n, _, _ = stepper.advance(state, holder["buf"], holder["i"], 0, 0)
-        holder["i"] += n
-        jax.block_until_ready(holder["buf"].size)
+    def call():  # the agent step count stays at 0, inside warm-up, so no update runs
+        stepped = stepper.advance(holder["states"], holder["i"], 0, 0)
+        holder["states"], holder["i"] = stepped.states, holder["i"] + stepped.iterations
+        jax.block_until_ready(holder["states"][0].replay.size)
 
     return call, stepper.close
 

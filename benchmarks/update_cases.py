@@ -16,7 +16,7 @@ from pathlib import Path
 from throughput import ROOT
 
 from jax_ddqn.config import Config, preset
-from jax_ddqn.loop import run_info
+from jax_ddqn.run_dir import run_info
 
 CASES = {  # name: preset overrides; K = 8 updates per call, the default preset's own (8 envs, 1 update per step)
     "a3c42 42x42 batch 32 (default preset)": dict(),

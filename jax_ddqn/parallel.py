@@ -15,10 +15,12 @@ run directory itself).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
 import sys
+import traceback
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
@@ -32,7 +34,6 @@ from jax.sharding import PartitionSpec as P
 
 from jax_ddqn import replay
 from jax_ddqn.config import Config, ConfigError
-from jax_ddqn.learner import make_learner
 
 DATA_AXIS = "data"
 REPLICATED = P()  # the same value on every device: learner state, metrics
@@ -89,6 +90,16 @@ def process_index() -> int:
     return jax.process_index() if jax.distributed.is_initialized() else 0
 
 
+def several_processes() -> bool:
+    """Whether this run has processes besides this one: every collective below is a no-op when it has not."""
+    return jax.process_count() > 1
+
+
+def is_lead() -> bool:
+    """Process 0, which logs the run, evaluates and keeps best/ (the only process of a run of one)."""
+    return process_index() == 0
+
+
 def process_dir(run_dir: str | Path) -> Path:
     """Where this process keeps its config and checkpoints: the run directory for process 0, RUN_DIR/process<i>
     for process i. One directory per process, so hosts need no shared filesystem and never write the same file."""
@@ -99,7 +110,7 @@ def process_dir(run_dir: str | Path) -> Path:
 def signal_on_any(name: str | None) -> str | None:
     """The stop signal this or any other process received (None if none did): every process must leave the loop
     at the same pass, or the others wait forever in the next chunk's collectives. Collective: all processes call."""
-    if jax.process_count() == 1:
+    if not several_processes():
         return name
     received = [int(n) for n in all_processes(np.int32(signal.Signals[name] if name else 0)) if n]
     return signal.Signals(received[0]).name if received else None
@@ -108,6 +119,58 @@ def signal_on_any(name: str | None) -> str | None:
 def all_processes(x: np.ndarray) -> np.ndarray:
     """Every process's `x` (one shape on all), stacked [P, ...] in process order. Collective: all processes call."""
     return np.reshape(multihost_utils.process_allgather(x), (jax.process_count(), *np.shape(x)))
+
+
+# How long the others wait for process 0's evaluation (coordination-service barrier, not a device collective, whose
+# gloo context gives up after 30 s): a long evaluation (many episodes, a slow game) must not look like a lost peer.
+EVAL_WAIT_S = 3 * 3600
+
+
+def wait_for_all(name: str, timeout_s: float = EVAL_WAIT_S) -> None:
+    """Every process waits here until all have come (process 0 from its evaluation). Collective: all call, with the
+    same `name` (unique per use)."""
+    if several_processes():
+        from jax._src import distributed  # the client's barrier has no public wrapper in the JAX releases we support
+
+        distributed.global_state.client.wait_at_barrier(name, timeout_in_ms=int(timeout_s * 1000))
+
+
+# What a failed collective or barrier says when another process is gone: gloo's transport ("Gloo AllGather
+# failed: ... Connection reset by peer", raised as a ValueError by the collective's dispatch) or the coordination
+# service's (a missed heartbeat, an unavailable task, a barrier that timed out).
+PEER_LOST_MARKS = re.compile(
+    r"gloo|connection (reset|closed|refused)|heartbeat|barrier|DEADLINE_EXCEEDED|UNAVAILABLE|coordination service",
+    re.IGNORECASE,
+)
+
+
+def lost_peer(error: BaseException) -> bool:
+    """Whether `error` is how this process learns that another one is gone (`PEER_LOST_MARKS`). Any other exception
+    is this process's own, to be reported as itself."""
+    return bool(PEER_LOST_MARKS.search(f"{type(error).__name__}: {error}"))
+
+
+@contextlib.contextmanager
+def exit_if_peer_lost(run_dir: str, kept: Callable[[], str]):
+    """Around a multi-process run: a lost peer (`lost_peer`) exits this process with PEER_LOST_EXIT, naming the
+    checkpoint `kept()` gives; any other exception is this process's own, reported as itself (its traceback) before
+    it exits 1. Both leave with `os._exit`: at a normal exit JAX waits in a shutdown barrier for the peers, which are
+    gone or about to go, until a heartbeat times out, then aborts with a core dump. A run of one raises as usual."""
+    try:
+        yield
+    except Exception as e:
+        if not several_processes():
+            raise
+        if lost_peer(e):
+            exit_peer_lost(e, run_dir, kept())
+        traceback.print_exc()
+        print(
+            f"error: process {process_index()} of {jax.process_count()} stopped by its own error above",
+            file=sys.stderr,
+            flush=True,
+        )
+        sys.stdout.flush()
+        os._exit(1)
 
 
 def exit_peer_lost(error: BaseException, run_dir: str, kept: str) -> None:
@@ -135,7 +198,7 @@ def data_mesh(num_devices: int | None = None) -> Mesh:
     n = len(devices) if num_devices is None else num_devices
     if not 1 <= n <= len(devices):
         raise ValueError(f"num_devices={num_devices}: must be from 1 to the {len(devices)} devices there are")
-    if jax.process_count() > 1 and n != len(devices):
+    if several_processes() and n != len(devices):
         raise ValueError(
             f"num_devices={num_devices}: must be all {len(devices)} devices of the "
             f"{jax.process_count()} processes ({jax.local_device_count()} on this one)"
@@ -205,10 +268,7 @@ def init_replay(c: Config, mesh: Mesh) -> replay.ReplayState:
     """
 
     def stacked():
-        one = replay.init(
-            c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
-        )
-        return jax.tree.map(lambda x: jnp.stack([x] * mesh.size), one)
+        return jax.tree.map(lambda x: jnp.stack([x] * mesh.size), replay.for_config(c))
 
     return jax.jit(stacked, out_shardings=NamedSharding(mesh, SHARDED))()
 
@@ -240,20 +300,3 @@ def on_devices(f: Callable, mesh: Mesh, in_specs: tuple, out_specs) -> Callable:
 def first_device(tree):
     """A replicated pytree's copy on its mesh's first device: what code written for one device (evaluation) takes."""
     return jax.tree.map(lambda x: min(x.addressable_shards, key=lambda shard: shard.device.id).data, tree)
-
-
-def make_data_parallel_learn(c: Config, n_actions: int, mesh: Mesh) -> Callable:
-    """Jitted (state, shards) -> (state, shards, metrics): `Learner.learn`'s K updates on every device at once.
-
-    Each device samples from its own shard and sets its own PER priorities; the state and the metrics are
-    the global batch's, identical on every device. The shards are donated, as `Learner.learn`'s buffer.
-    """
-    learner = make_learner(c, n_actions, data_axis=DATA_AXIS)
-    learn = on_devices(learner.learn, mesh, (REPLICATED, SHARDED), (REPLICATED, SHARDED, REPLICATED))
-    return jax.jit(learn, donate_argnums=1)
-
-
-def make_data_parallel_add(c: Config, mesh: Mesh) -> Callable:
-    """Jitted (shards, rows) -> shards: `replay.add` of rows [D, N, ...] (slice d into shard d); shards donated."""
-    add = partial(replay.add, frame_stack=c.frame_stack)
-    return jax.jit(on_devices(add, mesh, (SHARDED, SHARDED), SHARDED), donate_argnums=0)

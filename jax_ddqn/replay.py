@@ -83,6 +83,12 @@ def init(
     )
 
 
+def for_config(c) -> ReplayState:
+    """The empty buffer a run of config `c` (jax_ddqn.config.Config) keeps: one device's, one seed's."""
+    frame = (c.screen_size, c.screen_size)
+    return init(c.replay_capacity, c.num_envs, frame, c.frame_stack, prioritized=c.per_alpha > 0)
+
+
 def add(state: ReplayState, row: StepRow, *, frame_stack: int | None = None) -> ReplayState:
     """Write one row for all lanes, overwriting the oldest once full. O(1) in capacity under donation.
 

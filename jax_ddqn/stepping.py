@@ -1,36 +1,37 @@
-"""How the training loop moves: acting, env steps, replay adds and updates, in one of two shapes.
+"""How the training loop moves: the RL step (act, replay add, learn, env step), written once, in two shapes.
 
-`HostSteps` (`--loop host`) steps ale-py's AtariVectorEnv from Python, one env step per call:
-  1. dispatch `act_and_add`: actions for the newest obs with the newest params, and the
-     previous step's row written into replay (donated buffer, in place), in one call;
-  2. when due, dispatch `learn` (K updates sampled inside jit);
-  3. fetch the actions (waits only for step 1) and step the envs on the host, while
-     XLA runs the updates: JAX's async dispatch overlaps env and learner.
+`rl_step` is one env step of every lane over one run's `RunState`, in this order:
+  1. act on the newest obs with the newest params, and write the previous step's row into replay;
+  2. when due, learn (K updates sampled inside jit);
+  3. step the envs, and turn their outputs into the lanes' bookkeeping and the next row.
 
-`CompiledSteps` (`--loop compiled`) runs the same three steps, in the same order and with
-the same random keys, for a whole chunk of env steps inside one jitted `lax.scan`, stepping
-ALE through its XLA FFI call (`AtariVectorEnv.xla()`): no host round trip per step, and no
-overlap of env and learner either. Both return what the loop logs: the episodes that ended.
+`HostSteps` (`--loop host`) takes one `rl_step` per call, the envs stepped by ale-py's AtariVectorEnv from Python:
+steps 1 and 2 are dispatched asynchronously and step 3 waits only for the actions, so the envs run while XLA runs
+the updates. `CompiledSteps` (`--loop compiled`) runs a chunk of `rl_step`s inside one jitted `lax.scan`, stepping
+ALE through its XLA FFI call (`AtariVectorEnv.xla()`): no host round trip per step, and no overlap of env and
+learner either. The chunk is one run's (`make_chunk`); many seeds are `over_seeds` of it (vmap over a leading seed
+axis, one env of S x N lanes), many devices `over_devices` (shard_map). Both steppers take and return the same
+`Stepped`: one list entry per run, whatever the mode.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
+from functools import partial
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 from ale_py.vector_env import AtariVectorEnv
+from jax.custom_batching import custom_vmap
 from jax.sharding import Mesh
 
 from jax_ddqn import parallel, replay
 from jax_ddqn.config import Config, env_steps_per_iteration, updates_per_iteration
-from jax_ddqn.envs import AtariEnvs, LaneState, advance_lanes, crop_frames, initial_lanes
-from jax_ddqn.learner import Learner, LearnerState
+from jax_ddqn.envs import LaneState, advance_lanes, crop_frames, initial_lanes
+from jax_ddqn.learner import Learner, LearnerState, make_learner
 
 
 def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
@@ -62,166 +63,169 @@ def compiled_chunk_iterations(c: Config, max_env_steps: int = 1000) -> int:
     return max(d for d in range(1, min(aligned, cap) + 1) if aligned % d == 0)
 
 
-class Episode(NamedTuple):
-    env_step: int  # the loop's env-step count after the step that ended it
-    epsilon: float
-    score: float  # raw game score
-    length: int  # agent steps
+class StepPlan(NamedTuple):
+    """Per-step inputs, all known on the host in advance: [T] each for T steps."""
+
+    iteration: np.ndarray  # int32
+    epsilon: np.ndarray  # float32
+    add_prev: np.ndarray  # bool: write the previous step's row (false only for a segment's first step)
+    learn: np.ndarray  # bool: run the K updates after the add
+    active: np.ndarray  # bool: false past total_env_steps (the tail of the last chunk does nothing)
 
 
-class Actor(NamedTuple):
-    """The device half of one env step, jitted."""
-
-    act: Callable  # (params, obs, iteration, eps) -> actions: the first step, nothing to add yet
-    act_and_add: Callable  # (params, buffer, obs, row, iteration, eps) -> (actions, buffer); buffer donated
-
-
-def make_actor(learner: Learner, act_key: jax.Array, frame_stack: int) -> Actor:
-    """Acting and the replay add as one dispatch per step instead of three (key fold, act, add):
-    per-call overhead is a large share of an env step that raw ALE takes ~1-2 ms for."""
-
-    def act(params, obs, iteration, eps):
-        return learner.act(params, obs, jax.random.fold_in(act_key, iteration), eps)
-
-    def act_and_add(params, buffer, obs, row, iteration, eps):
-        return act(params, obs, iteration, eps), replay.add(buffer, row, frame_stack=frame_stack)
-
-    return Actor(jax.jit(act), jax.jit(act_and_add, donate_argnums=1))
+def plan_steps(
+    c: Config, iteration: int, env_steps: int, count: int, rows_in_buffer: int, first: bool, episodes_learning: int
+) -> tuple[StepPlan, np.ndarray]:
+    """The next `count` steps' plan from the loop's counters, and the rows per lane after each step's add [T].
+    `first`: the segment's first step (nothing to add yet)."""
+    t = np.arange(count)
+    iterations, steps = iteration + t, env_steps + t * env_steps_per_iteration(c)
+    active = steps < c.total_env_steps
+    add_prev = active.copy()
+    add_prev[0] &= not first
+    rows = np.minimum(rows_in_buffer + np.cumsum(add_prev), c.replay_capacity // c.num_envs)
+    eps = np.array([epsilon(c, int(s), episodes_learning) for s in steps], np.float32)
+    learn = add_prev & learning_due(c, steps, rows, iterations)
+    return StepPlan(iterations.astype(np.int32), eps, add_prev, learn, active), rows
 
 
-class HostSteps:
-    """One env step of every lane per `advance` call, the envs stepped from Python."""
+class RunState(NamedTuple):
+    """One run's whole training state between env steps: a pytree (of numpy lanes on the host loop)."""
 
-    def __init__(
-        self, c: Config, env: AtariVectorEnv, learner: Learner, act_key: jax.Array, env_seed: int, rows_in_buffer: int
-    ):
-        self.config = c
-        self.envs = AtariEnvs(c, c.num_envs, env_seed, training=True, env=env)
-        self.actor = make_actor(learner, act_key, c.frame_stack)
-        # Donated: learn returns the buffer (its sum tree updated under PER), and an undonated jit copies it.
-        self.learn = jax.jit(learner.learn, donate_argnums=1)
-        self.obs = self.envs.reset()
-        self.prev_row = None
-        self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
-
-    def advance(
-        self, state: LearnerState, buffer: replay.ReplayState, iteration: int, env_steps: int, episodes_learning: int
-    ):
-        """-> (state, buffer, learner metrics or None, iterations done, epsilon used, [Episode])."""
-        c, metrics = self.config, None
-        eps = epsilon(c, env_steps, episodes_learning)
-        if self.prev_row is None:
-            actions = self.actor.act(state.params, self.obs, iteration, eps)
-        else:
-            actions, buffer = self.actor.act_and_add(state.params, buffer, self.obs, self.prev_row, iteration, eps)
-            self.rows_in_buffer = min(self.rows_in_buffer + 1, c.replay_capacity // c.num_envs)
-            if learning_due(c, env_steps, self.rows_in_buffer, iteration):
-                state, buffer, metrics = self.learn(state, buffer)
-        self.obs, self.prev_row, finished = self.envs.step(np.asarray(actions))
-        episodes = [
-            Episode(env_steps + c.num_envs, eps, score, length)
-            for score, length in zip(finished.returns.tolist(), finished.lengths.tolist())
-        ]
-        return state, buffer, metrics, 1, eps, episodes
-
-    def close(self) -> None:
-        self.envs.close()
-
-
-class ChunkPlan(NamedTuple):
-    """Per-iteration inputs of one compiled chunk, all known on the host in advance: [T] each."""
-
-    iteration: jax.Array  # int32
-    epsilon: jax.Array  # float32
-    add_prev: jax.Array  # bool: write the previous step's row (false only for a segment's first step)
-    learn: jax.Array  # bool: run the K updates after the add
-    active: jax.Array  # bool: false past total_env_steps (the tail of the last chunk does nothing)
-
-
-class ChunkCarry(NamedTuple):
-    handle: jax.Array  # [8] uint8: ale-py's vector-env handle, threaded so the FFI calls stay in order
+    learner: LearnerState
+    replay: replay.ReplayState
     lanes: LaneState
-    prev_row: replay.StepRow
-    metrics: dict  # the latest learner metrics
+    prev_row: replay.StepRow  # the newest obs's row, written into replay by the next step
+    metrics: dict  # the latest learner metrics (zeros before the first update)
+    act_key: jax.Array
 
 
-class SeedAxis(NamedTuple):
-    """How one compiled step treats seeds: identity maps for a single run; for S seeds, per-seed functions
-    vmapped over a leading seed axis, and the env's S x N lanes folded to and from [S, N]."""
+class RunStart(NamedTuple):
+    """What a run's first state is made from: its learner and replay (fresh or restored), acting key and env seed."""
 
-    per_seed: Callable  # (function, in_axes=0) -> the function over the seed axis
-    act_keys: Callable  # (act_key(s), iteration) -> per-step acting key(s)
-    to_env: Callable  # [S, N, ...] -> [S * N, ...]
-    from_env: Callable  # [S * N, ...] -> [S, N, ...]
-
-
-def seed_axis(num_seeds: int | None) -> SeedAxis:
-    if num_seeds is None:
-
-        def same(x):
-            return x
-
-        return SeedAxis(lambda f, in_axes=0: f, jax.random.fold_in, same, same)
-    return SeedAxis(
-        jax.vmap,
-        jax.vmap(jax.random.fold_in, (0, None)),
-        lambda x: x.reshape((-1,) + x.shape[2:]),
-        lambda x: x.reshape((num_seeds, -1) + x.shape[1:]),
-    )
+    learner: LearnerState
+    replay: replay.ReplayState
+    act_key: jax.Array
+    env_seed: int
 
 
-def make_chunk(
-    c: Config,
-    learner: Learner,
-    act_key: jax.Array,
-    xla_step: Callable,
-    num_seeds: int | None = None,
-    data_axis: str | None = None,
-) -> Callable:
-    """(state, buffer, carry, plan) -> (state, buffer, carry, (ended, returns, lengths) [T, N] each).
+class StepOut(NamedTuple):
+    """Per lane, what one env step ended: [N] each, [T, N] over a chunk."""
 
-    With `num_seeds` S, state, buffer, act_key and lanes carry a leading seed axis and the outputs are
-    [T, S, N]: act, the replay add, learn and the lane bookkeeping are vmapped over it, and one env of S x N
-    lanes steps every seed (an FFI call steps the one env its handle names, so it cannot be vmapped). The plan
-    is shared: every seed is at the same step, so `learn` stays a real branch, not a select of both.
+    ended: jax.Array  # bool
+    returns: jax.Array  # raw score of the episode that ended (meaningful where ended)
+    lengths: jax.Array  # its agent steps
 
-    With `data_axis`, the chunk is one device's, run inside `shard_map` over that mesh axis (`CompiledSteps`
-    with a mesh): `learner` must be made with the same `data_axis`, so every device takes the same update, and
-    each device acts with its own keys (act_key folded with its index), so its lanes explore on their own."""
-    seeds = seed_axis(num_seeds)
-    act = seeds.per_seed(learner.act, (0, 0, 0, None))  # one epsilon for every seed
-    add = seeds.per_seed(functools.partial(replay.add, frame_stack=c.frame_stack))
-    learn = seeds.per_seed(learner.learn)
-    lanes_after = seeds.per_seed(functools.partial(advance_lanes, jnp, c, True))
 
-    def env_step(state, buffer, carry: ChunkCarry, x: ChunkPlan):
-        key = act_key if data_axis is None else jax.random.fold_in(act_key, jax.lax.axis_index(data_axis))
-        actions = act(state.params, carry.lanes.obs, seeds.act_keys(key, x.iteration), x.epsilon)
-        buffer = jax.lax.cond(x.add_prev, add, lambda b, _: b, buffer, carry.prev_row)
-        state, buffer, metrics = jax.lax.cond(x.learn, learn, lambda s, b: (s, b, carry.metrics), state, buffer)
-        handle, (obs, reward, terminated, truncated, info) = xla_step(carry.handle, seeds.to_env(actions))
+class StepOps(NamedTuple):
+    """What `rl_step` calls, bound to the host (jitted pieces, Python branches) or to a chunk (traced, lax.cond)."""
+
+    act_and_add: Callable  # (params, replay, obs, prev_row, act_key, iteration, eps, add_prev) -> (actions, replay)
+    learn_if: Callable  # (due, learner, replay, metrics) -> (learner, replay, metrics)
+    env_step: Callable  # (env, lanes, actions) -> (env, lanes, row, StepOut)
+
+
+def rl_step(ops: StepOps, env, state: RunState, x: StepPlan) -> tuple[object, RunState, StepOut]:
+    """One env step of every lane (the module doc's three steps); `x` is this step's plan entry."""
+    actions, buffer = ops.act_and_add(
+        state.learner.params, state.replay, state.lanes.obs, state.prev_row, state.act_key, x.iteration, x.epsilon,
+        x.add_prev,
+    )  # fmt: skip
+    learner, buffer, metrics = ops.learn_if(x.learn, state.learner, buffer, state.metrics)
+    env, lanes, row, out = ops.env_step(env, state.lanes, actions)
+    return env, RunState(learner, buffer, lanes, row, metrics, state.act_key), out
+
+
+def act_and_add(
+    learner: Learner, frame_stack: int, branch: Callable, params, buffer, obs, row, key, iteration, eps, add
+):
+    """Acting and the replay add as one dispatch on the host loop, whose per-call overhead is a large share of an
+    env step that raw ALE takes ~1-2 ms for."""
+    actions = learner.act(params, obs, jax.random.fold_in(key, iteration), eps)
+    return actions, branch(add, partial(replay.add, frame_stack=frame_stack), lambda b, _: b, buffer, row)
+
+
+def host_branch(pred, if_true: Callable, if_false: Callable, *args):
+    return if_true(*args) if pred else if_false(*args)
+
+
+def host_ops(c: Config, learner: Learner) -> StepOps:
+    """`rl_step`'s pieces for the host loop: jitted device halves (replay donated), numpy lane bookkeeping."""
+    fused = jax.jit(partial(act_and_add, learner, c.frame_stack, host_branch), static_argnums=7, donate_argnums=1)
+    # Donated: learn returns the buffer (its sum tree updated under PER), and an undonated jit copies it.
+    learn = jax.jit(learner.learn, donate_argnums=1)
+
+    def learn_if(due, state, buffer, metrics):
+        return learn(state, buffer) if due else (state, buffer, metrics)
+
+    def env_step(env: AtariVectorEnv, lanes, actions):
+        actions = np.asarray(actions)  # waits for the actions only: the updates dispatched run on meanwhile
+        obs, reward, terminated, truncated, info = env.step(actions.astype(np.int32))
+        obs = np.ascontiguousarray(crop_frames(c, obs))
+        lanes, row, *out = advance_lanes(np, c, True, lanes, actions, obs, reward, terminated, truncated, info["lives"])
+        return env, lanes, row, StepOut(*out)
+
+    return StepOps(lambda *args: fused(*args[:7], bool(args[7])), learn_if, env_step)
+
+
+def chunk_ops(c: Config, learner: Learner, xla_step: Callable) -> StepOps:
+    """`rl_step`'s pieces inside a compiled chunk; `xla_step` steps the env its handle names."""
+
+    def learn_if(due, state, buffer, metrics):
+        return jax.lax.cond(due, learner.learn, lambda s, b: (s, b, metrics), state, buffer)
+
+    def env_step(handle, lanes, actions):
+        handle, (obs, reward, terminated, truncated, info) = xla_step(handle, actions)
         outputs = (crop_frames(c, obs), reward, terminated, truncated, info["lives"])
-        lanes, row, ended, returns, lengths = lanes_after(carry.lanes, actions, *map(seeds.from_env, outputs))
-        return state, buffer, ChunkCarry(handle, lanes, row, metrics), (ended, returns, lengths)
+        lanes, row, *out = advance_lanes(jnp, c, True, lanes, actions, *outputs)
+        return handle, lanes, row, StepOut(*out)
 
-    def idle(state, buffer, carry, x):
-        lanes = carry.lanes.episode_length.shape
+    return StepOps(partial(act_and_add, learner, c.frame_stack, jax.lax.cond), learn_if, env_step)
+
+
+def make_chunk(ops: StepOps) -> Callable:
+    """(handle, RunState, StepPlan [T]) -> (handle, RunState, StepOut [T, N]): T `rl_step`s of one run in a scan;
+    a step past the plan's end (inactive) does nothing."""
+
+    def idle(handle, state, x):
+        lanes = state.lanes.episode_length.shape
         return (
+            handle,
             state,
-            buffer,
-            carry,
-            (jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
+            StepOut(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
         )
 
-    def chunk(state, buffer, carry, plan: ChunkPlan):
-        def body(loop, x):
-            *loop, out = jax.lax.cond(x.active, env_step, idle, *loop, x)
-            return tuple(loop), out
+    def chunk(handle, state: RunState, plan: StepPlan):
+        def body(carry, x):
+            *carry, out = jax.lax.cond(x.active, partial(rl_step, ops), idle, *carry, x)
+            return tuple(carry), out
 
-        (state, buffer, carry), out = jax.lax.scan(body, (state, buffer, carry), plan)
-        return state, buffer, carry, out
+        (handle, state), out = jax.lax.scan(body, (handle, state), plan)
+        return handle, state, out
 
     return chunk
+
+
+def seeds_env_step(xla_step: Callable, num_seeds: int) -> Callable:
+    """`xla_step` for a chunk vmapped over S seeds that share one env of S x N lanes: under vmap, the seeds'
+    [S, N] actions go to the env as its S * N lanes (seed k's lanes k*N..), and its outputs come back [S, N, ...].
+    An FFI call steps the one env its handle names, so it cannot itself be vmapped. Unbatched (only traced for
+    shapes, never run: a seeds chunk is always vmapped), it answers for seed 0's lanes."""
+
+    @custom_vmap
+    def env_step(handle, actions):
+        handle, out = xla_step(handle, jnp.tile(actions, num_seeds))
+        return handle, jax.tree.map(lambda x: x[: actions.shape[0]], out)
+
+    @env_step.def_vmap
+    def over_lanes(axis_size, in_batched, handle, actions):
+        if in_batched[0] or not in_batched[1]:
+            raise ValueError("the seeds' env step takes one env handle and per-seed actions")
+        handle, out = xla_step(handle, actions.reshape(-1))
+        out = jax.tree.map(lambda x: x.reshape((axis_size, -1) + x.shape[1:]), out)
+        return (handle, out), (False, jax.tree.map(lambda _: True, out))
+
+    return env_step
 
 
 def stack(trees: list):
@@ -233,140 +237,196 @@ def unstack(tree, num_seeds: int) -> list:
     return [jax.tree.map(lambda leaf, k=k: leaf[k], tree) for k in range(num_seeds)]
 
 
+def over_seeds(chunk: Callable, num_seeds: int) -> Callable:
+    """A run's chunk as one over a list of runs: one run as itself, S seeds vmapped over a stacked leading axis
+    (stacked and unstacked inside the jitted call, so each run keeps ordinary arrays of its own, at the cost of
+    copying the replays in and out once per chunk). The plan is shared: every seed is at the same step, so
+    `learn` stays a real branch, not a select of both. -> (handle, [RunState], StepOut [R, ...])."""
+    if num_seeds == 1:
+
+        def one(handle, states, plan):
+            handle, state, out = chunk(handle, states[0], plan)
+            return handle, [state], jax.tree.map(lambda x: x[None], out)
+
+        return one
+    vmapped = jax.vmap(chunk, in_axes=(None, 0, None), out_axes=(None, 0, 0))
+
+    def seeds(handle, states, plan):
+        handle, state, out = vmapped(handle, stack(states), plan)
+        return handle, unstack(state, num_seeds), out
+
+    return seeds
+
+
+def over_devices(chunk: Callable, mesh: Mesh) -> Callable:
+    """A run's chunk on every device of `mesh` inside `shard_map`: the learner replicated (made with
+    `data_axis=parallel.DATA_AXIS`, so every device takes the same update), everything a device's lanes own (replay,
+    lanes, row, acting key, env handle, episodes) SHARDED, one slice each."""
+    rep, sharded = parallel.REPLICATED, parallel.SHARDED
+    state = RunState(rep, sharded, sharded, sharded, rep, sharded)  # metrics are the global batch's, as the learner
+    return parallel.on_devices(chunk, mesh, (sharded, state, rep), (sharded, state, sharded))
+
+
+def zero_row(lanes: LaneState) -> replay.StepRow:
+    """The row before a segment's first step: never added (its plan's add_prev is false), only shaped."""
+    lead, xp = lanes.episode_length.shape, jnp if isinstance(lanes.obs, jax.Array) else np
+    return replay.StepRow(
+        xp.zeros(lead + lanes.obs.shape[-2:], xp.uint8),
+        xp.zeros(lead, xp.int32),
+        xp.zeros(lead, xp.float32),
+        xp.zeros(lead, bool),
+        xp.zeros(lead, bool),
+        xp.zeros(lead, bool),
+    )
+
+
+def zero_metrics(c: Config, n_actions: int, state: LearnerState) -> dict:
+    """Zeros shaped as the learner's metrics: a one-device learner's, whose shapes the data-parallel one's share."""
+    shapes = jax.eval_shape(make_learner(c, n_actions).learn, state, jax.eval_shape(lambda: replay.for_config(c)))[2]
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
+def reset_lanes(c: Config, xla_reset: Callable, handle: jax.Array, seed) -> tuple[jax.Array, LaneState]:
+    """One env reset through its XLA handle -> (handle, its lanes); `seed` as `AtariVectorEnv.reset` takes it (an
+    int: lane i gets seed + i)."""
+    handle, (obs, info) = xla_reset(handle, seed=seed)
+    return handle, initial_lanes(jnp, crop_frames(c, obs), info["lives"])
+
+
 def lane_seeds(env_seeds: list[int], num_envs: int) -> np.ndarray:
     """ALE's seeds for the lanes of an env that steps several runs' lanes side by side: run k's lanes get what
     a single run's env gives its lanes for `reset(seed=env_seeds[k])`, consecutive seeds from it."""
     return np.concatenate([np.arange(s, s + num_envs) for s in env_seeds]).astype(np.int32)
 
 
-def reset_lanes(c: Config, seeds: SeedAxis, xla_reset: Callable, handle: jax.Array, seed):
-    """One env reset through its XLA handle -> (handle, its lanes as a chunk carries them, an all-zero previous
-    row); `seed` as `AtariVectorEnv.reset` takes it (an int: lane i gets seed + i)."""
-    handle, (obs, info) = xla_reset(handle, seed=seed)
-    lanes = jax.tree.map(seeds.from_env, initial_lanes(jnp, crop_frames(c, obs), info["lives"]))
-    lead, frame = lanes.episode_length.shape, lanes.obs.shape[-2:]
-    prev_row = replay.StepRow(
-        jnp.zeros(lead + frame, jnp.uint8),
-        jnp.zeros(lead, jnp.int32),
-        jnp.zeros(lead, jnp.float32),
-        jnp.zeros(lead, bool),
-        jnp.zeros(lead, bool),
-        jnp.zeros(lead, bool),
-    )
-    return handle, lanes, prev_row
+class Episode(NamedTuple):
+    env_step: int  # the loop's env-step count after the step that ended it
+    epsilon: float
+    score: float  # raw game score
+    length: int  # agent steps
+
+
+def episodes_of(c: Config, out: StepOut, plan: StepPlan, env_steps: int) -> list[Episode]:
+    """The episodes one run's lanes ended in a call, from its StepOut [T, L] (host arrays) and the call's plan."""
+    return [
+        Episode(
+            env_steps + (int(t) + 1) * env_steps_per_iteration(c),
+            float(plan.epsilon[t]),
+            float(out.returns[t, lane]),
+            int(out.lengths[t, lane]),
+        )
+        for t, lane in zip(*np.nonzero(out.ended))
+    ]
+
+
+class Stepped(NamedTuple):
+    """What one stepper call did, the same in every mode: one entry per run in `states` and `episodes`."""
+
+    states: list[RunState]
+    episodes: list[list[Episode]]
+    iterations: int
+    epsilon: float  # of the last step taken
+
+
+class HostSteps:
+    """One `rl_step` per `advance` call, the envs stepped from Python (one run: `--loop host` takes no seeds)."""
+
+    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, rows_in_buffer: int):
+        self.config, self.env, self.ops = c, env, host_ops(c, learner)
+        self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
+        self.first = True
+
+    def start(self, start: RunStart, metrics: dict) -> RunState:
+        obs, info = self.env.reset(seed=start.env_seed)
+        lanes = initial_lanes(np, np.ascontiguousarray(crop_frames(self.config, obs)), info["lives"])
+        return RunState(start.learner, start.replay, lanes, zero_row(lanes), metrics, start.act_key)
+
+    def advance(self, states: list[RunState], iteration: int, env_steps: int, episodes_learning: int) -> Stepped:
+        c = self.config
+        plan, rows = plan_steps(c, iteration, env_steps, 1, self.rows_in_buffer, self.first, episodes_learning)
+        self.env, state, out = rl_step(self.ops, self.env, states[0], jax.tree.map(lambda x: x[0], plan))
+        self.rows_in_buffer, self.first = int(rows[0]), False
+        out = jax.tree.map(lambda x: np.asarray(x)[None], out)
+        return Stepped([state], [episodes_of(c, out, plan, env_steps)], 1, float(plan.epsilon[0]))
+
+    def close(self) -> None:
+        self.env.close()
 
 
 class CompiledSteps:
-    """`chunk` env steps of every lane per `advance` call, inside one jitted scan (see the module doc).
+    """`chunk` `rl_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
 
-    With `num_seeds` S, one call advances S independent runs side by side in one program (`make_chunk`): it
-    takes and returns lists of S learner states and buffers (stacked and unstacked inside the jitted call, so
-    each run keeps ordinary arrays of its own, at the cost of copying the buffers in and out once per chunk),
-    `act_key` is the S keys stacked, `env_seed` the lanes' seeds (`lane_seeds`), and the metrics and episodes
-    come back per run.
+    `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`); `handle` the env's
+    (SHARDED [D, 8] over a mesh, one env per device); `lanes` (rows [R, D, T, N] of StepOut -> [R, T, D * N]) how
+    each run's lanes come back: a mesh's run has every device's lanes, device by device."""
 
-    With a `mesh` of D devices (`--num-devices`), the same chunk runs on every device inside `shard_map`
-    (`make_chunk` with `parallel.DATA_AXIS`): `env` is D AtariVectorEnvs, one per device, device d's lanes seeded
-    after device d-1's (`env_seed + d * num_envs`, as one env of D x num_envs lanes would seed them); `learner` is
-    made with `data_axis=parallel.DATA_AXIS`; the state is `REPLICATED` and the buffer the D replay shards,
-    `SHARDED` (`parallel.init_replay`). Episodes come back from every device's lanes, device by device. A mesh
-    over several processes takes on each only its own devices' envs, in mesh order (`parallel.local_indices`)."""
+    def __init__(self, c: Config, envs: list[AtariVectorEnv], run_chunk: Callable, handle, rows_in_buffer: int):
+        self.config, self.envs, self.chunk = c, envs, compiled_chunk_iterations(c)
 
-    def __init__(
-        self,
-        c: Config,
-        env: AtariVectorEnv | list[AtariVectorEnv],
-        learner: Learner,
-        act_key: jax.Array,
-        env_seed,
-        rows_in_buffer: int,
-        state,
-        buffer,
-        chunk: int,
-        num_seeds: int | None = None,
-        mesh: Mesh | None = None,
-    ):
-        self.config, self.chunk, self.num_seeds, self.mesh = c, chunk, num_seeds, mesh
-        self.envs = [env] if mesh is None else list(env)
-        seeds = seed_axis(num_seeds)
-        handles = [one.xla() for one in self.envs]
-        xla_step = handles[0][2]  # an FFI call steps the env its handle names: one function serves every device's
-        devices = [0] if mesh is None else parallel.local_indices(mesh)
-        starts = [
-            reset_lanes(c, seeds, xla_reset, handle, env_seed + d * c.num_envs)
-            for d, (handle, xla_reset, _) in zip(devices, handles)
-        ]
-        chunk_fn = make_chunk(c, learner, act_key, xla_step, num_seeds, None if mesh is None else parallel.DATA_AXIS)
-        learn = seeds.per_seed(learner.learn)
-        if num_seeds is not None:
-            state, buffer, one_chunk = stack(state), stack(buffer), chunk_fn
+        def donating_replay(handle, buffers, states, plan):  # the learner is not donated: the NaN guard keeps it
+            return run_chunk(handle, [s._replace(replay=b) for s, b in zip(states, buffers)], plan)
 
-            def chunk_fn(states, buffers, carry, plan):
-                state, buffer, carry, out = one_chunk(stack(states), stack(buffers), carry, plan)
-                return unstack(state, num_seeds), unstack(buffer, num_seeds), carry, out
+        self.run_chunk = jax.jit(donating_replay, donate_argnums=1)
+        self.handle, self.rows_in_buffer, self.first = handle, rows_in_buffer, True
 
-        if mesh is not None:
-            rep, sharded = parallel.REPLICATED, parallel.SHARDED
-            carry = ChunkCarry(sharded, sharded, sharded, rep)  # the metrics are the global batch's, as the state
-            chunk_fn = parallel.on_devices(chunk_fn, mesh, (rep, sharded, carry, rep), (rep, sharded, carry, sharded))
-            learn = parallel.on_devices(learner.learn, mesh, (rep, sharded), (rep, sharded, rep))
-        metric_shapes = jax.eval_shape(learn, state, buffer)[2]
-        metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
-        if mesh is None:
-            self.carry = ChunkCarry(*starts[0], metrics)
-        else:
-            self.carry = ChunkCarry(*parallel.shard(starts, mesh), parallel.replicate(metrics, mesh))
-        self.run_chunk = jax.jit(chunk_fn, donate_argnums=1)
-        self.rows_in_buffer = rows_in_buffer
-        self.first_step_done = False
-
-    def plan(self, iteration: int, env_steps: int) -> tuple[ChunkPlan, np.ndarray]:
-        """The chunk's per-step inputs, and the rows per lane after each step's add [T]."""
-        c, t = self.config, np.arange(self.chunk)
-        iterations, steps = iteration + t, env_steps + t * env_steps_per_iteration(c)
-        active = steps < c.total_env_steps
-        add_prev = active.copy()
-        add_prev[0] &= self.first_step_done
-        rows = np.minimum(self.rows_in_buffer + np.cumsum(add_prev), c.replay_capacity // c.num_envs)
-        eps = np.array([epsilon(c, int(s), 0) for s in steps], np.float32)
-        learn = add_prev & learning_due(c, steps, rows, iterations)
-        return ChunkPlan(iterations.astype(np.int32), eps, add_prev, learn, active), rows
-
-    def advance(self, state, buffer, iteration: int, env_steps: int, episodes_learning: int):
-        """-> (state, buffer, learner metrics or None, iterations done, last epsilon, [Episode]); with seeds,
-        the states, buffers, metrics and episode lists are per run."""
+    def advance(self, states: list[RunState], iteration: int, env_steps: int, episodes_learning: int) -> Stepped:
         c = self.config
-        plan, rows = self.plan(iteration, env_steps)
-        state, buffer, self.carry, (ended, returns, lengths) = self.run_chunk(state, buffer, self.carry, plan)
+        plan, rows = plan_steps(c, iteration, env_steps, self.chunk, self.rows_in_buffer, self.first, 0)
+        buffers, rest = [s.replay for s in states], [s._replace(replay=None) for s in states]
+        self.handle, states, out = self.run_chunk(self.handle, buffers, rest, plan)
         done = int(plan.active.sum())
-        self.rows_in_buffer = int(rows[done - 1])
-        self.first_step_done = True
-        ended, returns, lengths = map(parallel.to_host, (ended, returns, lengths))  # every process's lanes
-        if self.mesh is not None:  # [D, T, N] -> [T, D, N], as a seed axis would be; the lanes are [D, N]
-            ended, returns, lengths = (np.moveaxis(x, 0, 1) for x in (ended, returns, lengths))
-        chex.assert_shape(ended, (self.chunk,) + self.carry.lanes.episode_length.shape)
-
-        def episodes(ended, returns, lengths):
-            return [
-                Episode(
-                    env_steps + (int(t) + 1) * env_steps_per_iteration(c),
-                    float(plan.epsilon[t]),
-                    float(returns[t, lane]),
-                    int(lengths[t, lane]),
-                )
-                for t, lane in zip(*np.nonzero(ended[:done]))
-            ]
-
-        metrics = self.carry.metrics if plan.learn.any() else None
-        if self.num_seeds is None:  # a mesh's [T, D, N] as [T, D * N]: every device's lanes, device by device
-            flat = (x.reshape(self.chunk, -1) for x in (ended, returns, lengths))
-            return state, buffer, metrics, done, float(plan.epsilon[done - 1]), episodes(*flat)
-        per_run = [episodes(ended[:, k], returns[:, k], lengths[:, k]) for k in range(self.num_seeds)]
-        metrics = [None] * self.num_seeds if metrics is None else unstack(metrics, self.num_seeds)
-        return state, buffer, metrics, done, float(plan.epsilon[done - 1]), per_run
+        self.rows_in_buffer, self.first = int(rows[done - 1]), False
+        runs, t = len(states), self.chunk  # every process's lanes, [R, D, T, N] -> [R, T, D * N]
+        out = jax.tree.map(lambda x: parallel.to_host(x).reshape(runs, -1, t, c.num_envs).swapaxes(1, 2), out)
+        out = jax.tree.map(lambda x: x.reshape(runs, t, -1), out)
+        episodes = [episodes_of(c, jax.tree.map(lambda x, k=k: x[k], out), plan, env_steps) for k in range(runs)]
+        return Stepped(states, episodes, done, float(plan.epsilon[done - 1]))
 
     def close(self) -> None:
-        """Closes the envs once (the runs of a num_seeds program share this stepper, and each one closes it)."""
+        """Closes the envs once (the runs of a num_seeds program share this stepper)."""
         for env in self.envs:
             env.close()
         self.envs = []
+
+
+def compiled_steps(
+    c: Config, envs: list, learner: Learner, starts: list[RunStart], metrics: dict, mesh: Mesh | None, rows: int
+) -> tuple[CompiledSteps, list[RunState]]:
+    """The compiled stepper, its chunk composed for the mode (over devices, then over seeds), and each run's first
+    state: its lanes reset through the env's XLA handle (device d's lanes seeded after device d-1's, as one env of
+    D x num_envs lanes would seed them; seed k's as its single run's, `lane_seeds`)."""
+    (_, xla_reset, xla_step), *_ = handles = [env.xla() for env in envs]
+    env_step = xla_step if c.num_seeds == 1 else seeds_env_step(xla_step, c.num_seeds)
+    chunk = make_chunk(chunk_ops(c, learner, env_step))
+    if mesh is not None:
+        chunk = over_devices(chunk, mesh)
+    chunk = over_seeds(chunk, c.num_seeds)
+    if mesh is None:  # one env: a run's lanes, or every seed's side by side
+        seed = starts[0].env_seed if c.num_seeds == 1 else lane_seeds([s.env_seed for s in starts], c.num_envs)
+        handle, lanes = reset_lanes(c, xla_reset, handles[0][0], seed)
+        per_run = [
+            jax.tree.map(lambda x, k=k: x[k * c.num_envs : (k + 1) * c.num_envs], lanes) for k in range(len(starts))
+        ]
+        states = [
+            RunState(s.learner, s.replay, one, zero_row(one), metrics, s.act_key) for s, one in zip(starts, per_run)
+        ]
+        return CompiledSteps(c, envs, chunk, handle, rows), states
+    (start,) = starts  # seeds and devices do not combine (config.validate)
+    devices = parallel.local_indices(mesh)
+    starts = [
+        reset_lanes(c, reset, handle, start.env_seed + d * c.num_envs)
+        for d, (handle, reset, _) in zip(devices, handles)
+    ]
+    lanes = [one for _, one in starts]
+    state = RunState(
+        start.learner,
+        start.replay,
+        parallel.shard(lanes, mesh),
+        parallel.shard([zero_row(one) for one in lanes], mesh),
+        parallel.replicate(metrics, mesh),
+        parallel.shard(
+            [jax.random.fold_in(start.act_key, d) for d in devices], mesh
+        ),  # each device explores its own way
+    )
+    handle = parallel.shard([h for h, _ in starts], mesh)
+    return CompiledSteps(c, envs, chunk, handle, rows), [state]

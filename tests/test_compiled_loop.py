@@ -93,11 +93,11 @@ def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, stop: str
     real_advance = {cls: cls.advance for cls in (stepping.HostSteps, stepping.CompiledSteps)}
 
     def recording(cls):
-        def advance(self, state, *args):
+        def advance(self, states, *args):
             if not getattr(self, "_recorded", False):
-                first_states.append(jax.device_get(state))
+                first_states.append(jax.device_get(states[0].learner))
                 self._recorded = True
-            return real_advance[cls](self, state, *args)
+            return real_advance[cls](self, states, *args)
 
         return advance
 

@@ -55,14 +55,14 @@ def two_device_run(out: Path) -> dict[str, np.ndarray]:
     segment = iter(range(2))
     current = {}
 
-    def advance(self, state, buffer, *args):  # what each segment's first chunk starts from
+    def advance(self, states, *args):  # what each segment's first chunk starts from
         if not getattr(self, "_recorded", False):
             self._recorded, current["k"] = True, next(segment)
-            results.update(per_device(f"start{current['k']}", (state, buffer)))
-        return real_advance(self, state, buffer, *args)
+            results.update(per_device(f"start{current['k']}", (states[0].learner, states[0].replay)))
+        return real_advance(self, states, *args)
 
     def finish(run, reason):  # what each segment ends with (and checkpoints)
-        results.update(per_device(f"end{current['k']}", (run.state, run.buffer)))
+        results.update(per_device(f"end{current['k']}", (run.state.learner, run.state.replay)))
         return real_finish(run, reason)
 
     stepping.CompiledSteps.advance, loop.finish = advance, finish

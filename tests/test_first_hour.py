@@ -16,8 +16,8 @@ import pytest
 import train
 from jax_ddqn import checkpoint, evaluate, plot
 from jax_ddqn.config import GAME_CROPS, PRESETS, ConfigError, from_dict, game_crop, preset, to_dict
-from jax_ddqn.loop import load_run_config, run_info, start_lines
 from jax_ddqn.machine import FLAGS, machine_info
+from jax_ddqn.run_dir import load_run_config, run_info, start_lines
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "pretrained"

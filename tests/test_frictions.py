@@ -6,7 +6,6 @@ import sys
 import tomllib
 from collections import deque
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
@@ -42,39 +41,22 @@ def test_recent_rate_spans_a_long_call_from_the_mark_before_it():
     assert list(marks) == [(0.7, 1000), (0.7 + 1000 / LEARNING_SPS, 2000)]
 
 
-class _Bar:
-    def __init__(self):
-        self.postfix: dict = {}
-
-    def update(self, n):
-        pass
-
-    def set_postfix(self, ordered_dict=None, refresh=True, **kwargs):
-        self.postfix = {**(ordered_dict or {}), **kwargs}
-
-
 def test_the_bars_sps_is_the_recent_rate_after_every_stepper_call(monkeypatch):
     # Compiled-loop chunks of 1000 agent steps; the log at 10k (end of warm-up) sets the bar's other fields.
-    c = preset("tiny")
-    run = SimpleNamespace(
-        config=c,
-        counters=loop.Counters(),
-        rate_marks=deque([(0.0, 0)]),
-        bar_fields={},
-        epsilon=1.0,
-        device_metrics=None,
-    )
-    bar, clock = _Bar(), [0.0]
+    c = preset("tiny", progress=False)
+    clock = [0.0]
     monkeypatch.setattr(loop.time, "perf_counter", lambda: clock[0])
-    chunk = 1000 // c.num_envs
+    progress, env_steps = loop.Progress(c, runs=1, env_steps=0), 0
     for sps in [WARMUP_SPS] * 10 + [LEARNING_SPS]:
-        clock[0] += chunk * c.num_envs / sps
-        loop.count(run, bar, None, chunk, 1.0, [])
-        assert float(bar.postfix["sps"]) == pytest.approx(sps, abs=1)
-    run.bar_fields.update(ep=3)  # what log_if_due adds stays beside it
-    clock[0] += chunk * c.num_envs / LEARNING_SPS
-    loop.count(run, bar, None, chunk, 1.0, [])
-    assert bar.postfix == {"sps": "60", "ep": 3}
+        clock[0] += 1000 / sps
+        env_steps += 1000
+        progress.advanced(1000, env_steps)
+        assert float(progress.fields["sps"]) == pytest.approx(sps, abs=1)
+    progress.show(ep=3)  # what log_if_due adds stays beside it
+    clock[0] += 1000 / LEARNING_SPS
+    progress.advanced(1000, env_steps + 1000)
+    assert progress.fields == {"sps": "60", "ep": 3}
+    assert progress.bar.postfix == "sps=60, ep=3"
 
 
 def test_plot_without_matplotlib_says_which_extra_brings_it(tmp_path, monkeypatch):

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from jax_ddqn import checkpoint
+from jax_ddqn import checkpoint, parallel
 from jax_ddqn.parallel import PEER_LOST_EXIT
 from jax_ddqn.run_log import read_metrics
 
@@ -57,8 +57,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(out: Path, name: str, args: list[str]) -> list[subprocess.Popen]:
-    """Processes 0 and 1 of one run, their output in out/<name>-<i>.log."""
+def launch(out: Path, name: str, args: list[str], script: Path = ROOT / "train.py") -> list[subprocess.Popen]:
+    """Processes 0 and 1 of one run of `script` (train.py's command line), their output in out/<name>-<i>.log."""
     # rbg keys for the reason tests/test_parallel.py gives (threefry's network init compiles ~3x slower on XLA:CPU).
     # Not jax_share_binary_between_hosts (one compile instead of two at once): process 1 then waits on the binary
     # while process 0's first collective gives up after gloo's 30 s context timeout.
@@ -75,7 +75,7 @@ def launch(out: Path, name: str, args: list[str]) -> list[subprocess.Popen]:
                 subprocess.Popen(
                     [
                         sys.executable,
-                        "train.py",
+                        str(script),
                         "--coordinator",
                         coordinator,
                         "--num-processes",
@@ -209,6 +209,71 @@ def test_resume_on_both_processes_continues_from_their_last_shared_checkpoint_to
     assert (run_dir / "tb").is_dir() and not (run_dir / "process1" / "tb").exists()
 
 
+# The faults run: process 0's first evaluation takes longer than the 30 s the issue gives as gloo's collective
+# timeout, then process 1 raises an error of its own, at FAULT_AT agent steps (a chunk is 128).
+SLOW_EVAL_S, FAULT_AT = 35, FIRST + 128
+FAULTY_TRAIN = f"""
+import sys, time
+sys.path.insert(0, {str(ROOT)!r})
+import train
+from jax_ddqn import loop, parallel
+
+real_evaluate, real_count = loop.evaluate, loop.count
+
+
+def slow_evaluate(*args, **kwargs):  # only process 0 evaluates
+    time.sleep({SLOW_EVAL_S})
+    return real_evaluate(*args, **kwargs)
+
+
+def faulty_count(run, *args):
+    real_count(run, *args)
+    if parallel.process_index() == 1 and run.counters.env_steps >= {FAULT_AT}:
+        raise RuntimeError("planted fault on process 1")
+
+
+loop.evaluate, loop.count = slow_evaluate, faulty_count
+sys.exit(train.main(sys.argv[1:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("multihost-faults")
+    script = out / "faulty_train.py"
+    script.write_text(FAULTY_TRAIN)
+    flags = [*FLAGS, "--eval-every-env-steps", str(FIRST), "--eval-episodes", "1", "--run-dir", str(out / "run")]
+    rcs = wait_all(launch(out, "faults", flags, script), LAUNCH_TIMEOUT_S + SLOW_EVAL_S)
+    return dict(rcs=rcs, logs=[(out / f"faults-{i}.log").read_text() for i in (0, 1)], run_dir=out / "run")
+
+
+def test_an_evaluation_longer_than_the_collectives_timeout_does_not_stop_the_other_process(faults):
+    """Process 1 waits out process 0's 35 s evaluation and trains on to FAULT_AT, where the planted fault is raised.
+
+    It now waits at a coordination-service barrier with a timeout of its own (`parallel.wait_for_all`), not inside
+    the next device collective, whose timeout is gloo's. Not a discriminating test on this JAX (0.10.2): the code
+    before the barrier, run against this test, also waited out a 45 s and a 150 s evaluation inside its next
+    collective (2026-12-21), so the 30 s collective timeout the issue reports did not show here. It holds the
+    behaviour; a collective implementation with a shorter timeout is what the barrier guards against."""
+    evals = [m["env_step"] for m in read_metrics(faults["run_dir"]) if m["kind"] == "eval"]
+    assert evals == [FIRST], faults["logs"][0][-3000:]
+    assert "planted fault on process 1" in faults["logs"][1], faults["logs"][1][-3000:]
+
+
+def test_a_processes_own_exception_is_reported_as_itself_and_the_other_process_as_a_lost_peer(faults):
+    """Process 1 exits 1 with the planted error's traceback, not as a lost peer; process 0, whose collective with it
+    then fails, exits PEER_LOST_EXIT.
+
+    Caught: every exception of a multi-process run treated as a lost peer (process 1 exited PEER_LOST_EXIT saying
+    it had lost contact, its own error unreported)."""
+    rc0, rc1 = faults["rcs"]
+    log0, log1 = faults["logs"]
+    assert rc1 == 1, log1[-3000:]
+    assert "Traceback" in log1 and "RuntimeError: planted fault on process 1" in log1, log1[-3000:]
+    assert "lost contact" not in log1
+    assert rc0 == PEER_LOST_EXIT and "error: process 0 of 2 lost contact" in log0, log0[-3000:]
+
+
 @pytest.mark.parametrize(
     "flags,message",
     [
@@ -231,3 +296,17 @@ def test_bad_process_flags_are_refused_before_jax_starts(flags, message, capsys,
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err, err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "error,lost",
+    [
+        (ValueError("UNKNOWN: Gloo AllGather failed: [pair.cc:538] Read error: Connection reset by peer"), True),
+        (RuntimeError("DEADLINE_EXCEEDED: Barrier timed out. Id: eval at 512"), True),
+        (RuntimeError("planted fault on process 1"), False),
+        (ValueError("invalid eps -1: must be in [0, 1]"), False),
+    ],
+)
+def test_only_a_failed_collective_or_barrier_counts_as_a_lost_peer(error, lost):
+    """What the survivors of the runs above raised, and errors of a process's own (caught: any exception a peer)."""
+    assert parallel.lost_peer(error) is lost

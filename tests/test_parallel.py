@@ -141,14 +141,12 @@ def two_device_results() -> dict[str, np.ndarray]:
     add = jax.jit(partial(replay.add, frame_stack=c.frame_stack))
     rows = [random_rows(c, seed=d) for d in range(DEVICES)]
     shards = parallel.init_replay(c, mesh)
-    sharded_add = parallel.make_data_parallel_add(c, mesh)
+    sharded_add = jax.jit(on_devices(add, in_specs=(SHARDED, SHARDED), out_specs=SHARDED), donate_argnums=0)
     for step_rows in zip(*rows):
         shards = sharded_add(shards, parallel.shard(step_rows, mesh))
     buffers = []
     for device_rows in rows:
-        buffer = replay.init(
-            c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=True
-        )
+        buffer = replay.for_config(c)
         for row in device_rows:
             buffer = add(buffer, row)
         buffers.append(buffer)
@@ -179,7 +177,7 @@ def two_device_results() -> dict[str, np.ndarray]:
     is_weight = prioritized.importance_weights(drawn, jnp.float32(c.per_beta_start))
     expected, expected_metrics = update(state._replace(rng=rng), batch, is_weight)
     expected_metrics |= {"per_beta": jnp.float32(c.per_beta_start), "is_weight_min": jnp.min(is_weight)}
-    learn = parallel.make_data_parallel_learn(c, N_ACTIONS, mesh)
+    learn = jax.jit(on_devices(sharded_learner.learn, in_specs=(REP, SHARDED), out_specs=(REP, SHARDED, REP)))
     got, _, metrics = learn(parallel.replicate(state, mesh), parallel.shard(per_buffers, mesh))
     results |= flat("per/expected", (expected, expected_metrics)) | per_device("per/got", (got, metrics))
     results["per/batch_mask"] = np.array(batch.mask)

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from jax_ddqn import evaluate, loop
+from jax_ddqn import evaluate
+from jax_ddqn import run_dir as run_dir_module
 from jax_ddqn.config import RETIRED_FIELDS, Config, ConfigError, from_dict, preset, to_dict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +32,7 @@ def test_an_old_run_directory_resumes_with_its_config(tmp_path):
     run_dir.mkdir()
     saved = dict(to_dict(preset("tiny", run_dir=str(run_dir))), compute_dtype="float32")
     (run_dir / "config.json").write_text(json.dumps(dict(config=saved, git_commit=None), indent=1))
-    assert loop.load_run_config(run_dir) == preset("tiny", run_dir=str(run_dir))
+    assert run_dir_module.load_run_config(run_dir) == preset("tiny", run_dir=str(run_dir))
 
 
 def test_the_shipped_agent_written_with_compute_dtype_still_loads():

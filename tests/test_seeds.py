@@ -21,7 +21,8 @@ import train as train_cli
 from jax_ddqn import checkpoint
 from jax_ddqn.config import ConfigError, preset, seed_configs
 from jax_ddqn.learner import make_learner
-from jax_ddqn.loop import RunDirError, load_run_config, train
+from jax_ddqn.loop import train
+from jax_ddqn.run_dir import RunDirError, load_run_config
 from jax_ddqn.run_log import read_metrics
 
 # 100-step episodes (400 frames): every lane ends one in each segment, and resets happen mid-chunk. Each segment
