@@ -1,15 +1,16 @@
-"""The training loop: run directory, resume, logging, evaluation, checkpoints and the NaN guard
-around a stepper (jax_ddqn/stepping.py) that acts, steps the envs, adds to replay and learns.
+"""The training loop: resume, logging, evaluation, checkpoints and the NaN guard around one stepper
+(jax_ddqn/stepping.py) that acts, steps the envs, adds to replay and learns, for one run or many.
 
-`train` reads as its named steps over one explicit `Run`: set up (or resume), then per pass
-advance the stepper (one env step on the host loop, a chunk on the compiled one) and log the
-episodes that ended, then log, evaluate and checkpoint when each is due, until the step budget
-is spent, a signal asks to stop or the learner goes non-finite; then finish. One process trains in a run
-directory at a time (jax_ddqn/run_lock.py).
+`train` reads as its named steps over a list of `Run`s (one, or num_seeds side by side): set up (or resume), then
+per pass advance the stepper once for all of them and count the episodes that ended, then for each run the NaN
+guard, logging, evaluation and the checkpoint when each is due, until the step budget is spent, a signal asks to
+stop or a learner goes non-finite (`Stop`); then finish each. One process trains in a run directory at a time
+(jax_ddqn/run_lock.py; the directory itself: jax_ddqn/run_dir.py).
 
 Several processes (`parallel.initialize`) run `train` side by side over one mesh of all their devices, taking every
 decision alike (their learner metrics are the same, and a stop signal to one is agreed by all); process 0 logs the
-run, evaluates and keeps best/; each process checkpoints its own replay shards (`parallel.process_dir`).
+run, evaluates (the others wait at a barrier) and keeps best/; each process checkpoints its own replay shards
+(`parallel.process_dir`).
 """
 
 from __future__ import annotations
