@@ -1,13 +1,14 @@
 """Does the same seed give the same run? Compare runs' logged trajectories record by record.
 
-    python benchmarks/trajectory_match.py REFERENCE RUN [RUN ...] [--upto 20000]
+    python benchmarks/trajectory_match.py REFERENCE RUN [RUN ...] [--also REFERENCE RUN ...] [--upto 20000]
 
 Each argument is a run directory (or its committed copy) holding config.json and metrics.jsonl. Every run is
 compared with the first: its episode records (agent step, score, length) and learner records (loss, Q of the
 taken actions, |TD|) up to agent step `--upto`, exactly, since a replay of one program on one kind of float
 arithmetic is bit for bit. Writes docs/reproducibility.md: which runs match, and where the first that does not
-departs. The probes it was written for are two commits x two machines of the default preset's seed 0 (the
-commands are on the page).
+departs. `--also` compares a second group the same way, in a table of its own: runs of another ISA class, which
+part from the first group's by design. The probes it was written for are the default preset's seed 0 on several
+commits and machines (the commands are on the page).
 """
 
 from __future__ import annotations
@@ -82,16 +83,21 @@ def page(runs: list[Path], upto: int) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--also", type=Path, nargs="+", default=[], help="a second group: its reference, then its runs")
     ap.add_argument("--upto", type=int, default=20_000)
     args = ap.parse_args()
-    PAGE.write_text(full_page(args.runs, args.upto))
+    PAGE.write_text(full_page(args.runs, args.also, args.upto))
     print(f"wrote {PAGE}")
 
 
-def full_page(runs: list[Path], upto: int) -> str:
-    """docs/reproducibility.md: the table under the command that made it."""
+def full_page(runs: list[Path], also: list[Path], upto: int) -> str:
+    """docs/reproducibility.md: the tables under the command that made them."""
     command = "python benchmarks/trajectory_match.py " + " ".join(label(r) for r in runs)
-    return PAGE_TEXT.format(table=page(runs, upto), command=f"{command} --upto {upto}")
+    if also:
+        command += " --also " + " ".join(label(r) for r in also)
+    return PAGE_TEXT.format(
+        table=page(runs, upto), also=page(also, upto) if also else "(none)", command=f"{command} --upto {upto}"
+    )
 
 
 PAGE_TEXT = """# Same seed, same run?
@@ -119,6 +125,16 @@ only as x86_64 with 2 cores (a Sapphire Rapids, with AVX-512 and AMX, by the iss
 kernels there, whose float sums round differently, and from the first greedy action that flips, the two runs are
 different samples of the same algorithm. A seed names a run only together with the kind of CPU it ran on, and the
 `default` rows' seeds and the study's ddqn seeds are six such samples of one program.
+
+The same comparison within the AVX-512 class (`--also`), against `pretrained/pong`, which ran on a Sapphire Rapids:
+
+{also}
+
+These two probes ran on one Intel Xeon (family/model 6/167, AVX-512 and AMX) on 2026-12-21, niced beside a
+training run and test runs (which change no number here, only minutes), with the command above: `probe-75aa6a9`
+at 75aa6a9, the last commit before the one-path stepper (issue #44: one chunk function, seeds as its vmap, devices
+as its shard_map, the RL step written once), and `probe-after-44` at the commit that landed it. Where both replay
+`pretrained/pong` through 20k, the rewrite left the default's trajectory untouched on that ISA class too.
 """
 
 
