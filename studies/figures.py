@@ -6,6 +6,7 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[evalpm fast-s0 150k]]       mean +- std: 19.4 +- 0.9
     [[evalmin fast-s2 225k]]      the evaluation's worst game (evalmax: its best): -21
     [[games fast-s0 250k]]        the evaluation's games, lowest first, repeats counted: -21 x7, -15, 20 x2
+    [[lengths warm2k-s0 100k]]    its games with their lengths in agent steps, lowest score first: -21 (757), ...
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -78,6 +79,13 @@ def _games(run: str, at: str) -> str:
     if not scores:
         raise FigureError(f"{run}'s evaluation at {at} records no games")
     return ", ".join(f"{s:g}" + (f" x{n}" if n > 1 else "") for s, n in sorted(Counter(scores).items()))
+
+
+def _lengths(run: str, at: str) -> str:
+    e = _eval_at(run, at)
+    if not e.get("returns") or len(e.get("lengths", ())) != len(e["returns"]):
+        raise FigureError(f"{run}'s evaluation at {at} records no games with their lengths")
+    return ", ".join(f"{s:g} ({n})" for s, n in sorted(zip(e["returns"], e["lengths"])))
 
 
 def _first(run: str, bar: str) -> str:
@@ -169,6 +177,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "evalmin": lambda run, at: f"{_eval_at(run, at)['min']:g}",
     "evalmax": lambda run, at: f"{_eval_at(run, at)['max']:g}",
     "games": _games,
+    "lengths": _lengths,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",

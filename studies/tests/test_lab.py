@@ -164,6 +164,15 @@ def test_figures_read_the_evaluation_at_a_step_and_refuse_a_step_it_lacks(monkey
         figures.render("[[mean r 75k]]", "t")
 
 
+def test_lengths_pair_each_game_with_its_own_length_lowest_score_first(monkeypatch):
+    games = dict(returns=[20.0, -21.0, 3.0, -21.0], lengths=[2056, 808, 2616, 757])
+    fake_run(monkeypatch, [{"kind": "eval", "env_step": 100_000, "mean": -4.75, "std": 0, **games}])
+    assert figures.render("[[lengths r 100k]]", "t") == "-21 (757), -21 (808), 3 (2616), 20 (2056)"
+    fake_run(monkeypatch, [{"kind": "eval", "env_step": 100_000, "mean": 0.0, "std": 0, "returns": [1.0]}])
+    with pytest.raises(figures.FigureError, match="records no games with their lengths"):
+        figures.render("[[lengths r 100k]]", "t")
+
+
 def test_sections_split_a_markdown_file_by_run(tmp_path, monkeypatch):
     (tmp_path / "s").mkdir()
     (tmp_path / "s/notes.md").write_text("# Notes\n\nintro\n\n## a-s0\n\nfirst\nsecond\n\n## b-s0\n\nthird\n")
