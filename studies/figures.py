@@ -7,6 +7,9 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[evalmin fast-s2 225k]]      the evaluation's worst game (evalmax: its best): -21
     [[games fast-s0 250k]]        the evaluation's games, lowest first, repeats counted: -21 x7, -15, 20 x2
     [[lengths warm2k-s0 100k]]    its games with their lengths in agent steps, lowest score first: -21 (757), ...
+    [[protocol data_efficient/probes/warm2k-s0-100k.json 0.05 0]]  mean +- std of one protocol (eval eps, sticky
+                                  probability) in a committed `python -m jax_ddqn.evaluate CKPT --protocols
+                                  --json-out FILE` result, FILE from studies/: -11.1 +- 12.4
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -86,6 +89,18 @@ def _lengths(run: str, at: str) -> str:
     if not e.get("returns") or len(e.get("lengths", ())) != len(e["returns"]):
         raise FigureError(f"{run}'s evaluation at {at} records no games with their lengths")
     return ", ".join(f"{s:g} ({n})" for s, n in sorted(zip(e["returns"], e["lengths"])))
+
+
+def _protocol(path: str, eps: str, sticky: str) -> str:
+    where = ROOT / "studies" / path
+    if not where.exists():
+        raise FigureError(f"no {where.relative_to(ROOT)}: commit the --protocols result there")
+    held = json.loads(where.read_text())["protocols"]
+    hit = [p for p in held if p["eps"] == float(eps) and p["sticky_action_prob"] == float(sticky)]
+    if len(hit) != 1:
+        have = ", ".join(f"eps {p['eps']:g} sticky {p['sticky_action_prob']:g}" for p in held)
+        raise FigureError(f"{path} has no protocol eps {eps} sticky {sticky}; it has: {have}")
+    return _pm(hit[0])
 
 
 def _first(run: str, bar: str) -> str:
@@ -178,6 +193,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "evalmax": lambda run, at: f"{_eval_at(run, at)['max']:g}",
     "games": _games,
     "lengths": _lengths,
+    "protocol": _protocol,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",
