@@ -121,8 +121,9 @@ def all_processes(x: np.ndarray) -> np.ndarray:
     return np.reshape(multihost_utils.process_allgather(x), (jax.process_count(), *np.shape(x)))
 
 
-# How long the others wait for process 0's evaluation (coordination-service barrier, not a device collective, whose
-# gloo context gives up after 30 s): a long evaluation (many episodes, a slow game) must not look like a lost peer.
+# How long the others wait for process 0's evaluation, at a coordination-service barrier with this timeout of its own
+# rather than inside the next device collective, whose timeout is the collective implementation's: a long
+# evaluation (many episodes, a slow game) must not look like a lost peer.
 EVAL_WAIT_S = 3 * 3600
 
 

@@ -357,8 +357,8 @@ class CompiledSteps:
     """`chunk` `rl_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
 
     `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`); `handle` the env's
-    (SHARDED [D, 8] over a mesh, one env per device); `lanes` (rows [R, D, T, N] of StepOut -> [R, T, D * N]) how
-    each run's lanes come back: a mesh's run has every device's lanes, device by device."""
+    (SHARDED [D, 8] over a mesh, one env per device). Each run's StepOut comes back [R, D, T, N] and is read as
+    [R, T, D * N]: a mesh's run has every device's lanes, device by device."""
 
     def __init__(self, c: Config, envs: list[AtariVectorEnv], run_chunk: Callable, handle, rows_in_buffer: int):
         self.config, self.envs, self.chunk = c, envs, compiled_chunk_iterations(c)
@@ -413,20 +413,19 @@ def compiled_steps(
         return CompiledSteps(c, envs, chunk, handle, rows), states
     (start,) = starts  # seeds and devices do not combine (config.validate)
     devices = parallel.local_indices(mesh)
-    starts = [
+    resets = [
         reset_lanes(c, reset, handle, start.env_seed + d * c.num_envs)
         for d, (handle, reset, _) in zip(devices, handles)
     ]
-    lanes = [one for _, one in starts]
+    lanes = [one for _, one in resets]
+    act_keys = [jax.random.fold_in(start.act_key, d) for d in devices]  # each device explores its own way
     state = RunState(
         start.learner,
         start.replay,
         parallel.shard(lanes, mesh),
         parallel.shard([zero_row(one) for one in lanes], mesh),
         parallel.replicate(metrics, mesh),
-        parallel.shard(
-            [jax.random.fold_in(start.act_key, d) for d in devices], mesh
-        ),  # each device explores its own way
+        parallel.shard(act_keys, mesh),
     )
-    handle = parallel.shard([h for h, _ in starts], mesh)
+    handle = parallel.shard([h for h, _ in resets], mesh)
     return CompiledSteps(c, envs, chunk, handle, rows), [state]
