@@ -7,6 +7,7 @@ exactly once is reported as stale rather than silently skipped. Writes docs/upda
 
     python benchmarks/mutation_check.py              # every mutation (about 30 pytest runs)
     python benchmarks/mutation_check.py --only clip  # the mutations whose name contains "clip"
+    python benchmarks/mutation_check.py --only Munchausen --add  # those rows run and merged into the page
     python benchmarks/mutation_check.py --from-json  # runs nothing: the page again from its JSON
 """
 
@@ -226,6 +227,47 @@ MUTATIONS = [
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
+        "Munchausen bonus left unclipped below",
+        "jax_ddqn/learner.py",
+        "MUNCHAUSEN_LOG_PI_MIN = -1.0",
+        "MUNCHAUSEN_LOG_PI_MIN = -jnp.inf",
+        (
+            EXT + "test_munchausen_targets_match_the_papers_formula",
+            EXT + "test_munchausen_by_hand_and_its_limit_is_the_max_target",
+        ),
+    ),
+    Mutation(
+        "Munchausen soft value replaced by the max over Q_target(s')",
+        "jax_ddqn/learner.py",
+        "soft_value = tau * jax.nn.logsumexp(q_next_target / tau, axis=-1)",
+        "soft_value = jnp.max(q_next_target, axis=-1)",
+        (
+            EXT + "test_munchausen_targets_match_the_papers_formula",
+            EXT + "test_munchausen_by_hand_and_its_limit_is_the_max_target",
+        ),
+    ),
+    Mutation(
+        "Munchausen log-policy from the online net at s",
+        "jax_ddqn/learner.py",
+        "q_target_tm1=network.apply(target_params, batch.obs_tm1, k_target)",
+        "q_target_tm1=network.apply(params, batch.obs_tm1, k_target)",
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
+        "Munchausen log-policy taken at s' instead of s",
+        "jax_ddqn/learner.py",
+        "q_target_tm1=network.apply(target_params, batch.obs_tm1, k_target)",
+        "q_target_tm1=network.apply(target_params, batch.obs_t, k_target)",
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
+        "Munchausen alpha and tau swapped in the learner",
+        "jax_ddqn/learner.py",
+        "alpha=c.munchausen_alpha,\n                tau=c.munchausen_tau,",
+        "alpha=c.munchausen_tau,\n                tau=c.munchausen_alpha,",
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
         "the learner bootstraps with the config's gamma, not the batch's gamma^k",
         "jax_ddqn/learner.py",
         "q_next_target=q_t_target,\n                gamma=batch.discount_t,",
@@ -417,7 +459,11 @@ def page(result: dict) -> str:
     ]
     for r in rows:
         tests = "<br>".join(f"`{t.split('::', 1)[1]}`" for t in r["tests"])
-        lines.append(f"| {r['name']} | `{r['path']}` | {tests} | {r['verdict']} |")
+        added = f" (added at `{r['added']['commit']}`)" if "added" in r else ""
+        lines.append(f"| {r['name']} | `{r['path']}` | {tests} | {r['verdict']}{added} |")
+    added = {(r["added"]["commit"], r["added"]["cpu"]) for r in rows if "added" in r}
+    if added:
+        lines += ["", *(f"Rows added at `{commit}` (`--add`) ran on {cpu}." for commit, cpu in sorted(added))]
     lines += [
         "",
         "The edits themselves (old and new text) are in `benchmarks/mutation_check.py`; its JSON output, "
@@ -441,6 +487,11 @@ def main() -> None:
     parser.add_argument("--only", default="", help="run only the mutations whose name contains this text")
     parser.add_argument("--out", default=DEFAULT_OUT, help="markdown page (its JSON goes beside it unless default)")
     parser.add_argument("--from-json", action="store_true", help="run nothing: rewrite --out from its JSON")
+    parser.add_argument(
+        "--add",
+        action="store_true",
+        help="merge the chosen rows into the existing JSON (each keeps its own commit and CPU) instead of replacing it",
+    )
     args = parser.parse_args()
     if args.from_json:  # the same verdicts, the text from this commit's template
         Path(args.out).write_text(page(json.loads(results_path(args.out).read_text())))
@@ -475,6 +526,16 @@ def main() -> None:
             rows.append(dict(m._asdict(), verdict=verdict, seconds=seconds, tail=tail))
             print(f"{verdict.upper():7} {m.name} ({seconds:.0f} s): {tail}", flush=True)
     result = dict(commit=commit, dirty=bool(dirty), machine=machine_info(), rows=rows)
+    if args.add:  # the old run's header (commit, machine) stays; the new rows say where they ran
+        m = result["machine"]
+        cpu = f"{m['cpu_model']} (family/model {m['cpu_family_model']}, {m['logical_cores']} cores)"
+        for row in rows:
+            row["added"] = dict(commit=commit + ("+" if dirty else ""), cpu=cpu)
+        result = json.loads(results_path(args.out).read_text())
+        names = {row["name"] for row in rows}
+        result["rows"] = [row for row in result["rows"] if row["name"] not in names] + rows
+        order = [m.name for m in MUTATIONS]
+        result["rows"].sort(key=lambda row: order.index(row["name"]) if row["name"] in order else len(order))
     Path(args.out).write_text(page(result))
     results = results_path(args.out)
     results.write_text(json.dumps(result, indent=1))

@@ -1,6 +1,15 @@
 """jax-ddqn: a pure-JAX, vectorised Double DQN for Atari."""
 
 from jax_ddqn.config import Config, ConfigError, preset
-from jax_ddqn.learner import LearnerState, double_q_targets, make_learner, max_q_targets
+from jax_ddqn.learner import LearnerState, double_q_targets, make_learner, max_q_targets, munchausen_targets
 
-__all__ = ["Config", "ConfigError", "LearnerState", "double_q_targets", "make_learner", "max_q_targets", "preset"]
+__all__ = [
+    "Config",
+    "ConfigError",
+    "LearnerState",
+    "double_q_targets",
+    "make_learner",
+    "max_q_targets",
+    "munchausen_targets",
+    "preset",
+]

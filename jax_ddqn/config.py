@@ -14,7 +14,7 @@ Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"]
 ConvImpl = Literal["im2col", "xla"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
-TargetRule = Literal["double", "max"]
+TargetRule = Literal["double", "max", "munchausen"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
@@ -156,7 +156,12 @@ class Config:
     # --- extensions (the report's future work; all off by default) ----------------
     target: TargetRule = "double"
     """double: r + gamma Q_target(s', argmax_a Q_online(s', a)) (Double DQN); max: r + gamma max_a Q_target(s', a)
-    (plain DQN, to measure what Double DQN buys)."""
+    (plain DQN, to measure what Double DQN buys); munchausen: r + munchausen_alpha * clip(tau log pi(a|s), -1, 0)
+    + gamma * soft value of Q_target(s') at temperature tau (M-DQN, Vieillard et al. 2020; no double selection)."""
+    munchausen_alpha: float = 0.9
+    """target=munchausen: weight of the scaled log-policy bonus (the paper's, Acme's and Dopamine's 0.9)."""
+    munchausen_tau: float = 0.03
+    """target=munchausen: entropy temperature of the target net's softmax policy, in Q units (the paper's 0.03)."""
     n_step: int = 1
     """Steps of reward summed before bootstrapping, computed at sample time from the flat buffer (1 = one-step)."""
     dueling: bool = False
@@ -343,6 +348,13 @@ def validate(c: Config) -> None:
         "per_alpha",
         c.per_alpha,
         "must be a finite number >= 0 (0 = uniform replay)",
+    )
+    _require(0.0 <= c.munchausen_alpha <= 1.0, "munchausen_alpha", c.munchausen_alpha, "must be in [0, 1]")
+    _require(
+        math.isfinite(c.munchausen_tau) and c.munchausen_tau > 0,
+        "munchausen_tau",
+        c.munchausen_tau,
+        "must be a finite number > 0",
     )
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")

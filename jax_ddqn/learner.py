@@ -1,4 +1,4 @@
-"""Double-DQN learner: targets (double or max), loss, the pure update step and the fused sample-and-update step."""
+"""The learner: targets (double, max, Munchausen), loss, the pure update step, the fused sample-and-update step."""
 
 from __future__ import annotations
 
@@ -48,8 +48,33 @@ def max_q_targets(rewards, dones, q_next_target, gamma):
     return _bootstrapped(rewards, dones, jnp.max(q_next_target, axis=-1), gamma)
 
 
+MUNCHAUSEN_LOG_PI_MIN = -1.0  # the paper's l0: a bonus below this is clipped (tau log pi is unbounded below)
+
+
+def munchausen_targets(rewards, dones, actions, q_target_tm1, q_next_target, gamma, alpha, tau):
+    """y = r + alpha * clip(tau log pi(a|s), -1, 0) + gamma * (1 - done) * tau logsumexp(Q_target(s') / tau).
+
+    Munchausen DQN (Vieillard et al. 2020): pi = softmax(Q_target / tau) is the target net's soft policy, the
+    bonus rewards the action taken by how likely that policy was to take it (an implicit KL penalty between
+    successive policies, which is what damps a policy that swings between updates), and the bootstrap is the
+    soft value sum_a' pi(a'|s') (Q_target(s', a') - tau log pi(a'|s')), written as tau * logsumexp. The clip at -1
+    is the paper's l0 (Acme's and Dopamine's clip_value_min). With an n-step batch the bonus is the first
+    action's only, added once to the summed reward, as Acme does; terminals keep it.
+
+    rewards [B], dones [B] (bool or float), actions [B] int (taken at s), q_target_tm1 [B, A] (target net at s),
+    q_next_target [B, A] (target net at s') -> [B] float32; gamma a scalar or [B].
+    """
+    chex.assert_rank([rewards, dones, actions, q_target_tm1, q_next_target], [1, 1, 1, 2, 2])
+    chex.assert_equal_shape([q_target_tm1, q_next_target])
+    chex.assert_equal_shape_prefix([rewards, dones, actions, q_target_tm1], 1)
+    scaled_log_pi = tau * jax.nn.log_softmax(q_target_tm1 / tau, axis=-1)  # [B, A]
+    bonus = jnp.clip(jnp.take_along_axis(scaled_log_pi, actions[:, None], axis=-1)[:, 0], MUNCHAUSEN_LOG_PI_MIN, 0.0)
+    soft_value = tau * jax.nn.logsumexp(q_next_target / tau, axis=-1)  # [B]
+    return _bootstrapped(jnp.asarray(rewards, jnp.float32) + alpha * bonus, dones, soft_value, gamma)
+
+
 def _bootstrapped(rewards, dones, next_value, gamma):
-    """r + gamma * (1 - done) * next_value [B], the tail both target rules share."""
+    """r + gamma * (1 - done) * next_value [B], the tail the target rules share."""
     not_done = 1.0 - jnp.asarray(dones, jnp.float32)
     return (jnp.asarray(rewards, jnp.float32) + gamma * not_done * next_value).astype(jnp.float32)
 
@@ -138,6 +163,17 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         if c.target == "max":
             target = max_q_targets(
                 rewards=batch.reward_t, dones=batch.done_t, q_next_target=q_t_target, gamma=batch.discount_t
+            )
+        elif c.target == "munchausen":
+            target = munchausen_targets(
+                rewards=batch.reward_t,
+                dones=batch.done_t,
+                actions=batch.action_tm1,
+                q_target_tm1=network.apply(target_params, batch.obs_tm1, k_target),
+                q_next_target=q_t_target,
+                gamma=batch.discount_t,
+                alpha=c.munchausen_alpha,
+                tau=c.munchausen_tau,
             )
         else:
             q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)  # [B, A]: online net selects

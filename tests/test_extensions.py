@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from jax_ddqn import ConfigError, double_q_targets, make_learner, max_q_targets, preset, replay
+from jax_ddqn import ConfigError, double_q_targets, make_learner, max_q_targets, munchausen_targets, preset, replay
 from jax_ddqn.networks import NoisyDense, dueling_q, make_network
 
 N_ACTIONS = 4
@@ -31,6 +31,80 @@ def test_max_q_targets_match_numpy(data, batch, actions, gamma):
     expected = rewards.astype(np.float64) + gamma * (1 - dones) * q_target.max(axis=1)
     np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-3)
     assert y.dtype == jnp.float32 and y.shape == (batch,)
+
+
+def numpy_munchausen(rewards, dones, actions, q_target_tm1, q_next_target, gamma, alpha, tau):
+    """The M-DQN target as the paper writes it (Vieillard et al. 2020, eq. 8), in float64: pi = softmax(q / tau),
+    the bonus alpha * clip(tau ln pi(a|s), -1, 0), the bootstrap sum_a' pi(a'|s') (q(s', a') - tau ln pi(a'|s'))."""
+
+    def log_softmax(q):
+        z = q / tau - (q / tau).max(axis=1, keepdims=True)
+        return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+
+    q_tm1, q_next = q_target_tm1.astype(np.float64), q_next_target.astype(np.float64)
+    bonus = np.clip(tau * log_softmax(q_tm1)[np.arange(len(actions)), actions], -1.0, 0.0)
+    log_pi_next = log_softmax(q_next)
+    soft_value = (np.exp(log_pi_next) * (q_next - tau * log_pi_next)).sum(axis=1)
+    return rewards.astype(np.float64) + alpha * bonus + gamma * (1 - dones) * soft_value
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    data=st.data(),
+    batch=st.integers(1, 12),
+    actions=st.integers(1, 6),
+    gamma=st.floats(0.0, 1.0),
+    alpha=st.floats(0.0, 1.0),
+    tau=st.floats(0.01, 10.0),
+)
+def test_munchausen_targets_match_the_papers_formula(data, batch, actions, gamma, alpha, tau):
+    """Catches: the bonus unclipped or clipped at 0 from below; the bonus from Q at s' or of the greedy action;
+    the soft value as max_a' Q (no entropy term); tau missing from log pi or from the logsumexp."""
+    floats = st.floats(-5, 5, width=32)
+    rewards = data.draw(hnp.arrays(np.float32, batch, elements=floats))
+    dones = data.draw(hnp.arrays(np.bool_, batch))
+    taken = data.draw(hnp.arrays(np.int32, batch, elements=st.integers(0, actions - 1)))
+    q_tm1 = data.draw(hnp.arrays(np.float32, (batch, actions), elements=floats))
+    q_next = data.draw(hnp.arrays(np.float32, (batch, actions), elements=floats))
+    y = munchausen_targets(
+        rewards=rewards,
+        dones=dones,
+        actions=taken,
+        q_target_tm1=q_tm1,
+        q_next_target=q_next,
+        gamma=gamma,
+        alpha=alpha,
+        tau=tau,
+    )
+    expected = numpy_munchausen(rewards, dones, taken, q_tm1, q_next, gamma, alpha, tau)
+    np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-4)
+    assert y.dtype == jnp.float32 and y.shape == (batch,)
+
+
+def test_munchausen_by_hand_and_its_limit_is_the_max_target():
+    """A hand computation: two actions with equal Q at s, so pi(a|s) = 1/2 and the bonus is alpha * tau * ln(1/2)
+    (above the clip); at s' Q = (0, ln 3 * tau), so tau logsumexp = tau ln 4. And as tau -> 0 with alpha = 0 the
+    soft value becomes the max: the target is plain DQN's."""
+    tau, alpha, gamma = 0.5, 0.9, 0.5
+    q_tm1 = np.array([[2.0, 2.0]], np.float32)
+    q_next = np.array([[0.0, np.log(3.0) * tau]], np.float32)
+    r, d, a = np.array([1.0], np.float32), np.array([0.0], np.float32), np.array([1], np.int32)
+    y = munchausen_targets(r, d, a, q_tm1, q_next, gamma=gamma, alpha=alpha, tau=tau)
+    np.testing.assert_allclose(y, [1.0 + alpha * tau * np.log(0.5) + gamma * tau * np.log(4.0)], rtol=1e-6)
+    q_next = np.array([[1.0, 3.0, -2.0]], np.float32)
+    y = munchausen_targets(r, d, a, np.zeros((1, 3), np.float32), q_next, gamma=gamma, alpha=0.0, tau=1e-3)
+    np.testing.assert_allclose(y, max_q_targets(rewards=r, dones=d, q_next_target=q_next, gamma=gamma), atol=1e-5)
+    clipped = munchausen_targets(
+        r,
+        d,
+        np.array([0], np.int32),
+        np.array([[0.0, 9.0]], np.float32),
+        q_next[:, :2],
+        gamma=0.0,
+        alpha=alpha,
+        tau=1.0,
+    )
+    np.testing.assert_allclose(clipped, [1.0 - alpha], rtol=1e-6)  # tau ln pi = -9.0001 is clipped at -1
 
 
 def obs_batch(c, seed, batch=16):
@@ -53,11 +127,12 @@ def batch_with_discounts(c, seed=0, batch=16):
     )
 
 
-@pytest.mark.parametrize("target", ["double", "max"])
+@pytest.mark.parametrize("target", ["double", "max", "munchausen"])
 def test_learner_target_follows_the_rule_and_the_batch_discount(target):
     """Catches: target=max still computing the double-Q target (or the reverse); the learner bootstrapping with
-    the config's gamma instead of the batch's gamma^k (an n-step batch then over-discounts nothing)."""
-    c = preset("tiny", target=target, gamma=0.9)
+    the config's gamma instead of the batch's gamma^k (an n-step batch then over-discounts nothing); Munchausen's
+    log-policy taken from the online net, or at s' instead of s; its alpha or tau not the config's."""
+    c = preset("tiny", target=target, gamma=0.9, munchausen_alpha=0.7, munchausen_tau=0.2)
     learner = make_learner(c, N_ACTIONS)
     state = learner.init(jax.random.PRNGKey(0))
     state = state._replace(target_params=learner.init(jax.random.PRNGKey(7)).params)
@@ -66,7 +141,12 @@ def test_learner_target_follows_the_rule_and_the_batch_discount(target):
     q_target = np.asarray(learner.q_values(state.target_params, batch.obs_t), np.float64)
     picked = q_target[np.arange(len(q_target)), q_online.argmax(1)] if target == "double" else q_target.max(1)
     assert (q_online.argmax(1) != q_target.argmax(1)).any()  # the two rules really differ on this batch
-    expected = np.asarray(batch.reward_t) + np.asarray(batch.discount_t) * (1 - np.asarray(batch.done_t)) * picked
+    reward, discount, done = (np.asarray(x, np.float64) for x in (batch.reward_t, batch.discount_t, batch.done_t))
+    expected = reward + discount * (1 - done) * picked
+    if target == "munchausen":
+        q_target_tm1 = np.asarray(learner.q_values(state.target_params, batch.obs_tm1), np.float64)
+        args = np.asarray(batch.action_tm1), q_target_tm1, q_target, discount, 0.7, 0.2
+        expected = numpy_munchausen(reward, done, *args)
     _, metrics = learner.update(state, batch)
     np.testing.assert_allclose(float(metrics["target"]), expected.mean(), rtol=1e-5, atol=1e-6)
 
@@ -164,7 +244,10 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
 @pytest.mark.parametrize(
     "overrides,message",
     [
-        (dict(target="triple"), "invalid target='triple': must be one of ('double', 'max')"),
+        (dict(target="triple"), "invalid target='triple': must be one of ('double', 'max', 'munchausen')"),
+        (dict(munchausen_alpha=1.5), "invalid munchausen_alpha=1.5: must be in [0, 1]"),
+        (dict(munchausen_tau=0.0), "invalid munchausen_tau=0.0: must be a finite number > 0"),
+        (dict(munchausen_tau=float("nan")), "invalid munchausen_tau=nan"),
         (dict(n_step=0), "invalid n_step=0: must be > 0"),
         (
             dict(n_step=7, replay_capacity=40, num_envs=4, warmup_env_steps=40, batch_size=8),
