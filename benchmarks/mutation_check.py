@@ -532,10 +532,12 @@ def main() -> None:
         for row in rows:
             row["added"] = dict(commit=commit + ("+" if dirty else ""), cpu=cpu)
         result = json.loads(results_path(args.out).read_text())
-        names = {row["name"] for row in rows}
-        result["rows"] = [row for row in result["rows"] if row["name"] not in names] + rows
-        order = [m.name for m in MUTATIONS]
-        result["rows"].sort(key=lambda row: order.index(row["name"]) if row["name"] in order else len(order))
+        order, names = [m.name for m in MUTATIONS], {row["name"] for row in rows}
+        for row in result["rows"]:
+            if row["name"] not in order:  # renamed or removed since: its verdict no longer names a planted bug
+                print(f"dropped {row['name']!r}: no such mutation now", flush=True)
+        kept = [row for row in result["rows"] if row["name"] in order and row["name"] not in names]
+        result["rows"] = sorted(kept + rows, key=lambda row: order.index(row["name"]))
     Path(args.out).write_text(page(result))
     results = results_path(args.out)
     results.write_text(json.dumps(result, indent=1))
