@@ -66,16 +66,7 @@ def test_munchausen_targets_match_the_papers_formula(data, batch, actions, gamma
     taken = data.draw(hnp.arrays(np.int32, batch, elements=st.integers(0, actions - 1)))
     q_tm1 = data.draw(hnp.arrays(np.float32, (batch, actions), elements=floats))
     q_next = data.draw(hnp.arrays(np.float32, (batch, actions), elements=floats))
-    y = munchausen_targets(
-        rewards=rewards,
-        dones=dones,
-        actions=taken,
-        q_target_tm1=q_tm1,
-        q_next_target=q_next,
-        gamma=gamma,
-        alpha=alpha,
-        tau=tau,
-    )
+    y = munchausen_targets(rewards, dones, taken, q_tm1, q_next, gamma, alpha, tau)
     expected = numpy_munchausen(rewards, dones, taken, q_tm1, q_next, gamma, alpha, tau)
     np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-4)
     assert y.dtype == jnp.float32 and y.shape == (batch,)
