@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,50 @@ from studies.plans import LAB, runs, settings
 
 STUDY = "data_efficient"
 HERE = LAB / STUDY
+
+
+FAST_SEEDS = ["fast-s0", "fast-s1", "fast-s2"]  # the extensions study's fast preset, the recipe to beat
+STABLE_FLOOR = 15  # the issue's "stable once learned": no evaluation below this after a seed's first >= 18
+
+
+def recipes(names: list[str]) -> dict[str, list[str]]:
+    """The planned runs grouped by recipe: a run's name less its `-s<seed>` suffix."""
+    grouped: dict[str, list[str]] = {}
+    for name in names:
+        grouped.setdefault(re.sub(r"-s\d+$", "", name), []).append(name)
+    return grouped
+
+
+def lowest_after_first(ref: str, bar: float) -> str:
+    """The lowest evaluation after the run's first >= bar, with its step; '-' if none came after."""
+    evals = rundata.evaluations(ref)
+    hit = rundata.first_at(evals, bar)
+    later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
+    if not later:
+        return "-"
+    low = min(later, key=lambda e: e["mean"])
+    mark = "" if low["mean"] >= STABLE_FLOOR else f" (< {STABLE_FLOOR})"
+    return f"{low['mean']:.1f} at {low['env_step'] / 1000:.0f}k{mark}"
+
+
+def seed_cell(ref: str) -> str:
+    """One seed's first evaluation >= 18 (agent steps) and how far it ran."""
+    state, reached = rundata.progress(ref)
+    first = rundata.first_steps_to(ref, 18)
+    at = f"{first / 1000:.0f}k" if np.isfinite(first) else f"not by {reached / 1000:.0f}k"
+    low = lowest_after_first(ref, 18)
+    return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low == '-' else f', then lowest {low}'}"
+
+
+def seeds_table(groups: dict[str, list[str]]) -> str:
+    """The recipes run on more than one seed: each seed's first >= 18, the lowest evaluation after it, the median."""
+    lines = [
+        "| recipe | seeds: first eval >= 18, then the lowest evaluation after it | median first >= 18 (minutes) |",
+        "| --- | --- | --- |",
+    ]
+    for recipe, refs in groups.items():
+        lines.append(f"| {recipe} | {'; '.join(seed_cell(r) for r in refs)} | {rundata.seed_median(refs, 18)} |")
+    return "\n".join(lines)
 
 
 def build() -> list[Path]:
@@ -38,10 +83,12 @@ def build() -> list[Path]:
         f"**{'Screens done' if done else 'In progress (status below)'}, one seed each to 150k agent steps: the "
         f"soonest first evaluation >= 18 of a screen is at {soonest}; the target of 100k is {met} so far.**"
     )
+    seeded = {recipe: refs for recipe, refs in recipes(started).items() if len(refs) > 1}
     page = pages.write(
         STUDY,
         headline=headline,
         rows="\n".join(rows),
+        seeds=seeds_table({"fast": FAST_SEEDS, **seeded}),
         picture=picture,
         findings=pages.bullets(pages.sections(STUDY, "findings.md"), started, "- none yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none yet"),
