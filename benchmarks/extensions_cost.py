@@ -44,6 +44,8 @@ VARIANTS = {
     "all together": dict(n_step=3, dueling=True, noisy=True, per_alpha=0.6),
     "random shift (pad 2)": dict(augment_pad=2),
     "layer norm": dict(layer_norm=True),
+    "Munchausen target": dict(target="munchausen"),
+    "EMA target (tau 0.005 every update)": dict(target_tau=0.005, target_update_every_updates=1),
 }
 
 
