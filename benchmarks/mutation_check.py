@@ -268,6 +268,13 @@ MUTATIONS = [
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
+        "updates_per_env_step ignored (one update per agent step at most)",
+        "jax_ddqn/config.py",
+        "return c.num_envs * c.updates_per_env_step // c.env_steps_per_update, 1",
+        "return c.num_envs // c.env_steps_per_update, 1",
+        ("tests/test_learner.py::test_fused_learn_compiles_once_and_samples_inside_jit",),
+    ),
+    Mutation(
         "the learner bootstraps with the config's gamma, not the batch's gamma^k",
         "jax_ddqn/learner.py",
         "q_next_target=q_t_target,\n                gamma=batch.discount_t,",

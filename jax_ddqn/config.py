@@ -146,6 +146,9 @@ class Config:
     """Huber loss threshold."""
     env_steps_per_update: int = 1
     """Replay ratio: one gradient update per this many agent steps."""
+    updates_per_env_step: int = 1
+    """Replay ratio above one: this many gradient updates per agent step (with env_steps_per_update 1). BBF's replay
+    ratio of 64 samples per step at batch 32 is 2 here; SR-SPR and BBF pair ratios above one with resets."""
     target_tau: float = 1.0
     """Polyak factor applied every target_update_every_updates (1.0 = hard copy)."""
     target_update_every_updates: int = 1000
@@ -298,6 +301,7 @@ def validate(c: Config) -> None:
         "batch_size",
         "lr_decay_every_updates",
         "env_steps_per_update",
+        "updates_per_env_step",
         "target_update_every_updates",
         "eval_episodes",
         "log_every_env_steps",
@@ -410,12 +414,18 @@ def validate(c: Config) -> None:
         c.env_steps_per_update,
         f"must divide num_envs={c.num_envs} or be a multiple of it (one env step moves all envs)",
     )
+    _require(
+        c.updates_per_env_step == 1 or c.env_steps_per_update == 1,
+        "updates_per_env_step",
+        c.updates_per_env_step,
+        f"must be 1 when env_steps_per_update={c.env_steps_per_update} > 1 (set one side of the replay ratio)",
+    )
 
 
 def updates_per_iteration(c: Config) -> tuple[int, int]:
     """(updates per learning call, env iterations between calls) for the replay ratio."""
     if c.num_envs >= c.env_steps_per_update:
-        return c.num_envs // c.env_steps_per_update, 1
+        return c.num_envs * c.updates_per_env_step // c.env_steps_per_update, 1
     return 1, c.env_steps_per_update // c.num_envs
 
 

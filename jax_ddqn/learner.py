@@ -147,8 +147,9 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
     num_updates, _ = updates_per_iteration(c)
     # Beta reaches 1 at the run's last update. A resume that raises total_env_steps stretches the schedule,
     # so beta steps back down at the resume and climbs again to 1 at the new end. On D devices an update follows
-    # env_steps_per_update agent steps of each device's.
-    total_updates = max(1, (c.total_env_steps - c.warmup_env_steps) // (c.env_steps_per_update * c.num_devices))
+    # env_steps_per_update agent steps of each device's (updates_per_env_step updates follow each one).
+    learning_steps = (c.total_env_steps - c.warmup_env_steps) * c.updates_per_env_step
+    total_updates = max(1, learning_steps // (c.env_steps_per_update * c.num_devices))
 
     def init(rng: chex.PRNGKey) -> LearnerState:
         rng, init_rng = jax.random.split(rng)

@@ -248,6 +248,11 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
         (dict(per_alpha=-0.5), "invalid per_alpha=-0.5"),
         (dict(per_beta_start=1.5), "invalid per_beta_start=1.5: must be in [0, 1]"),
         (dict(per_eps=0.0), "invalid per_eps=0.0"),
+        (dict(updates_per_env_step=0), "invalid updates_per_env_step=0: must be > 0"),
+        (
+            dict(updates_per_env_step=2, env_steps_per_update=2),
+            "invalid updates_per_env_step=2: must be 1 when env_steps_per_update=2 > 1",
+        ),
     ],
 )
 def test_bad_extension_settings_fail_naming_the_field(overrides, message):

@@ -119,8 +119,15 @@ def test_step_lr_schedule_like_torch_steplr(update_count, expected):
     np.testing.assert_allclose(float(lr_schedule(c)(update_count)), expected, rtol=1e-6)
 
 
-def test_fused_learn_compiles_once_and_samples_inside_jit():
-    c = cfg(num_envs=4, env_steps_per_update=2, replay_capacity=400, warmup_env_steps=16, batch_size=8)
+@pytest.mark.parametrize(
+    "ratio,per_call",
+    [(dict(env_steps_per_update=2), 2), (dict(env_steps_per_update=1, updates_per_env_step=2), 8)],
+    ids=["half-an-update-per-step", "two-updates-per-step"],
+)
+def test_fused_learn_compiles_once_and_samples_inside_jit(ratio, per_call):
+    """K updates per call: num_envs / env_steps_per_update, or num_envs * updates_per_env_step (replay ratio 2).
+    Catches: updates_per_env_step ignored (K = 4 with two updates per agent step)."""
+    c = cfg(num_envs=4, replay_capacity=400, warmup_env_steps=16, batch_size=8, **ratio)
     learner = make_learner(c, 4)
     state = learner.init(jax.random.PRNGKey(8))
     buffer = replay.init(c.replay_capacity, 4, (42, 42), 4)
@@ -139,7 +146,7 @@ def test_fused_learn_compiles_once_and_samples_inside_jit():
         buffer = add(buffer, row)
         if i >= 10:
             state, _, metrics = learn(state, buffer)
-    assert int(state.update_count) == 20 * 2  # K = num_envs / env_steps_per_update = 2 per call
+    assert int(state.update_count) == 20 * per_call
     assert learn._cache_size() == 1 and add._cache_size() == 1
     chex.assert_shape(metrics["loss"], ())
 
