@@ -261,6 +261,13 @@ MUTATIONS = [
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
+        "Munchausen bootstraps with the config's gamma, not the batch's gamma^k",
+        "jax_ddqn/learner.py",
+        "gamma=batch.discount_t,\n                alpha=c.munchausen_alpha,",
+        "gamma=c.gamma,\n                alpha=c.munchausen_alpha,",
+        (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
         "Munchausen alpha and tau swapped in the learner",
         "jax_ddqn/learner.py",
         "alpha=c.munchausen_alpha,\n                tau=c.munchausen_tau,",
@@ -277,8 +284,8 @@ MUTATIONS = [
     Mutation(
         "the learner bootstraps with the config's gamma, not the batch's gamma^k",
         "jax_ddqn/learner.py",
-        "q_next_target=q_t_target,\n                gamma=batch.discount_t,",
-        "q_next_target=q_t_target,\n                gamma=c.gamma,",
+        "q_next_online=q_t,\n                q_next_target=q_t_target,\n                gamma=batch.discount_t,",
+        "q_next_online=q_t,\n                q_next_target=q_t_target,\n                gamma=c.gamma,",
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
