@@ -10,6 +10,8 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[protocol data_efficient/probes/warm2k-s0-100k.json 0.05 0]]  mean +- std of one protocol (eval eps, sticky
                                   probability) in a committed `python -m jax_ddqn.evaluate CKPT --protocols
                                   --json-out FILE` result, FILE from studies/: -11.1 +- 12.4
+    [[snapshots data_efficient/probes/mdqn-s0-100k-snapshots.json]]  a committed `studies/snapshots.py` result:
+                                  each snapshot's mean and games won, in step order: 100k -8.9 (3 of 10 won), ...
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -92,15 +94,27 @@ def _lengths(run: str, at: str) -> str:
 
 
 def _protocol(path: str, eps: str, sticky: str) -> str:
-    where = ROOT / "studies" / path
-    if not where.exists():
-        raise FigureError(f"no {where.relative_to(ROOT)}: commit the --protocols result there")
-    held = json.loads(where.read_text())["protocols"]
+    held = _committed(path, "--protocols")["protocols"]
     hit = [p for p in held if p["eps"] == float(eps) and p["sticky_action_prob"] == float(sticky)]
     if len(hit) != 1:
         have = ", ".join(f"eps {p['eps']:g} sticky {p['sticky_action_prob']:g}" for p in held)
         raise FigureError(f"{path} has no protocol eps {eps} sticky {sticky}; it has: {have}")
     return _pm(hit[0])
+
+
+def _committed(path: str, made_by: str) -> dict:
+    where = ROOT / "studies" / path
+    if not where.exists():
+        raise FigureError(f"no {where.relative_to(ROOT)}: commit the {made_by} result there")
+    return json.loads(where.read_text())
+
+
+def _snapshots(path: str) -> str:
+    held = _committed(path, "studies/snapshots.py")["snapshots"]
+    return ", ".join(
+        f"{_step_text(e['env_step'])} {e['mean']:.1f} ({sum(r > 0 for r in e['returns'])} of {len(e['returns'])} won)"
+        for e in held
+    )
 
 
 def _first(run: str, bar: str) -> str:
@@ -194,6 +208,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "games": _games,
     "lengths": _lengths,
     "protocol": _protocol,
+    "snapshots": _snapshots,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",
