@@ -26,7 +26,7 @@ from typing import NamedTuple
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jax_ddqn.machine import machine_info  # noqa: E402
+from jax_ddqn.machine import describe, machine_info  # noqa: E402
 
 DEFAULT_OUT = str(ROOT / "docs" / "update-tests.md")
 REF = "tests/test_update_reference.py::"
@@ -541,10 +541,8 @@ def main() -> None:
             print(f"{verdict.upper():7} {m.name} ({seconds:.0f} s): {tail}", flush=True)
     result = dict(commit=commit, dirty=bool(dirty), machine=machine_info(), rows=rows)
     if args.add:  # the old run's header (commit, machine) stays; the new rows say where they ran
-        m = result["machine"]
-        cpu = f"{m['cpu_model']} (family/model {m['cpu_family_model']}, {m['logical_cores']} cores)"
         for row in rows:
-            row["added"] = dict(commit=commit + ("+" if dirty else ""), cpu=cpu)
+            row["added"] = dict(commit=commit + ("+" if dirty else ""), cpu=describe(result["machine"]))
         result = json.loads(results_path(args.out).read_text())
         order, names = [m.name for m in MUTATIONS], {row["name"] for row in rows}
         for row in result["rows"]:

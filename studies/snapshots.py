@@ -29,8 +29,7 @@ if __package__ in (None, ""):  # run as a script: `python studies/snapshots.py`
 from jax_ddqn import checkpoint
 from jax_ddqn.evaluate import evaluate, load_agent
 from jax_ddqn.run_dir import run_info
-
-ROOT = Path(__file__).resolve().parents[1]
+from studies.plans import ROOT
 
 
 def make_probe(source: Path, probe: Path) -> None:
@@ -62,9 +61,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="the JSON to write")
     args = parser.parse_args()
     source = args.checkpoint.resolve()
-    if not checkpoint.read_meta(source).get("has_replay"):
+    meta = checkpoint.read_meta(source)
+    if not meta.get("has_replay"):
         raise SystemExit(f"error: {source} was saved without its replay; the legs would refill it")
-    start = checkpoint.read_meta(source)["env_steps"]
+    start = meta["env_steps"]
     probe = args.probe or ROOT / "runs" / "probes" / f"{source.parent.parent.name}-{start}"
     make_probe(source, probe)
     result = dict(

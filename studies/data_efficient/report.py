@@ -27,13 +27,13 @@ def recipes(names: list[str]) -> dict[str, list[str]]:
     return grouped
 
 
-def lowest_after_first(ref: str, bar: float) -> str:
-    """The lowest evaluation after the run's first >= bar, with its step; '-' if none came after."""
+def lowest_after_first(ref: str, bar: float) -> str | None:
+    """The lowest evaluation after the run's first >= bar, with its step; None if none came after."""
     evals = rundata.evaluations(ref)
     hit = rundata.first_at(evals, bar)
     later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
     if not later:
-        return "-"
+        return None
     low = min(later, key=lambda e: e["mean"])
     mark = "" if low["mean"] >= STABLE_FLOOR else f" (< {STABLE_FLOOR})"
     return f"{low['mean']:.1f} at {low['env_step'] / 1000:.0f}k{mark}"
@@ -45,7 +45,7 @@ def seed_cell(ref: str) -> str:
     first = rundata.first_steps_to(ref, 18)
     at = f"{first / 1000:.0f}k" if np.isfinite(first) else f"not by {reached / 1000:.0f}k"
     low = lowest_after_first(ref, 18)
-    return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low == '-' else f', then lowest {low}'}"
+    return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low is None else f', then lowest {low}'}"
 
 
 def seeds_table(groups: dict[str, list[str]]) -> str:
