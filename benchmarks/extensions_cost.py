@@ -46,6 +46,7 @@ VARIANTS = {
     "layer norm": dict(layer_norm=True),
     "Munchausen target": dict(target="munchausen"),
     "EMA target (tau 0.005 every update)": dict(target_tau=0.005, target_update_every_updates=1),
+    "resets every 100 updates": dict(reset_every_updates=100),
 }
 
 

@@ -32,6 +32,7 @@ DEFAULT_OUT = str(ROOT / "docs" / "update-tests.md")
 REF = "tests/test_update_reference.py::"
 EXT = "tests/test_extensions.py::"
 PER = "tests/test_prioritized_replay.py::"
+RST = "tests/test_resets.py::"
 
 
 class Mutation(NamedTuple):
@@ -273,6 +274,71 @@ MUTATIONS = [
         "alpha=c.munchausen_alpha,\n                tau=c.munchausen_tau,",
         "alpha=c.munchausen_tau,\n                tau=c.munchausen_alpha,",
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
+    ),
+    Mutation(
+        "reset: shrink and perturb weights swapped",
+        "jax_ddqn/resets.py",
+        "shrink * old + (1.0 - shrink) * new if kept else new",
+        "(1.0 - shrink) * old + shrink * new if kept else new",
+        (
+            RST + "test_shrink_and_perturb_matches_numpy",
+            RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",
+        ),
+    ),
+    Mutation(
+        "reset: dense layers kept instead of re-initialised",
+        "jax_ddqn/resets.py",
+        "shrink * old + (1.0 - shrink) * new if kept else new",
+        "shrink * old + (1.0 - shrink) * new if kept else old",
+        (
+            RST + "test_shrink_and_perturb_matches_numpy",
+            RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",
+        ),
+    ),
+    Mutation(
+        "reset: every layer treated as the encoder (nothing re-initialised)",
+        "jax_ddqn/resets.py",
+        'ENCODER_PREFIX = "conv_"',
+        'ENCODER_PREFIX = ""',
+        (RST + "test_encoder_mask_keeps_the_convs_and_resets_every_dense_layer",),
+    ),
+    Mutation(
+        "reset: the dense layers' Adam moments kept",
+        "jax_ddqn/resets.py",
+        "lambda old, new, is_kept: old if is_kept else new",
+        "lambda old, new, is_kept: old if is_kept or old.ndim else new",
+        (RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",),
+    ),
+    Mutation(
+        "reset: the optimizer's counts kept (no fresh bias correction)",
+        "jax_ddqn/resets.py",
+        "transform_non_params=lambda _: False,",
+        "transform_non_params=lambda _: True,",
+        (RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",),
+    ),
+    Mutation(
+        "reset: the target net left as it was",
+        "jax_ddqn/learner.py",
+        "target_params = resets.shrink_and_perturb(target_params, fresh_params(target_key), keep, c.reset_shrink)",
+        "target_params = target_params",
+        (RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",),
+    ),
+    Mutation(
+        "reset: the target net reset with the online net's draw",
+        "jax_ddqn/learner.py",
+        "fresh_params(target_key), keep, c.reset_shrink)",
+        "fresh_params(online_key), keep, c.reset_shrink)",
+        (RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",),
+    ),
+    Mutation(
+        "reset: one update late",
+        "jax_ddqn/learner.py",
+        "due = update_count % c.reset_every_updates == 0",
+        "due = update_count % c.reset_every_updates == 1",
+        (
+            RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",
+            RST + "test_resets_fire_inside_the_fused_learn",
+        ),
     ),
     Mutation(
         "updates_per_env_step ignored (one update per agent step at most)",

@@ -184,6 +184,13 @@ class Config:
     """Importance-weight exponent at the first update, annealed linearly to 1 at total_env_steps."""
     per_eps: float = 1e-6
     """Added to |TD| before the exponent, so no transition's priority is exactly zero."""
+    reset_every_updates: int = 0
+    """Every this many updates, re-initialise the dense layers and shrink-and-perturb the conv encoder toward a
+    fresh draw, online and target nets alike, the optimizer restarted but for the encoder's moments (SR-SPR, BBF;
+    jax_ddqn/resets.py; 0 = never). BBF resets every 20k agent steps at 2 updates per agent step: 40000 here."""
+    reset_shrink: float = 0.5
+    """reset_every_updates: the fraction of its weights the encoder keeps at a reset, the rest a fresh draw's
+    (BBF's shrink 0.5 and perturb 0.5; SR-SPR's 0.8 and 0.2; 0 = a full reset)."""
     augment_pad: int = 0
     """Random-shift augmentation of every sampled batch (DrQ, Kostrikov et al. 2020; DrQ(eps), Agarwal et al. 2021):
     obs_tm1 and obs_t, each with its own shifts, are edge-padded by this many pixels and cropped back to screen_size
@@ -316,6 +323,7 @@ def validate(c: Config) -> None:
         "eval_every_env_steps",
         "checkpoint_every_env_steps",
         "target_hard_copy_every_updates",
+        "reset_every_updates",
     ):
         _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
     for name in CROP_FIELDS:
@@ -359,6 +367,14 @@ def validate(c: Config) -> None:
         "munchausen_tau",
         c.munchausen_tau,
         "must be a finite number > 0",
+    )
+    _require(0.0 <= c.reset_shrink <= 1.0, "reset_shrink", c.reset_shrink, "must be in [0, 1]")
+    _require(
+        c.reset_every_updates == 0 or c.lr_decay_factor == 1.0,
+        "reset_every_updates",
+        c.reset_every_updates,
+        f"must be 0 with lr_decay_factor={c.lr_decay_factor} (a reset restarts the optimizer and its learning-rate "
+        "schedule; keep the rate constant with resets)",
     )
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jax_ddqn import augment, prioritized, replay
+from jax_ddqn import augment, prioritized, replay, resets
 from jax_ddqn.config import Config, updates_per_iteration
 from jax_ddqn.networks import make_network
 
@@ -151,10 +151,27 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
     learning_steps = (c.total_env_steps - c.warmup_env_steps) * c.updates_per_env_step
     total_updates = max(1, learning_steps // (c.env_steps_per_update * c.num_devices))
 
+    def fresh_params(key: chex.PRNGKey) -> chex.ArrayTree:
+        return network.init(key, jnp.zeros((1,) + c.obs_shape, jnp.uint8))
+
     def init(rng: chex.PRNGKey) -> LearnerState:
         rng, init_rng = jax.random.split(rng)
-        params = network.init(init_rng, jnp.zeros((1,) + c.obs_shape, jnp.uint8))
+        params = fresh_params(init_rng)
         return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng)
+
+    def reset(params, target_params, opt_state, key: chex.PRNGKey):
+        """resets.py's reset of the online and target nets (each toward its own fresh draw) and the optimizer."""
+        online_key, target_key = jax.random.split(key)
+        keep = resets.encoder_mask(params)
+        params = resets.shrink_and_perturb(params, fresh_params(online_key), keep, c.reset_shrink)
+        target_params = resets.shrink_and_perturb(target_params, fresh_params(target_key), keep, c.reset_shrink)
+        return params, target_params, resets.reset_optimizer_state(optimizer, opt_state, params, keep)
+
+    def reset_if_due(params, target_params, opt_state, update_count: jax.Array, rng: chex.PRNGKey):
+        """After every reset_every_updates-th update; the key is folded from the state's, whose stream it leaves."""
+        due = update_count % c.reset_every_updates == 0
+        key = jax.random.fold_in(rng, update_count)
+        return jax.lax.cond(due, reset, lambda p, t, o, _: (p, t, o), params, target_params, opt_state, key)
 
     def loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
         # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
@@ -211,6 +228,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
+        if c.reset_every_updates:
+            params, target_params, opt_state = reset_if_due(params, target_params, opt_state, update_count, rng)
         metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
         return LearnerState(params, target_params, opt_state, update_count, rng), metrics, td
 
