@@ -44,7 +44,8 @@ def milestone_row(label: str, flags: str, name: str) -> str:
 
 def status_table(planned: dict[str, RunPlan]) -> str:
     """Every planned run's state and agent steps, and the command that continues it."""
-    lines = [f"{'run':<16} {'state':<12} {'agent steps':>11}  command to continue"]
+    width = max([16, *map(len, planned)])
+    lines = [f"{'run':<{width}} {'state':<12} {'agent steps':>11}  command to continue"]
     for name, run in planned.items():
         state, reached = rundata.progress(name)
         if state in ("done", "stopped"):
@@ -53,7 +54,7 @@ def status_table(planned: dict[str, RunPlan]) -> str:
             cmd = f"python studies/lab.py run {run.study}/{name}"
             if run.cpu:
                 cmd += f"   (on a CPU of family/model {run.cpu} only)"
-        lines.append(f"{name:<16} {state:<12} {reached:>11,}  {cmd}")
+        lines.append(f"{name:<{width}} {state:<12} {reached:>11,}  {cmd}")
     return "\n".join(lines)
 
 
