@@ -253,6 +253,13 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
             dict(updates_per_env_step=2, env_steps_per_update=2),
             "invalid updates_per_env_step=2: must be 1 when env_steps_per_update=2 > 1",
         ),
+        (dict(reset_every_updates=-1), "invalid reset_every_updates=-1: must be >= 0"),
+        (dict(reset_shrink=1.5), "invalid reset_shrink=1.5: must be in [0, 1]"),
+        (dict(reset_shrink=float("nan")), "invalid reset_shrink=nan: must be in [0, 1]"),
+        (
+            dict(reset_every_updates=1000, lr_decay_factor=0.5),
+            "invalid reset_every_updates=1000: must be 0 with lr_decay_factor=0.5",
+        ),
     ],
 )
 def test_bad_extension_settings_fail_naming_the_field(overrides, message):

@@ -9,9 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jax_ddqn import ConfigError, make_learner, preset, replay, resets
+from jax_ddqn import make_learner, preset, replay, resets
 from jax_ddqn.learner import make_optimizer
 from jax_ddqn.networks import make_network
+from tests.test_extensions import batch_with_discounts
 
 N_ACTIONS = 6
 SHRINK = 0.8  # not 0.5, so shrink and perturb swapped is caught
@@ -19,20 +20,6 @@ SHRINK = 0.8  # not 0.5, so shrink and perturb swapped is caught
 
 def leaves_by_path(tree) -> dict[str, np.ndarray]:
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
-
-
-def batch(c, seed=0, size=16):
-    rng = np.random.default_rng(seed)
-    obs = lambda: jnp.asarray(rng.integers(0, 256, (size,) + c.obs_shape, dtype=np.uint8))  # noqa: E731
-    return replay.Batch(
-        obs_tm1=obs(),
-        action_tm1=jnp.asarray(rng.integers(0, N_ACTIONS, size), jnp.int32),
-        reward_t=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], size), jnp.float32),
-        done_t=jnp.asarray(rng.random(size) < 0.2, jnp.float32),
-        discount_t=jnp.full(size, c.gamma, jnp.float32),
-        obs_t=obs(),
-        mask=jnp.ones(size, jnp.float32),
-    )
 
 
 @pytest.mark.parametrize(
@@ -70,7 +57,7 @@ def test_learner_resets_on_the_due_update_as_computed_by_hand():
     c = preset("tiny", reset_every_updates=2, reset_shrink=SHRINK, target_update_every_updates=1000)
     with_resets, without = make_learner(c, N_ACTIONS), make_learner(preset("tiny"), N_ACTIONS)
     state = with_resets.init(jax.random.PRNGKey(0))
-    b = batch(c)
+    b = batch_with_discounts(c)
     first, plain_first = with_resets.update(state, b)[0], without.update(state, b)[0]
     for got, want in zip(jax.tree.leaves(first), jax.tree.leaves(plain_first)):
         np.testing.assert_array_equal(got, want)  # update 1 of 2: no reset yet
@@ -133,7 +120,7 @@ def test_reset_optimizer_state_is_a_fresh_init_but_the_kept_leaves():
     learner, optimizer = make_learner(c, N_ACTIONS), make_optimizer(c)
     state = learner.init(jax.random.PRNGKey(1))
     for seed in range(3):
-        state = learner.update(state, batch(c, seed))[0]
+        state = learner.update(state, batch_with_discounts(c, seed))[0]
     keep = resets.encoder_mask(state.params)
     out = resets.reset_optimizer_state(optimizer, state.opt_state, state.params, keep)
     fresh = optimizer.init(state.params)
@@ -145,24 +132,6 @@ def test_reset_optimizer_state_is_a_fresh_init_but_the_kept_leaves():
         out[1][0].mu["params"]["conv_0"]["kernel"], state.opt_state[1][0].mu["params"]["conv_0"]["kernel"]
     )
     assert not np.asarray(out[1][0].nu["params"]["hidden"]["kernel"]).any()
-
-
-@pytest.mark.parametrize(
-    "overrides,message",
-    [
-        (dict(reset_every_updates=-1), "invalid reset_every_updates=-1: must be >= 0"),
-        (dict(reset_shrink=1.5), "invalid reset_shrink=1.5: must be in [0, 1]"),
-        (dict(reset_shrink=float("nan")), "invalid reset_shrink=nan: must be in [0, 1]"),
-        (
-            dict(reset_every_updates=1000, lr_decay_factor=0.5),
-            "invalid reset_every_updates=1000: must be 0 with lr_decay_factor=0.5",
-        ),
-    ],
-)
-def test_bad_reset_settings_fail_naming_the_field(overrides, message):
-    with pytest.raises(ConfigError) as info:
-        preset("tiny", **overrides)
-    assert message in str(info.value)
 
 
 def test_resets_are_off_by_default():
