@@ -159,19 +159,20 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         params = fresh_params(init_rng)
         return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng)
 
-    def reset(params, target_params, opt_state, key: chex.PRNGKey):
-        """resets.py's reset of the online and target nets (each toward its own fresh draw) and the optimizer."""
-        online_key, target_key = jax.random.split(key)
+    def reset(params, target_params, opt_state, rng: chex.PRNGKey, update_count: jax.Array):
+        """resets.py's reset of the online and target nets (each toward its own fresh draw) and the optimizer; the
+        draws' key is `rng` folded with the update count, so the state's own stream is left as it is."""
+        online_key, target_key = jax.random.split(jax.random.fold_in(rng, update_count))
         keep = resets.encoder_mask(params)
         params = resets.shrink_and_perturb(params, fresh_params(online_key), keep, c.reset_shrink)
         target_params = resets.shrink_and_perturb(target_params, fresh_params(target_key), keep, c.reset_shrink)
         return params, target_params, resets.reset_optimizer_state(optimizer, opt_state, params, keep)
 
     def reset_if_due(params, target_params, opt_state, update_count: jax.Array, rng: chex.PRNGKey):
-        """After every reset_every_updates-th update; the key is folded from the state's, whose stream it leaves."""
+        """`reset` after every reset_every_updates-th update, under `lax.cond`: the other updates skip its work."""
         due = update_count % c.reset_every_updates == 0
-        key = jax.random.fold_in(rng, update_count)
-        return jax.lax.cond(due, reset, lambda p, t, o, _: (p, t, o), params, target_params, opt_state, key)
+        keep_all = lambda p, t, o, *_: (p, t, o)  # noqa: E731
+        return jax.lax.cond(due, reset, keep_all, params, target_params, opt_state, rng, update_count)
 
     def loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
         # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
