@@ -47,6 +47,7 @@ VARIANTS = {
     "Munchausen target": dict(target="munchausen"),
     "EMA target (tau 0.005 every update)": dict(target_tau=0.005, target_update_every_updates=1),
     "resets every 100 updates": dict(reset_every_updates=100),
+    "n-step 3, annealed from 10 over 100 updates": dict(n_step=3, anneal_horizon_updates=100),
 }
 
 

@@ -33,6 +33,7 @@ REF = "tests/test_update_reference.py::"
 EXT = "tests/test_extensions.py::"
 PER = "tests/test_prioritized_replay.py::"
 RST = "tests/test_resets.py::"
+HOR = "tests/test_horizon.py::"
 
 
 class Mutation(NamedTuple):
@@ -339,6 +340,77 @@ MUTATIONS = [
             RST + "test_learner_resets_on_the_due_update_as_computed_by_hand",
             RST + "test_resets_fire_inside_the_fused_learn",
         ),
+    ),
+    Mutation(
+        "horizon: annealed linearly, not log-spaced",
+        "jax_ddqn/horizon.py",
+        "n_step = jnp.round(n_from * (n_to / n_from) ** progress).astype(jnp.int32)",
+        "n_step = jnp.round(n_from + (n_to - n_from) * progress).astype(jnp.int32)",
+        (HOR + "test_annealed_is_bbfs_schedule",),
+    ),
+    Mutation(
+        "horizon: gamma log-spaced itself, not 1 - gamma",
+        "jax_ddqn/horizon.py",
+        "gamma = 1.0 - (1.0 - gamma_from) * ((1.0 - gamma_to) / (1.0 - gamma_from)) ** progress",
+        "gamma = gamma_from * (gamma_to / gamma_from) ** progress",
+        (
+            HOR + "test_annealed_is_bbfs_schedule",
+            HOR + "test_bbfs_anneal_ends_where_it_says_and_passes_through_its_midpoint",
+        ),
+    ),
+    Mutation(
+        "horizon: n floored, not rounded",
+        "jax_ddqn/horizon.py",
+        "n_step = jnp.round(",
+        "n_step = jnp.floor(",
+        (
+            HOR + "test_annealed_is_bbfs_schedule",
+            HOR + "test_bbfs_anneal_ends_where_it_says_and_passes_through_its_midpoint",
+        ),
+    ),
+    Mutation(
+        "horizon: the anneal not restarted at a reset",
+        "jax_ddqn/horizon.py",
+        "since = update_count % c.reset_every_updates if c.reset_every_updates else update_count",
+        "since = update_count",
+        (
+            HOR + "test_the_anneal_restarts_at_every_reset_and_runs_once_without_resets",
+            HOR + "test_each_update_samples_at_its_own_horizon",
+        ),
+    ),
+    Mutation(
+        "horizon: the next update's, not the one sampled",
+        "jax_ddqn/horizon.py",
+        "since = update_count % c.reset_every_updates if c.reset_every_updates else update_count",
+        "since = (update_count + 1) % c.reset_every_updates if c.reset_every_updates else update_count + 1",
+        (
+            HOR + "test_the_anneal_restarts_at_every_reset_and_runs_once_without_resets",
+            HOR + "test_each_update_samples_at_its_own_horizon",
+        ),
+    ),
+    Mutation(
+        "horizon: windows not ended at it (anneal_n_step_from throughout)",
+        "jax_ddqn/replay.py",
+        "k = jnp.minimum(k, horizon)",
+        "k = k",
+        (
+            "tests/test_nstep.py::test_a_traced_horizon_ends_windows_as_that_n_step_would",
+            HOR + "test_each_update_samples_at_its_own_horizon",
+        ),
+    ),
+    Mutation(
+        "horizon: the config's gamma bootstrapped, not the annealed one",
+        "jax_ddqn/learner.py",
+        "return dict(n_step=window_steps(c), gamma=now.gamma, horizon=now.n_step)",
+        "return dict(n_step=window_steps(c), gamma=c.gamma, horizon=now.n_step)",
+        (HOR + "test_each_update_samples_at_its_own_horizon",),
+    ),
+    Mutation(
+        "horizon: ignored by the prioritized sampler",
+        "jax_ddqn/learner.py",
+        "replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))",
+        "replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(None))",
+        (HOR + "test_each_update_samples_at_its_own_horizon",),
     ),
     Mutation(
         "updates_per_env_step ignored (one update per agent step at most)",

@@ -191,6 +191,14 @@ class Config:
     reset_shrink: float = 0.5
     """reset_every_updates: the fraction of its weights the encoder keeps at a reset, the rest a fresh draw's
     (BBF's shrink 0.5 and perturb 0.5; SR-SPR's 0.8 and 0.2; 0 = a full reset)."""
+    anneal_horizon_updates: int = 0
+    """BBF's receding horizon (jax_ddqn/horizon.py): over this many updates from the first and from every reset,
+    n-step falls from anneal_n_step_from to n_step and gamma rises from anneal_gamma_from to gamma, log-spaced
+    (0 = off: n_step and gamma throughout). BBF anneals 10 -> 3 and 0.97 -> 0.997 over 10000 updates."""
+    anneal_n_step_from: int = 10
+    """anneal_horizon_updates: the n-step a reset restarts from (BBF's max_update_horizon 10); >= n_step."""
+    anneal_gamma_from: float = 0.97
+    """anneal_horizon_updates: the discount a reset restarts from (BBF's min_gamma 0.97); in (0, gamma]."""
     augment_pad: int = 0
     """Random-shift augmentation of every sampled batch (DrQ, Kostrikov et al. 2020; DrQ(eps), Agarwal et al. 2021):
     obs_tm1 and obs_t, each with its own shifts, are edge-padded by this many pixels and cropped back to screen_size
@@ -324,6 +332,7 @@ def validate(c: Config) -> None:
         "checkpoint_every_env_steps",
         "target_hard_copy_every_updates",
         "reset_every_updates",
+        "anneal_horizon_updates",
     ):
         _require(getattr(c, name) >= 0, name, getattr(c, name), "must be >= 0")
     for name in CROP_FIELDS:
@@ -376,6 +385,25 @@ def validate(c: Config) -> None:
         f"must be 0 with lr_decay_factor={c.lr_decay_factor} (a reset restarts the optimizer and its learning-rate "
         "schedule; keep the rate constant with resets)",
     )
+    if c.anneal_horizon_updates:
+        _require(
+            c.anneal_n_step_from >= c.n_step,
+            "anneal_n_step_from",
+            c.anneal_n_step_from,
+            f"must be >= n_step={c.n_step} (the horizon anneals from it down to n_step)",
+        )
+        _require(
+            c.gamma < 1.0,
+            "gamma",
+            c.gamma,
+            "must be < 1 with anneal_horizon_updates (1 - gamma is annealed on a log scale)",
+        )
+        _require(
+            0.0 < c.anneal_gamma_from <= c.gamma,
+            "anneal_gamma_from",
+            c.anneal_gamma_from,
+            f"must be in (0, gamma={c.gamma}] (the discount anneals from it up to gamma)",
+        )
     _require(0.0 <= c.per_beta_start <= 1.0, "per_beta_start", c.per_beta_start, "must be in [0, 1]")
     _require(math.isfinite(c.per_eps) and c.per_eps > 0, "per_eps", c.per_eps, "must be a finite number > 0")
     _require(
@@ -404,12 +432,13 @@ def validate(c: Config) -> None:
         f"must be a multiple of num_envs={c.num_envs} (each env owns an equal lane)",
     )
     slots_per_lane = c.replay_capacity // c.num_envs
-    need = c.frame_stack + c.n_step + 1
+    need = c.frame_stack + window_steps(c) + 1
     _require(
         slots_per_lane >= need,
         "replay_capacity",
         c.replay_capacity,
-        f"must leave each of the {c.num_envs} lanes at least frame_stack+n_step+1={need} slots",
+        f"must leave each of the {c.num_envs} lanes at least frame_stack+n_step+1={need} slots (n_step the "
+        "longest window, anneal_n_step_from with anneal_horizon_updates)",
     )
     _require(
         c.warmup_env_steps <= c.replay_capacity,
@@ -443,6 +472,11 @@ def updates_per_iteration(c: Config) -> tuple[int, int]:
     if c.num_envs >= c.env_steps_per_update:
         return c.num_envs * c.updates_per_env_step // c.env_steps_per_update, 1
     return 1, c.env_steps_per_update // c.num_envs
+
+
+def window_steps(c: Config) -> int:
+    """The most steps a sampled n-step window spans: n_step, or the anneal's first n when the horizon anneals."""
+    return max(c.n_step, c.anneal_n_step_from) if c.anneal_horizon_updates else c.n_step
 
 
 def env_steps_per_iteration(c: Config) -> int:

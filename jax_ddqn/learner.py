@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jax_ddqn import augment, prioritized, replay, resets
-from jax_ddqn.config import Config, updates_per_iteration
+from jax_ddqn import augment, horizon, prioritized, replay, resets
+from jax_ddqn.config import Config, updates_per_iteration, window_steps
 from jax_ddqn.networks import make_network
 
 
@@ -264,12 +264,26 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
             obs_t=augment.random_shift(k_t, batch.obs_t, c.augment_pad),
         )
 
+    def horizon_now(update_count: jax.Array) -> horizon.Horizon | None:
+        """The annealed n-step and gamma of the next update (None: the config's, throughout)."""
+        return horizon.horizon_at(c, update_count) if c.anneal_horizon_updates else None
+
+    def windows(now: horizon.Horizon | None) -> dict:
+        """The replay samplers' n-step window arguments at horizon `now`."""
+        if now is None:
+            return dict(n_step=c.n_step, gamma=c.gamma)
+        return dict(n_step=window_steps(c), gamma=now.gamma, horizon=now.n_step)
+
+    def with_horizon(metrics: dict, now: horizon.Horizon | None) -> dict:
+        if now is None:
+            return metrics
+        return dict(metrics, horizon_n_step=now.n_step.astype(jnp.float32), horizon_gamma=now.gamma)
+
     def prioritized_sample_and_update(
         state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey, shift_key: chex.PRNGKey | None
     ):
-        batch, leaves = replay.sample_prioritized(
-            buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma
-        )
+        now = horizon_now(state.update_count)
+        batch, leaves = replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
         batch = shifted(batch, shift_key)
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
         per_beta = beta(state.update_count)
@@ -286,7 +300,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
             max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))),
         )
         metrics = dict(metrics, per_beta=per_beta, is_weight_min=pmin(jnp.min(is_weight)))
-        return new_state, buffer, metrics
+        return new_state, buffer, with_horizon(metrics, now)
 
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
         rng, sample_rng = jax.random.split(state.rng)
@@ -298,9 +312,10 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         sample_rng, shift_key = jax.random.split(sample_rng) if c.augment_pad else (sample_rng, None)
         if c.per_alpha > 0:
             return prioritized_sample_and_update(state, buffer, sample_rng, shift_key)
-        batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, n_step=c.n_step, gamma=c.gamma)
+        now = horizon_now(state.update_count)
+        batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
         state, metrics = update(state, shifted(batch, shift_key))
-        return state, buffer, metrics
+        return state, buffer, with_horizon(metrics, now)
 
     def learn(state: LearnerState, buffer: replay.ReplayState):
         """`num_updates` updates on batches sampled inside jit: Python pays once per K updates.

@@ -183,7 +183,8 @@ def sample(
     draws_per_item: int = 8,
     *,
     n_step: int = 1,
-    gamma: float = 0.99,
+    gamma: float | jax.Array = 0.99,
+    horizon: jax.Array | None = None,
 ) -> Batch:
     """Uniform over valid transitions, as n-step windows from them (see `transitions_at`).
 
@@ -203,11 +204,18 @@ def sample(
     pick = jnp.argmax(ok, axis=0)  # first valid draw (0 when none is)
     t = jnp.take_along_axis(ts, pick[None], axis=0)[0]  # [B]
     lane = jnp.take_along_axis(lanes_drawn, pick[None], axis=0)[0]  # [B]
-    return transitions_at(state, t, lane, frame_stack, n_step=n_step, gamma=gamma)
+    return transitions_at(state, t, lane, frame_stack, n_step=n_step, gamma=gamma, horizon=horizon)
 
 
 def sample_prioritized(
-    state: ReplayState, key: chex.PRNGKey, batch_size: int, frame_stack: int, *, n_step: int = 1, gamma: float = 0.99
+    state: ReplayState,
+    key: chex.PRNGKey,
+    batch_size: int,
+    frame_stack: int,
+    *,
+    n_step: int = 1,
+    gamma: float | jax.Array = 0.99,
+    horizon: jax.Array | None = None,
 ) -> tuple[Batch, jax.Array]:
     """(transitions drawn in proportion to priority, their leaves [B] int32) from a prioritized buffer.
 
@@ -218,7 +226,9 @@ def sample_prioritized(
     """
     slots, lanes = state.action.shape
     leaves = jnp.minimum(sum_tree.sample(state.priority, key, batch_size), slots * lanes - 1)  # [B]
-    batch = transitions_at(state, leaves // lanes, leaves % lanes, frame_stack, n_step=n_step, gamma=gamma)
+    batch = transitions_at(
+        state, leaves // lanes, leaves % lanes, frame_stack, n_step=n_step, gamma=gamma, horizon=horizon
+    )
     return batch._replace(mask=batch.mask * (sum_tree.total(state.priority) > 0)), leaves
 
 
@@ -242,7 +252,14 @@ def _stack_at(state: ReplayState, newest: jax.Array, lane: jax.Array, frame_stac
 
 
 def transitions_at(
-    state: ReplayState, t: jax.Array, lane: jax.Array, frame_stack: int, *, n_step: int = 1, gamma: float = 0.99
+    state: ReplayState,
+    t: jax.Array,
+    lane: jax.Array,
+    frame_stack: int,
+    *,
+    n_step: int = 1,
+    gamma: float | jax.Array = 0.99,
+    horizon: jax.Array | None = None,
 ) -> Batch:
     """The n-step transitions starting at slots `t` [B] of lanes `lane` [B], stacks rebuilt; mask marks the valid ones.
 
@@ -259,12 +276,18 @@ def transitions_at(
     window uses lies from t-(frame_stack-1) to the newest row, inside one episode; the steps after
     its end are gathered too (fixed shape [B, n], no loop) but masked out. n_step=1 gives k = 1: the
     one-step transition, with discount_t = gamma.
+
+    `horizon` ([] int in 1..n_step, traced; None: n_step) ends every window after at most that many steps, as
+    n_step=horizon would, in the fixed [B, n_step] shape: the annealed n of jax_ddqn/horizon.py. gamma may be
+    traced too.
     """
     if n_step < 1:
         raise ValueError(f"n_step={n_step} must be >= 1")
     slots = state.action.shape[0]
     steps = (t[:, None] + jnp.arange(n_step)[None, :]) % slots  # [B, n]: slots t .. t+n-1
     k = _window_steps(state, steps, lane)  # [B]
+    if horizon is not None:
+        k = jnp.minimum(k, horizon)  # the window ends at its horizon too: n_step=horizon's first end
     rewards = state.reward[steps, lane[:, None]]  # [B, n]
     discounts = jnp.cumprod(jnp.full(n_step, gamma, jnp.float32))  # [n]: gamma^1 .. gamma^n
     # Summed from the first reward rather than from 0.0, so n_step=1 returns reward[t] bit for bit (-0.0 too).

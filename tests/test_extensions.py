@@ -260,6 +260,31 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
             dict(reset_every_updates=1000, lr_decay_factor=0.5),
             "invalid reset_every_updates=1000: must be 0 with lr_decay_factor=0.5",
         ),
+        (dict(anneal_horizon_updates=-1), "invalid anneal_horizon_updates=-1: must be >= 0"),
+        (
+            dict(anneal_horizon_updates=100, n_step=3, anneal_n_step_from=2),
+            "invalid anneal_n_step_from=2: must be >= n_step=3",
+        ),
+        (
+            dict(anneal_horizon_updates=100, gamma=0.99, anneal_gamma_from=0.995),
+            "invalid anneal_gamma_from=0.995: must be in (0, gamma=0.99]",
+        ),
+        (
+            dict(anneal_horizon_updates=100, anneal_gamma_from=0.0),
+            "invalid anneal_gamma_from=0.0: must be in (0, gamma",
+        ),
+        (dict(anneal_horizon_updates=100, gamma=1.0), "invalid gamma=1.0: must be < 1 with anneal_horizon_updates"),
+        (
+            dict(
+                anneal_horizon_updates=100,
+                anneal_n_step_from=7,
+                replay_capacity=40,
+                num_envs=4,
+                warmup_env_steps=40,
+                batch_size=8,
+            ),
+            "must leave each of the 4 lanes at least frame_stack+n_step+1=12 slots",
+        ),
     ],
 )
 def test_bad_extension_settings_fail_naming_the_field(overrides, message):

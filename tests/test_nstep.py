@@ -81,9 +81,12 @@ def shown(env, lane, step):
     return env.emitted[frame_id(lane, episode, t).tobytes()]
 
 
-def check_against_reference(env, rows, state, frame_stack, n_step, gamma):
-    batch = jax.device_get(windows_at(state, *every_slot(state), frame_stack=frame_stack, n_step=n_step, gamma=gamma))
-    ref = reference_windows(env, rows, frame_stack, n_step, gamma)
+def check_against_reference(env, rows, state, frame_stack, n_step, gamma, horizon=None):
+    """The windows at every slot against the python walk's; with `horizon`, windows of n_step slots that end after
+    `horizon` steps (the annealed n, traced) against the walk's n_step=horizon."""
+    window = dict(n_step=n_step, gamma=gamma, horizon=None if horizon is None else jnp.int32(horizon))
+    batch = jax.device_get(windows_at(state, *every_slot(state), frame_stack=frame_stack, **window))
+    ref = reference_windows(env, rows, frame_stack, n_step if horizon is None else horizon, float(gamma))
     assert {(i // LANES, i % LANES) for i in np.flatnonzero(batch.mask)} == set(ref)
     for (slot, lane), (ret, done, discount, start, end) in ref.items():
         i = slot * LANES + lane
@@ -121,6 +124,23 @@ def test_windows_match_a_python_walk_over_the_history(lengths, truncations, life
     env = scripted_env(lengths, frame_stack, life_losses, truncations)
     state, rows = drive(env, frame_stack, steps)
     check_against_reference(env, rows, state, frame_stack, n_step, gamma)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    lengths=lane_episodes,
+    truncations=lane_steps,
+    life_losses=lane_steps,
+    horizon=st.integers(1, 5),
+    steps=st.integers(1, 40),
+    gamma=st.floats(0.5, 1.0),
+)
+def test_a_traced_horizon_ends_windows_as_that_n_step_would(lengths, truncations, life_losses, horizon, steps, gamma):
+    """jax_ddqn/horizon.py's annealed n: windows gathered over 5 slots but ended after `horizon` steps, and a traced
+    gamma, are the python walk's `horizon`-step windows."""
+    env = scripted_env(lengths, 3, life_losses, truncations)
+    state, rows = drive(env, 3, steps)
+    check_against_reference(env, rows, state, 3, 5, jnp.float32(gamma), horizon=horizon)
 
 
 @functools.partial(jax.jit, static_argnames=("frame_stack",))
