@@ -47,7 +47,7 @@ def bbf_n_step(step, period, n_from, n_to):
 )
 def test_annealed_is_bbfs_schedule(step, period, n_from, n_drop, gamma_to, gamma_gap):
     """Catches: a linear anneal instead of a log-spaced one; gamma log-spaced itself rather than 1 - gamma; n cut
-    down (floor) instead of rounded; the anneal's direction reversed; the period not the config's."""
+    down (floor) instead of rounded; the anneal's direction reversed."""
     n_to = max(1, n_from - n_drop)
     gamma_from = gamma_to - gamma_gap
     unrounded = bbf_n_step(step, period, n_from, n_to)
