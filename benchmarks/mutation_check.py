@@ -516,8 +516,8 @@ MUTATIONS = [
     Mutation(
         "PER leaf read as lane * T + t instead of t * N + lane",
         "jax_ddqn/replay.py",
-        "transitions_at(state, leaves // lanes, leaves % lanes,",
-        "transitions_at(state, leaves % slots, leaves // slots,",
+        "state, leaves // lanes, leaves % lanes, frame_stack,",
+        "state, leaves % slots, leaves // slots, frame_stack,",
         (PER + "test_sampling_draws_in_proportion_to_priority",),
     ),
     Mutation(
