@@ -280,9 +280,12 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         return dict(metrics, horizon_n_step=now.n_step.astype(jnp.float32), horizon_gamma=now.gamma)
 
     def prioritized_sample_and_update(
-        state: LearnerState, buffer: replay.ReplayState, sample_rng: chex.PRNGKey, shift_key: chex.PRNGKey | None
+        state: LearnerState,
+        buffer: replay.ReplayState,
+        sample_rng: chex.PRNGKey,
+        shift_key: chex.PRNGKey | None,
+        now: horizon.Horizon | None,
     ):
-        now = horizon_now(state.update_count)
         batch, leaves = replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
         batch = shifted(batch, shift_key)
         drawn = prioritized.get(buffer.priority, leaves)  # [B]
@@ -300,7 +303,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
             max_priority=jnp.maximum(buffer.max_priority, jnp.max(jnp.where(batch.mask > 0, new_priority, 0.0))),
         )
         metrics = dict(metrics, per_beta=per_beta, is_weight_min=pmin(jnp.min(is_weight)))
-        return new_state, buffer, with_horizon(metrics, now)
+        return new_state, buffer, metrics
 
     def sample_and_update(state: LearnerState, buffer: replay.ReplayState):
         rng, sample_rng = jax.random.split(state.rng)
@@ -310,11 +313,12 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         # Split only with augmentation on: off, every key is the one drawn before augmentation existed. After the
         # fold_in, so each device shifts its own batch its own way.
         sample_rng, shift_key = jax.random.split(sample_rng) if c.augment_pad else (sample_rng, None)
+        now = horizon_now(state.update_count)  # the update about to run's, for either sampler
         if c.per_alpha > 0:
-            return prioritized_sample_and_update(state, buffer, sample_rng, shift_key)
-        now = horizon_now(state.update_count)
-        batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
-        state, metrics = update(state, shifted(batch, shift_key))
+            state, buffer, metrics = prioritized_sample_and_update(state, buffer, sample_rng, shift_key, now)
+        else:
+            batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
+            state, metrics = update(state, shifted(batch, shift_key))
         return state, buffer, with_horizon(metrics, now)
 
     def learn(state: LearnerState, buffer: replay.ReplayState):
