@@ -34,6 +34,7 @@ EXT = "tests/test_extensions.py::"
 PER = "tests/test_prioritized_replay.py::"
 RST = "tests/test_resets.py::"
 HOR = "tests/test_horizon.py::"
+AVG = "tests/test_policy_average.py::"
 
 
 class Mutation(NamedTuple):
@@ -411,6 +412,44 @@ MUTATIONS = [
         "replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))",
         "replay.sample_prioritized(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(None))",
         (HOR + "test_each_update_samples_at_its_own_horizon",),
+    ),
+    Mutation(
+        "average: stepped toward the params before the update",
+        "jax_ddqn/learner.py",
+        "averaged = optax.incremental_update(params, averaged, c.policy_average_tau)",
+        "averaged = optax.incremental_update(state.params, averaged, c.policy_average_tau)",
+        (AVG + "test_the_average_follows_polyaks_rule_and_training_is_unchanged",),
+    ),
+    Mutation(
+        "average: tau and 1 - tau swapped",
+        "jax_ddqn/learner.py",
+        "averaged = optax.incremental_update(params, averaged, c.policy_average_tau)",
+        "averaged = optax.incremental_update(params, averaged, 1.0 - c.policy_average_tau)",
+        (AVG + "test_the_average_follows_polyaks_rule_and_training_is_unchanged",),
+    ),
+    Mutation(
+        "average: the online net played where the average is named",
+        "jax_ddqn/learner.py",
+        'return state.averaged_params if policy == "averaged" else state.params',
+        "return state.params",
+        (
+            AVG + "test_policy_params_names_the_net_an_evaluation_plays",
+            AVG + "test_each_evaluation_plays_the_net_its_config_names",
+        ),
+    ),
+    Mutation(
+        "average: the second evaluation plays the first's net",
+        "jax_ddqn/loop.py",
+        "policy_params(learner, c.second_eval_policy)",
+        "policy_params(learner, c.eval_policy)",
+        (AVG + "test_each_evaluation_plays_the_net_its_config_names",),
+    ),
+    Mutation(
+        "average: an old checkpoint's missing average not filled in",
+        "jax_ddqn/checkpoint.py",
+        'raw.setdefault("averaged_params", None)',
+        'raw.get("averaged_params")',
+        (AVG + "test_checkpoints_keep_the_average_and_old_ones_without_it_still_load",),
     ),
     Mutation(
         "updates_per_env_step ignored (one update per agent step at most)",

@@ -214,6 +214,18 @@ def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
         )
     try:
         raw = serialization.msgpack_restore((ckpt / "learner.msgpack").read_bytes())
+    except Exception as e:  # msgpack raises several types on truncated or corrupt bytes
+        raise CheckpointError(f"checkpoint {ckpt} has a corrupt learner.msgpack ({type(e).__name__}: {e})") from e
+    if isinstance(raw, dict):
+        raw.setdefault("averaged_params", None)  # written before the learner could keep an average: it kept none
+        kept, wanted = raw["averaged_params"] is not None, template.averaged_params is not None
+        if kept != wanted:
+            raise CheckpointError(
+                f"checkpoint {ckpt} was trained with policy_average_tau {'> 0' if kept else '0'} (an averaged "
+                f"policy {'kept' if kept else 'not kept'}), this config has it {'0' if kept else '> 0'}: resume "
+                f"or evaluate it with the policy_average_tau it was trained with"
+            )
+    try:
         restored = serialization.from_state_dict(jax.device_get(template), raw)
     except Exception as e:  # msgpack raises several types on truncated or corrupt bytes
         raise CheckpointError(f"checkpoint {ckpt} has a corrupt learner.msgpack ({type(e).__name__}: {e})") from e

@@ -27,7 +27,7 @@ import tyro
 from jax_ddqn import checkpoint
 from jax_ddqn.config import Config, from_dict
 from jax_ddqn.envs import AtariEnvs, make_vector_env
-from jax_ddqn.learner import make_learner
+from jax_ddqn.learner import make_learner, policy_params
 from jax_ddqn.run_log import METRICS_FILE
 
 # Shipped agents (pretrained/pong) are committed files: evaluating one must leave them byte-for-byte as they are.
@@ -184,13 +184,14 @@ def record_video(
 
 
 def load_agent(path: str | Path):
-    """(config, params, checkpoint path) from a checkpoint or run directory, e.g. pretrained/pong."""
+    """(config, params, checkpoint path) from a checkpoint or run directory, e.g. pretrained/pong; the params are
+    the net the run evaluates (its eval_policy: the online net, or their average)."""
     ckpt = checkpoint.resolve(path)
     meta = checkpoint.read_meta(ckpt)
     c = from_dict(meta["config"])
     learner = make_learner(c, meta["n_actions"])
     state = checkpoint.restore_learner(ckpt, learner.init(jax.random.PRNGKey(0)))
-    return c, state.params, ckpt
+    return c, policy_params(state, c.eval_policy), ckpt
 
 
 def default_json_out(ckpt: Path, prefix: str = "eval") -> Path | None:

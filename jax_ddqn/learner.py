@@ -22,6 +22,12 @@ class LearnerState(NamedTuple):
     opt_state: optax.OptState
     update_count: jax.Array  # [] int32: gradient updates applied
     rng: chex.PRNGKey
+    averaged_params: chex.ArrayTree | None = None  # Polyak average of params (config policy_average_tau); else None
+
+
+def policy_params(state: LearnerState, policy: str) -> chex.ArrayTree:
+    """The params an evaluation policy (config eval_policy, second_eval_policy) plays: online or averaged."""
+    return state.averaged_params if policy == "averaged" else state.params
 
 
 def double_q_targets(rewards, dones, q_next_online, q_next_target, gamma):
@@ -157,7 +163,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
     def init(rng: chex.PRNGKey) -> LearnerState:
         rng, init_rng = jax.random.split(rng)
         params = fresh_params(init_rng)
-        return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng)
+        averaged = params if c.policy_average_tau else None
+        return LearnerState(params, params, optimizer.init(params), jnp.zeros((), jnp.int32), rng, averaged)
 
     def reset(params, target_params, opt_state, rng: chex.PRNGKey, update_count: jax.Array):
         """resets.py's reset of the online and target nets (each toward its own fresh draw) and the optimizer; the
@@ -231,8 +238,11 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         target_params = update_target(params, state.target_params, update_count, c)
         if c.reset_every_updates:
             params, target_params, opt_state = reset_if_due(params, target_params, opt_state, update_count, rng)
+        averaged = state.averaged_params
+        if c.policy_average_tau:
+            averaged = optax.incremental_update(params, averaged, c.policy_average_tau)
         metrics = dict(loss=loss, grad_norm=global_norm(grads), lr=schedule(state.update_count), **aux)
-        return LearnerState(params, target_params, opt_state, update_count, rng), metrics, td
+        return LearnerState(params, target_params, opt_state, update_count, rng, averaged), metrics, td
 
     def update(state: LearnerState, batch: replay.Batch, is_weight: jax.Array | None = None):
         state, metrics, _ = weighted_update(state, batch, is_weight)

@@ -43,7 +43,7 @@ from jax_ddqn.config import (
 )
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.evaluate import evaluate
-from jax_ddqn.learner import Learner, LearnerState, make_learner
+from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
 from jax_ddqn.run_dir import RunDirError, prepare_run_dir, resumable_checkpoints, run_info, start_lines
 from jax_ddqn.run_lock import holding_run_dirs
 from jax_ddqn.run_log import RunLogger, truncate_metrics
@@ -458,27 +458,32 @@ def evaluate_if_due(run: Run, progress: Progress) -> None:
         return
     run.due.eval += c.eval_every_env_steps
     if parallel.is_lead():
-        # One device's copy of the parameters (every device holds the same): evaluation is written for one device.
-        params = run.state.learner.params if c.num_devices == 1 else parallel.first_device(run.state.learner.params)
+        # One device's copy of the learner (every device holds the same): evaluation is written for one device.
+        learner = run.state.learner if c.num_devices == 1 else parallel.first_device(run.state.learner)
         result = evaluate(
-            c, params, episodes=c.eval_episodes, eps=c.eval_eps, value_estimates=True, seed=eval_seed(run)
+            c,
+            policy_params(learner, c.eval_policy),
+            episodes=c.eval_episodes,
+            eps=c.eval_eps,
+            value_estimates=True,
+            seed=eval_seed(run),
         )
         counters.last_eval_mean = result["mean"]
         if counters.best_eval_mean is None or result["mean"] > counters.best_eval_mean:
             counters.best_eval_mean = result["mean"]
             save(run, best=True)
-        log_eval(run, progress, "eval", result)
+        log_eval(run, progress, "eval", dict(result, policy=c.eval_policy))
         if c.second_eval_eps is not None:
             sticky = c.second_eval_sticky_action_prob
             second = evaluate(
                 c,
-                params,
+                policy_params(learner, c.second_eval_policy),
                 episodes=c.eval_episodes,
                 eps=c.second_eval_eps,
                 sticky_action_prob=sticky,
                 seed=eval_seed(run),
             )
-            log_eval(run, progress, "eval2", second)
+            log_eval(run, progress, "eval2", dict(second, policy=c.second_eval_policy))
     parallel.wait_for_all(f"eval at {counters.env_steps}")
 
 
@@ -490,7 +495,8 @@ def log_eval(run: Run, progress: Progress, kind: str, result: dict) -> None:
         wall_s=time.perf_counter() - run.t_start,
     )
     progress.write(
-        f"[{kind} @ {run.counters.env_steps}, eps {result['eps']}, sticky {result['sticky_action_prob']}] "
+        f"[{kind} @ {run.counters.env_steps}, {result['policy']} net, eps {result['eps']}, "
+        f"sticky {result['sticky_action_prob']}] "
         f"{result['mean']:.2f} +- {result['std']:.2f} (min {result['min']:.0f}, max {result['max']:.0f})"
     )
 
