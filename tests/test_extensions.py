@@ -285,6 +285,19 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
             ),
             "must leave each of the 4 lanes at least frame_stack+n_step+1=12 slots",
         ),
+        (dict(policy_average_tau=1.0, eval_policy="averaged"), "invalid policy_average_tau=1.0: must be in [0, 1)"),
+        (dict(policy_average_tau=-0.1), "invalid policy_average_tau=-0.1: must be in [0, 1)"),
+        (dict(policy_average_tau=0.01), "invalid policy_average_tau=0.01: must be 0 unless an evaluation plays"),
+        (
+            dict(policy_average_tau=0.01, second_eval_policy="averaged"),
+            "must be 0 unless an evaluation plays the average",
+        ),
+        (dict(eval_policy="averaged"), "invalid eval_policy='averaged': can be averaged only with policy_average_tau"),
+        (dict(eval_policy="ema"), "invalid eval_policy='ema': must be one of ('online', 'averaged')"),
+        (
+            dict(second_eval_eps=0.01, second_eval_policy="averaged"),
+            "invalid second_eval_policy='averaged': can be averaged only with policy_average_tau > 0",
+        ),
     ],
 )
 def test_bad_extension_settings_fail_naming_the_field(overrides, message):

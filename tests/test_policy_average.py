@@ -2,7 +2,8 @@
 
 Against a numpy walk of Polyak's rule over the online params each update leaves; training left as it is (the
 online net, target, optimizer and RNG of a run with the average are those of the same run without it); old
-checkpoints, which kept none, still load; each evaluation plays the net its config names."""
+checkpoints, which kept none, still load; each evaluation plays the net its config names. Its bad settings are
+refused in tests/test_extensions.py."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jax_ddqn import checkpoint, make_learner, preset
-from jax_ddqn.config import ConfigError
 from jax_ddqn.evaluate import load_agent
 from jax_ddqn.learner import LearnerState, policy_params
 from jax_ddqn.loop import train
@@ -126,30 +126,6 @@ def test_each_evaluation_plays_the_net_its_config_names(tmp_path, monkeypatch):
     _, best_params, _ = load_agent(run_dir / checkpoint.BEST)  # best: the last evaluation (means 1, 3)
     for got, want in zip(leaves(best_params), leaves(played[-2])):
         np.testing.assert_array_equal(got, want)
-
-
-@pytest.mark.parametrize(
-    "overrides,message",
-    [
-        (dict(policy_average_tau=1.0, eval_policy="averaged"), "invalid policy_average_tau=1.0: must be in [0, 1)"),
-        (dict(policy_average_tau=-0.1), "invalid policy_average_tau=-0.1: must be in [0, 1)"),
-        (dict(policy_average_tau=0.01), "invalid policy_average_tau=0.01: must be 0 unless an evaluation plays"),
-        (
-            dict(policy_average_tau=0.01, second_eval_policy="averaged"),
-            "must be 0 unless an evaluation plays the average",
-        ),
-        (dict(eval_policy="averaged"), "invalid eval_policy='averaged': can be averaged only with policy_average_tau"),
-        (dict(eval_policy="ema"), "invalid eval_policy='ema': must be one of ('online', 'averaged')"),
-        (
-            dict(second_eval_eps=0.01, second_eval_policy="averaged"),
-            "invalid second_eval_policy='averaged': can be averaged only with policy_average_tau > 0",
-        ),
-    ],
-)
-def test_bad_average_settings_fail_naming_the_field(overrides, message):
-    with pytest.raises(ConfigError) as info:
-        preset("tiny", **overrides)
-    assert message in str(info.value)
 
 
 def test_learner_state_built_positionally_keeps_no_average():
