@@ -48,6 +48,7 @@ VARIANTS = {
     "EMA target (tau 0.005 every update)": dict(target_tau=0.005, target_update_every_updates=1),
     "resets every 100 updates": dict(reset_every_updates=100),
     "n-step 3, annealed from 10 over 100 updates": dict(n_step=3, anneal_horizon_updates=100),
+    "averaged policy (tau 0.0002)": dict(policy_average_tau=0.0002, eval_policy="averaged"),
 }
 
 
