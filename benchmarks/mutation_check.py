@@ -440,8 +440,8 @@ MUTATIONS = [
     Mutation(
         "average: the second evaluation plays the first's net",
         "jax_ddqn/loop.py",
-        "policy_params(learner, c.second_eval_policy)",
-        "policy_params(learner, c.eval_policy)",
+        "played(run, c.second_eval_policy)",
+        "played(run, c.eval_policy)",
         (AVG + "test_each_evaluation_plays_the_net_its_config_names",),
     ),
     Mutation(

@@ -195,6 +195,21 @@ def read_meta(ckpt: str | Path) -> dict:
     return meta
 
 
+def _with_average_field(raw, template: LearnerState, ckpt: Path):
+    """`raw` (a learner state dict) with its averaged_params, refused unless it keeps one where `template` does."""
+    if not isinstance(raw, dict):  # corrupt: from_state_dict names it
+        return raw
+    raw.setdefault("averaged_params", None)  # written before the learner could keep an average: it kept none
+    kept, wanted = raw["averaged_params"] is not None, template.averaged_params is not None
+    if kept != wanted:
+        raise CheckpointError(
+            f"checkpoint {ckpt} was trained with policy_average_tau {'> 0' if kept else '0'} (an averaged "
+            f"policy {'kept' if kept else 'not kept'}), this config has it {'0' if kept else '> 0'}: resume "
+            f"or evaluate it with the policy_average_tau it was trained with"
+        )
+    return raw
+
+
 def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
     """Load into the structure of `template`; refuses a different network, input size or action count."""
     ckpt = resolve(ckpt)
@@ -214,19 +229,9 @@ def restore_learner(ckpt: str | Path, template: LearnerState) -> LearnerState:
         )
     try:
         raw = serialization.msgpack_restore((ckpt / "learner.msgpack").read_bytes())
-    except Exception as e:  # msgpack raises several types on truncated or corrupt bytes
-        raise CheckpointError(f"checkpoint {ckpt} has a corrupt learner.msgpack ({type(e).__name__}: {e})") from e
-    if isinstance(raw, dict):
-        raw.setdefault("averaged_params", None)  # written before the learner could keep an average: it kept none
-        kept, wanted = raw["averaged_params"] is not None, template.averaged_params is not None
-        if kept != wanted:
-            raise CheckpointError(
-                f"checkpoint {ckpt} was trained with policy_average_tau {'> 0' if kept else '0'} (an averaged "
-                f"policy {'kept' if kept else 'not kept'}), this config has it {'0' if kept else '> 0'}: resume "
-                f"or evaluate it with the policy_average_tau it was trained with"
-            )
-    try:
-        restored = serialization.from_state_dict(jax.device_get(template), raw)
+        restored = serialization.from_state_dict(jax.device_get(template), _with_average_field(raw, template, ckpt))
+    except CheckpointError:
+        raise
     except Exception as e:  # msgpack raises several types on truncated or corrupt bytes
         raise CheckpointError(f"checkpoint {ckpt} has a corrupt learner.msgpack ({type(e).__name__}: {e})") from e
     for got, want in zip(jax.tree.leaves(restored), jax.tree.leaves(template)):

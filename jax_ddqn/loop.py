@@ -451,6 +451,12 @@ def eval_seed(run: Run) -> int:
     return run.config.seed + 100_000 + run.counters.iteration
 
 
+def played(run: Run, policy: str):
+    """One device's copy of the net `policy` names (every device holds the same): evaluation is written for one."""
+    params = policy_params(run.state.learner, policy)
+    return params if run.config.num_devices == 1 else parallel.first_device(params)
+
+
 def evaluate_if_due(run: Run, progress: Progress) -> None:
     """Greedy evaluation on separate envs (process 0's, while the others wait); a new best replaces RUN_DIR/best."""
     c, counters = run.config, run.counters
@@ -458,11 +464,9 @@ def evaluate_if_due(run: Run, progress: Progress) -> None:
         return
     run.due.eval += c.eval_every_env_steps
     if parallel.is_lead():
-        # One device's copy of the learner (every device holds the same): evaluation is written for one device.
-        learner = run.state.learner if c.num_devices == 1 else parallel.first_device(run.state.learner)
         result = evaluate(
             c,
-            policy_params(learner, c.eval_policy),
+            played(run, c.eval_policy),
             episodes=c.eval_episodes,
             eps=c.eval_eps,
             value_estimates=True,
@@ -477,7 +481,7 @@ def evaluate_if_due(run: Run, progress: Progress) -> None:
             sticky = c.second_eval_sticky_action_prob
             second = evaluate(
                 c,
-                policy_params(learner, c.second_eval_policy),
+                played(run, c.second_eval_policy),
                 episodes=c.eval_episodes,
                 eps=c.second_eval_eps,
                 sticky_action_prob=sticky,

@@ -75,7 +75,7 @@ def test_checkpoints_keep_the_average_and_old_ones_without_it_still_load(tmp_pat
     jax.tree.map(np.testing.assert_array_equal, jax.device_get(restored), jax.device_get(state))
 
     plain_learner, plain_state, plain_ckpt = saved(tmp_path, preset("tiny"), "plain")
-    old = {k: v for k, v in checkpoint.serialization.to_state_dict(jax.device_get(plain_state)).items()}
+    old = checkpoint.serialization.to_state_dict(jax.device_get(plain_state))
     del old["averaged_params"]  # the learner.msgpack written before the field existed
     (plain_ckpt / "learner.msgpack").write_bytes(checkpoint.serialization.msgpack_serialize(old))
     restored = checkpoint.restore_learner(plain_ckpt, plain_learner.init(jax.random.PRNGKey(2)))
