@@ -452,6 +452,30 @@ MUTATIONS = [
         (AVG + "test_checkpoints_keep_the_average_and_old_ones_without_it_still_load",),
     ),
     Mutation(
+        "act: the host loop acts with the online net whatever act_policy names",
+        "jax_ddqn/stepping.py",
+        "return StepOps(acting, lambda *args",
+        'return StepOps(partial(policy_params, policy="online"), lambda *args',
+        (AVG + "test_acting_uses_the_net_act_policy_names_on_both_loops",),
+    ),
+    Mutation(
+        "act: the compiled loop acts with the average whatever act_policy names",
+        "jax_ddqn/stepping.py",
+        "return StepOps(acting, partial(act_and_add",
+        'return StepOps(partial(policy_params, policy="averaged"), partial(act_and_add',
+        (AVG + "test_acting_uses_the_net_act_policy_names_on_both_loops",),
+    ),
+    Mutation(
+        "act: each step acts with the online params, acting_params unread",
+        "jax_ddqn/stepping.py",
+        "ops.acting_params(state.learner), state.replay",
+        "state.learner.params, state.replay",
+        (
+            AVG + "test_acting_uses_the_net_act_policy_names_on_both_loops",
+            AVG + "test_a_run_acting_with_the_average_trains_on_other_data",
+        ),
+    ),
+    Mutation(
         "updates_per_env_step ignored (one update per agent step at most)",
         "jax_ddqn/config.py",
         "return c.num_envs * c.updates_per_env_step // c.env_steps_per_update, 1",

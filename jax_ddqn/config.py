@@ -15,13 +15,13 @@ ConvImpl = Literal["im2col", "xla"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
 TargetRule = Literal["double", "max", "munchausen"]
-EvalPolicy = Literal["online", "averaged"]
+PolicyNet = Literal["online", "averaged"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
 TARGET_RULES: tuple[str, ...] = get_args(TargetRule)
-EVAL_POLICIES: tuple[str, ...] = get_args(EvalPolicy)
+POLICY_NETS: tuple[str, ...] = get_args(PolicyNet)
 NATIVE_HEIGHT = 210  # ALE screen rows
 NATIVE_WIDTH = 160  # ALE screen columns
 MIN_KEPT_ROWS = 50
@@ -203,10 +203,14 @@ class Config:
     """anneal_horizon_updates: the discount a reset restarts from (BBF's min_gamma 0.97); in (0, gamma]."""
     policy_average_tau: float = 0.0
     """Keep a Polyak average of the online params, avg <- (1 - tau) avg + tau online after every update, for
-    evaluation (eval_policy, second_eval_policy; 0 = none kept). Training acts and learns with the online net
-    either way. The online net's greedy policy churns from one snapshot to the next (studies/data_efficient/
-    README.md, the snapshot probe); the average over about 1/tau updates is steadier, as BBF acts with its EMA
-    target (tau 0.005) and Polyak averaging of iterates smooths SGD's."""
+    evaluation (eval_policy, second_eval_policy) or acting (act_policy); 0 = none kept. Training learns with the
+    online net either way. The online net's greedy policy churns from one snapshot to the next (studies/
+    data_efficient/README.md, the snapshot probe); the average over about 1/tau updates is steadier, as BBF acts
+    with its EMA target (tau 0.005) and Polyak averaging of iterates smooths SGD's."""
+    act_policy: PolicyNet = "online"
+    """The net training acts with (epsilon-greedy): online (DQN's) or averaged (the Polyak average
+    policy_average_tau keeps; BBF acts with its EMA target, target_action_selection). Unlike eval_policy this
+    changes the data, so the run's training is no longer the online-acting run's."""
     augment_pad: int = 0
     """Random-shift augmentation of every sampled batch (DrQ, Kostrikov et al. 2020; DrQ(eps), Agarwal et al. 2021):
     obs_tm1 and obs_t, each with its own shifts, are edge-padded by this many pixels and cropped back to screen_size
@@ -233,15 +237,15 @@ class Config:
     """Episodes per evaluation."""
     eval_eps: float = 0.01
     """Exploration rate during evaluation."""
-    eval_policy: EvalPolicy = "online"
+    eval_policy: PolicyNet = "online"
     """The net evaluated, whose best evaluation is kept in RUN_DIR/best and which `jax_ddqn.evaluate` plays: online
-    (the net training acts with) or averaged (the Polyak average policy_average_tau keeps)."""
+    (the net training learns) or averaged (the Polyak average policy_average_tau keeps)."""
     second_eval_eps: float | None = None
     """Also evaluate at every evaluation under a second protocol at this exploration rate (e.g. 0.05, as the Nature
     DQN and CleanRL evaluate), logged as kind "eval2" (None = no second evaluation; best/ follows the first)."""
     second_eval_sticky_action_prob: float = 0.25
     """Sticky-action probability of the second evaluation (0.25: Machado et al. 2018, ALE v5, Dopamine)."""
-    second_eval_policy: EvalPolicy = "online"
+    second_eval_policy: PolicyNet = "online"
     """The net the second evaluation plays (as eval_policy): with eval_policy online and the same eps, the two
     evaluations compare the online net and its average on the same games."""
     log_every_env_steps: int = 5_000
@@ -286,8 +290,8 @@ def validate(c: Config) -> None:
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
-    for name in ("eval_policy", "second_eval_policy"):
-        _require(getattr(c, name) in EVAL_POLICIES, name, getattr(c, name), f"must be one of {EVAL_POLICIES}")
+    for name in ("act_policy", "eval_policy", "second_eval_policy"):
+        _require(getattr(c, name) in POLICY_NETS, name, getattr(c, name), f"must be one of {POLICY_NETS}")
     _require(c.num_seeds >= 1, "num_seeds", c.num_seeds, "must be >= 1")
     _require(
         c.num_seeds == 1 or c.loop == "compiled",
@@ -421,16 +425,16 @@ def validate(c: Config) -> None:
             f"must be in (0, gamma={c.gamma}] (the discount anneals from it up to gamma)",
         )
     _require(0.0 <= c.policy_average_tau < 1.0, "policy_average_tau", c.policy_average_tau, "must be in [0, 1)")
-    evaluated = (c.eval_policy,) + ((c.second_eval_policy,) if c.second_eval_eps is not None else ())
+    played = (c.act_policy, c.eval_policy) + ((c.second_eval_policy,) if c.second_eval_eps is not None else ())
     if c.policy_average_tau:
         _require(
-            "averaged" in evaluated,
+            "averaged" in played,
             "policy_average_tau",
             c.policy_average_tau,
-            "must be 0 unless an evaluation plays the average (eval_policy or second_eval_policy averaged, the "
+            "must be 0 unless the average is played (act_policy, eval_policy or second_eval_policy averaged, the "
             "second with second_eval_eps set): nothing else reads it",
         )
-    for name in ("eval_policy", "second_eval_policy"):
+    for name in ("act_policy", "eval_policy", "second_eval_policy"):
         _require(
             getattr(c, name) == "online" or c.policy_average_tau > 0,
             name,

@@ -26,7 +26,7 @@ class LearnerState(NamedTuple):
 
 
 def policy_params(state: LearnerState, policy: str) -> chex.ArrayTree:
-    """The params an evaluation policy (config eval_policy, second_eval_policy) plays: online or averaged."""
+    """The params a policy (config act_policy, eval_policy, second_eval_policy) plays: online or averaged."""
     return state.averaged_params if policy == "averaged" else state.params
 
 

@@ -1,7 +1,8 @@
 """How the training loop moves: the RL step (act, replay add, learn, env step), written once, in two shapes.
 
 `rl_step` is one env step of every lane over one run's `RunState`, in this order:
-  1. act on the newest obs with the newest params, and write the previous step's row into replay;
+  1. act on the newest obs with the newest params (config act_policy's net), and write the previous step's row
+     into replay;
   2. when due, learn (K updates sampled inside jit);
   3. step the envs, and turn their outputs into the lanes' bookkeeping and the next row.
 
@@ -31,7 +32,7 @@ from jax.sharding import Mesh
 from jax_ddqn import parallel, replay
 from jax_ddqn.config import Config, env_steps_per_iteration, updates_per_iteration
 from jax_ddqn.envs import LaneState, advance_lanes, crop_frames, initial_lanes
-from jax_ddqn.learner import Learner, LearnerState, make_learner
+from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
 
 
 def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
@@ -120,6 +121,7 @@ class StepOut(NamedTuple):
 class StepOps(NamedTuple):
     """What `rl_step` calls, bound to the host (jitted pieces, Python branches) or to a chunk (traced, lax.cond)."""
 
+    acting_params: Callable  # (LearnerState) -> the params acting uses (config act_policy)
     act_and_add: Callable  # (params, replay, obs, prev_row, act_key, iteration, eps, add_prev) -> (actions, replay)
     learn_if: Callable  # (due, learner, replay, metrics) -> (learner, replay, metrics)
     env_step: Callable  # (env, lanes, actions) -> (env, lanes, row, StepOut)
@@ -128,8 +130,8 @@ class StepOps(NamedTuple):
 def rl_step(ops: StepOps, env, state: RunState, x: StepPlan) -> tuple[object, RunState, StepOut]:
     """One env step of every lane (the module doc's three steps); `x` is this step's plan entry."""
     actions, buffer = ops.act_and_add(
-        state.learner.params, state.replay, state.lanes.obs, state.prev_row, state.act_key, x.iteration, x.epsilon,
-        x.add_prev,
+        ops.acting_params(state.learner), state.replay, state.lanes.obs, state.prev_row, state.act_key, x.iteration,
+        x.epsilon, x.add_prev,
     )  # fmt: skip
     learner, buffer, metrics = ops.learn_if(x.learn, state.learner, buffer, state.metrics)
     env, lanes, row, out = ops.env_step(env, state.lanes, actions)
@@ -165,7 +167,8 @@ def host_ops(c: Config, learner: Learner) -> StepOps:
         lanes, row, *out = advance_lanes(np, c, True, lanes, actions, obs, reward, terminated, truncated, info["lives"])
         return env, lanes, row, StepOut(*out)
 
-    return StepOps(lambda *args: fused(*args[:7], bool(args[7])), learn_if, env_step)
+    acting = partial(policy_params, policy=c.act_policy)
+    return StepOps(acting, lambda *args: fused(*args[:7], bool(args[7])), learn_if, env_step)
 
 
 def chunk_ops(c: Config, learner: Learner, xla_step: Callable) -> StepOps:
@@ -180,7 +183,8 @@ def chunk_ops(c: Config, learner: Learner, xla_step: Callable) -> StepOps:
         lanes, row, *out = advance_lanes(jnp, c, True, lanes, actions, *outputs)
         return handle, lanes, row, StepOut(*out)
 
-    return StepOps(partial(act_and_add, learner, c.frame_stack, jax.lax.cond), learn_if, env_step)
+    acting = partial(policy_params, policy=c.act_policy)
+    return StepOps(acting, partial(act_and_add, learner, c.frame_stack, jax.lax.cond), learn_if, env_step)
 
 
 def make_chunk(ops: StepOps) -> Callable:

@@ -287,11 +287,13 @@ def test_with_switches_off_the_rng_is_left_for_sampling():
         ),
         (dict(policy_average_tau=1.0, eval_policy="averaged"), "invalid policy_average_tau=1.0: must be in [0, 1)"),
         (dict(policy_average_tau=-0.1), "invalid policy_average_tau=-0.1: must be in [0, 1)"),
-        (dict(policy_average_tau=0.01), "invalid policy_average_tau=0.01: must be 0 unless an evaluation plays"),
+        (dict(policy_average_tau=0.01), "invalid policy_average_tau=0.01: must be 0 unless the average is played"),
         (
             dict(policy_average_tau=0.01, second_eval_policy="averaged"),
-            "must be 0 unless an evaluation plays the average",
+            "must be 0 unless the average is played",
         ),
+        (dict(act_policy="averaged"), "invalid act_policy='averaged': can be averaged only with policy_average_tau"),
+        (dict(act_policy="target"), "invalid act_policy='target': must be one of ('online', 'averaged')"),
         (dict(eval_policy="averaged"), "invalid eval_policy='averaged': can be averaged only with policy_average_tau"),
         (dict(eval_policy="ema"), "invalid eval_policy='ema': must be one of ('online', 'averaged')"),
         (

@@ -1,11 +1,14 @@
-"""The averaged policy (config policy_average_tau): a Polyak average of the online params, kept for evaluation.
+"""The averaged policy (config policy_average_tau): a Polyak average of the online params, kept for evaluation or
+acting (config act_policy).
 
 Against a numpy walk of Polyak's rule over the online params each update leaves; training left as it is (the
 online net, target, optimizer and RNG of a run with the average are those of the same run without it); old
-checkpoints, which kept none, still load; each evaluation plays the net its config names. Its bad settings are
-refused in tests/test_extensions.py."""
+checkpoints, which kept none, still load; each evaluation plays the net its config names, and acting (both loops'
+steps) the net act_policy names. Its bad settings are refused in tests/test_extensions.py."""
 
 from __future__ import annotations
+
+import types
 
 import jax
 import numpy as np
@@ -18,6 +21,7 @@ from jax_ddqn.evaluate import load_agent
 from jax_ddqn.learner import LearnerState, policy_params
 from jax_ddqn.loop import train
 from jax_ddqn.run_log import read_metrics
+from jax_ddqn.stepping import StepPlan, chunk_ops, host_ops, rl_step
 from tests.test_extensions import N_ACTIONS, batch_with_discounts
 
 UPDATES = 4
@@ -132,3 +136,48 @@ def test_learner_state_built_positionally_keeps_no_average():
     """The five fields older code builds a LearnerState from leave the average unset (None): no leaves."""
     state = LearnerState(1, 2, 3, 4, 5)
     assert state.averaged_params is None and len(jax.tree.leaves(state)) == 5
+
+
+class Acted(Exception):
+    """Raised by a recording act_and_add once it has the params `rl_step` acts with."""
+
+
+@pytest.mark.parametrize("act_policy", ["online", "averaged"])
+def test_acting_uses_the_net_act_policy_names_on_both_loops(act_policy):
+    """Catches: acting with the online net whatever act_policy says (or the average whatever it says), on the
+    host loop's steps or the compiled chunk's."""
+    c = averaging(0.5, act_policy=act_policy)
+    learner = make_learner(c, N_ACTIONS)
+    state = learner.init(jax.random.PRNGKey(0))
+    state = state._replace(averaged_params=jax.tree.map(lambda x: x + 1.0, state.params))
+    want = policy_params(state, act_policy)
+    run = types.SimpleNamespace(learner=state, replay=None, lanes=types.SimpleNamespace(obs=None), prev_row=None,
+                                act_key=None)  # fmt: skip
+    plan = StepPlan(*([0] * len(StepPlan._fields)))
+    got = []
+
+    def act_and_add(params, *rest):
+        got.append(params)
+        raise Acted
+
+    for ops in (host_ops(c, learner), chunk_ops(c, learner, xla_step=None)):
+        with pytest.raises(Acted):
+            rl_step(ops._replace(act_and_add=act_and_add), None, run, plan)
+    assert len(got) == 2 and all(params is want for params in got)
+
+
+def test_a_run_acting_with_the_average_trains_on_other_data(tmp_path):
+    """A real tiny run acting with the average (tau 0.05; evaluating the online net, so only acting reads the
+    average) ends with other online params than the same seed acting with the online net and evaluating the
+    average: the greedy actions, so the data, differ once warm-up's uniform actions end. Catches: act_policy read
+    nowhere in the run's steps."""
+    finals = []
+    for act_policy, eval_policy in (("averaged", "online"), ("online", "averaged")):
+        run_dir = str(tmp_path / act_policy)
+        kw = dict(act_policy=act_policy, eval_policy=eval_policy, run_dir=run_dir, progress=False)
+        c = preset("tiny", policy_average_tau=0.05, total_env_steps=600, eps_decay_env_steps=100, **kw)
+        train(c)
+        last = checkpoint.list_checkpoints(tmp_path / act_policy)[-1]
+        n_actions = checkpoint.read_meta(last)["n_actions"]
+        finals.append(checkpoint.restore_learner(last, make_learner(c, n_actions).init(jax.random.PRNGKey(0))))
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves(finals[0].params), leaves(finals[1].params)))
