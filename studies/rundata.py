@@ -89,13 +89,26 @@ def machines(refs: list[str]) -> str:
     return " and ".join(seen) or "no machine yet"
 
 
+def averaged_at_main_protocol(ref: str) -> bool:
+    """Whether each of the run's second evaluations plays the averaged net (config second_eval_policy) on the games
+    of the first one at its step (the same eps, sticky actions and seed) while the first plays the online net: one
+    learner's two nets on the same games, so that eval2 is the recipe "this run's, with the average played"."""
+
+    def games(e: dict) -> tuple:
+        return e["env_step"], e["eps"], e["sticky_action_prob"], e["seed"]
+
+    online = {games(e) for e in evaluations(ref) if e.get("policy", "online") == "online"}
+    second = evaluations(ref, "eval2")
+    return bool(second) and all(e.get("policy") == "averaged" and games(e) in online for e in second)
+
+
 def first_at(evals: list[dict], bar: float) -> dict | None:
     return next((e for e in evals if e["mean"] >= bar), None)
 
 
-def first_steps_to(ref: str, bar: float) -> float:
-    """Agent steps to the run's first evaluation >= bar; inf if it never got there."""
-    hit = first_at(evaluations(ref), bar)
+def first_steps_to(ref: str, bar: float, kind: str = "eval") -> float:
+    """Agent steps to the run's first evaluation (of `kind`, as `evaluations`) >= bar; inf if it never got there."""
+    hit = first_at(evaluations(ref, kind), bar)
     return np.inf if hit is None else hit["env_step"]
 
 
@@ -153,11 +166,11 @@ def ms_text(ms: float | None) -> str:
     return "-" if ms is None else f"{ms:.1f}"
 
 
-def seed_median_figures(refs: list[str], bar: float) -> tuple[float, float] | None:
-    """(agent steps, minutes) of the median over seeds of the first evaluation >= bar, each a median of the seeds'
-    own figures; inf where the median seed never got there, None while a seed still running could move it. A seed
-    that never got there counts as later than any that did; one still running that has not got there yet can only
-    get there later than where it is now."""
+def seed_median_figures(refs: list[str], bar: float, kind: str = "eval") -> tuple[float, float] | None:
+    """(agent steps, minutes) of the median over seeds of the first evaluation (of `kind`) >= bar, each a median of
+    the seeds' own figures; inf where the median seed never got there, None while a seed still running could move
+    it. A seed that never got there counts as later than any that did; one still running that has not got there
+    yet can only get there later than where it is now."""
 
     def median(firsts):
         return tuple(sorted(f[i] for f in firsts)[len(firsts) // 2] for i in (0, 1))
@@ -165,7 +178,7 @@ def seed_median_figures(refs: list[str], bar: float) -> tuple[float, float] | No
     known, soonest = [], []
     for ref in refs:
         rs, (state, steps_now) = records(ref), progress(ref)
-        hit = first_at([r for r in rs if r["kind"] == "eval"], bar)
+        hit = first_at([r for r in rs if r["kind"] == kind], bar)
         if hit is not None:
             known.append((hit["env_step"], hit["wall_s"] / 60))
         elif state in ("done", "stopped"):  # it will not get there
@@ -176,15 +189,17 @@ def seed_median_figures(refs: list[str], bar: float) -> tuple[float, float] | No
     return None if soonest and median(known + soonest) != latest else latest
 
 
-def seed_median(refs: list[str], bar: float) -> str:
+def seed_median(refs: list[str], bar: float, kind: str = "eval") -> str:
     """`seed_median_figures` as a cell, or why there is none."""
-    figures = seed_median_figures(refs, bar)
+    figures = seed_median_figures(refs, bar, kind)
     if figures is None:
-        running = sum(progress(r)[0] == "partial" and first_at(evaluations(r), bar) is None for r in refs)
+        running = sum(progress(r)[0] == "partial" and first_at(evaluations(r, kind), bar) is None for r in refs)
         return f"pending ({running} seed(s) still running)"
     steps, minutes = figures
     if not np.isfinite(steps):
-        missed = [r for r in refs if progress(r)[0] in ("done", "stopped") and first_at(evaluations(r), bar) is None]
+        missed = [
+            r for r in refs if progress(r)[0] in ("done", "stopped") and first_at(evaluations(r, kind), bar) is None
+        ]
         ends = sorted({progress(r)[1] // 1000 for r in missed})
         by = f"{ends[0]}k" if len(ends) == 1 else f"the end ({ends[0]}k-{ends[-1]}k)"
         return f"not reached by {by} on {len(missed)} of {len(refs)} seeds"

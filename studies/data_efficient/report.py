@@ -27,9 +27,9 @@ def recipes(names: list[str]) -> dict[str, list[str]]:
     return grouped
 
 
-def lowest_after_first(ref: str, bar: float) -> str | None:
-    """The lowest evaluation after the run's first >= bar, with its step; None if none came after."""
-    evals = rundata.evaluations(ref)
+def lowest_after_first(ref: str, bar: float, kind: str = "eval") -> str | None:
+    """The lowest evaluation (of `kind`) after the run's first >= bar, with its step; None if none came after."""
+    evals = rundata.evaluations(ref, kind)
     hit = rundata.first_at(evals, bar)
     later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
     if not later:
@@ -39,23 +39,30 @@ def lowest_after_first(ref: str, bar: float) -> str | None:
     return f"{low['mean']:.1f} at {low['env_step'] / 1000:.0f}k{mark}"
 
 
-def seed_cell(ref: str) -> str:
-    """One seed's first evaluation >= 18 (agent steps) and how far it ran."""
+def seed_cell(ref: str, kind: str = "eval") -> str:
+    """One seed's first evaluation (of `kind`) >= 18 (agent steps) and how far it ran."""
     state, reached = rundata.progress(ref)
-    first = rundata.first_steps_to(ref, 18)
+    first = rundata.first_steps_to(ref, 18, kind)
     at = f"{first / 1000:.0f}k" if np.isfinite(first) else f"not by {reached / 1000:.0f}k"
-    low = lowest_after_first(ref, 18)
+    low = lowest_after_first(ref, 18, kind)
     return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low is None else f', then lowest {low}'}"
 
 
 def seeds_table(groups: dict[str, list[str]]) -> str:
-    """The recipes run on more than one seed: each seed's first >= 18, the lowest evaluation after it, the median."""
+    """The recipes run on more than one seed: each seed's first >= 18, the lowest evaluation after it, the median.
+    A recipe whose every seed's second evaluation plays its averaged net under the first's protocol
+    (`rundata.averaged_at_main_protocol`) gets a second row for that net: the recipe with the average played."""
     lines = [
         "| recipe | seeds: first eval >= 18, then the lowest evaluation after it | median first >= 18 (minutes) |",
         "| --- | --- | --- |",
     ]
     for recipe, refs in groups.items():
-        lines.append(f"| {recipe} | {'; '.join(seed_cell(r) for r in refs)} | {rundata.seed_median(refs, 18)} |")
+        kinds = {"eval": recipe}
+        if all(rundata.averaged_at_main_protocol(r) for r in refs):
+            kinds = {"eval": f"{recipe}: online net (eval)", "eval2": f"{recipe}: averaged net (eval2)"}
+        for kind, row in kinds.items():
+            cells = "; ".join(seed_cell(r, kind) for r in refs)
+            lines.append(f"| {row} | {cells} | {rundata.seed_median(refs, 18, kind)} |")
     return "\n".join(lines)
 
 

@@ -17,6 +17,7 @@ import train
 from jax_ddqn import checkpoint, replay
 from jax_ddqn.learner import LearnerState
 from studies import figures, lab, pages, plans, rundata
+from studies.data_efficient import report as data_efficient
 from studies.overestimation import report as overestimation
 
 
@@ -244,3 +245,35 @@ def test_protocol_reads_one_protocol_of_a_committed_protocols_result(tmp_path, m
         figures.render("[[protocol s/p.json 0.05 0.25]]", "t")
     with pytest.raises(figures.FigureError, match="no studies/s/q.json"):
         figures.render("[[protocol s/q.json 0.05 0]]", "t")
+
+
+def test_a_recipe_whose_runs_play_the_average_at_the_main_protocol_gets_a_row_for_each_net(monkeypatch):
+    """A run whose eval2 plays the averaged net on eval's games (same step, eps, sticky actions, seed) is two
+    recipes' seed: the seeds table gives the online net's row (eval) and the average's (eval2), each with its own
+    first >= 18 and median. Another second protocol (eps 0.05, another seed) keeps the one row. Figures by hand."""
+
+    def evals(kind, policy, hits, eps=0.01, seed=7):
+        return [
+            {"kind": kind, "policy": policy, "env_step": step, "eps": eps, "sticky_action_prob": 0.0, "seed": seed,
+             "mean": 18.5 if step in hits else 0.0, "min": 0.0, "wall_s": step / 100}
+            for step in (25_000, 50_000, 75_000)
+        ]  # fmt: skip
+
+    data = {
+        "r-s0": evals("eval", "online", {75_000}) + evals("eval2", "averaged", {50_000}),
+        "r-s1": evals("eval", "online", set()) + evals("eval2", "averaged", {25_000, 75_000}),
+        "q-s0": evals("eval", "online", {50_000}) + evals("eval2", "online", set(), eps=0.05, seed=8),
+        "q-s1": evals("eval", "online", {25_000}) + evals("eval2", "online", set(), eps=0.05, seed=8),
+    }
+    planned = {n: plans.RunPlan("s", n, (), 75_000, 25_000) for n in data}
+    monkeypatch.setattr(rundata, "records", data.__getitem__)
+    monkeypatch.setattr(rundata, "progress", lambda name: ("done", 75_000))
+    monkeypatch.setattr(rundata, "find", planned.__getitem__)
+    assert rundata.averaged_at_main_protocol("r-s0") and not rundata.averaged_at_main_protocol("q-s0")
+    table = data_efficient.seeds_table({"r": ["r-s0", "r-s1"], "q": ["q-s0", "q-s1"]}).splitlines()[2:]
+    assert table == [
+        "| r: online net (eval) | r-s0: 75k; r-s1: not by 75k | not reached by 75k on 1 of 2 seeds |",
+        "| r: averaged net (eval2) | r-s0: 50k, then lowest 0.0 at 75k (< 15); "
+        "r-s1: 25k, then lowest 0.0 at 50k (< 15) | 50k, 8 min |",
+        "| q | q-s0: 50k, then lowest 0.0 at 75k (< 15); q-s1: 25k, then lowest 0.0 at 50k (< 15) | 50k, 8 min |",
+    ]
