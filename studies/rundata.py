@@ -89,6 +89,18 @@ def machines(refs: list[str]) -> str:
     return " and ".join(seen) or "no machine yet"
 
 
+def protocol_text(ref: str, kind: str = "eval") -> str:
+    """The protocol of the run's evaluations of `kind` (eps, sticky actions, the net played), as a table cell:
+    "eps 0.05, sticky p = 0.25" (", averaged net" where it played the average); "-" if it has none."""
+
+    def text(eps: float, sticky: float, net: str) -> str:
+        played = ", averaged net" if net == "averaged" else ""
+        return f"eps {eps:g}, {f'sticky p = {sticky:g}' if sticky else 'no sticky actions'}{played}"
+
+    seen = {(e["eps"], e["sticky_action_prob"], e.get("policy", "online")) for e in evaluations(ref, kind)}
+    return "; ".join(text(*protocol) for protocol in sorted(seen)) or "-"  # one a run, unless a resume changed it
+
+
 def averaged_at_main_protocol(ref: str) -> bool:
     """Whether each of the run's second evaluations plays the averaged net (config second_eval_policy) on the games
     of the first one at its step (the same eps, sticky actions and seed) while the first plays the online net: one

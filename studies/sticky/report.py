@@ -1,4 +1,5 @@
-"""The sticky-actions page: each run under both its protocols, beside the same seed trained without them."""
+"""The sticky-actions page: each run under both its protocols, beside the same seed trained without them, and the
+page's bars (plan.toml's target and moonshot) against every evaluation under their protocols."""
 
 from __future__ import annotations
 
@@ -6,44 +7,81 @@ from pathlib import Path
 
 from jax_ddqn.plot import plot_runs
 from studies import pages, rundata
-from studies.plans import LAB, runs
+from studies.plans import LAB, runs, settings
 
 STUDY = "sticky"
 HERE = LAB / STUDY
+KINDS = ("eval", "eval2")
+
+
+def under(names: list[str], protocol: dict) -> list[tuple[dict, str]]:
+    """(evaluation, run) for every evaluation of `names`, either kind, under `protocol`'s eps and sticky actions."""
+    return [
+        (e, name)
+        for name in names
+        for kind in KINDS
+        for e in rundata.evaluations(name, kind)
+        if (e["eps"], e["sticky_action_prob"]) == (protocol["eps"], protocol["sticky_action_prob"])
+    ]
+
+
+def bar_text(names: list[str], protocol: dict) -> str:
+    """Where the runs stand against one bar: the soonest evaluation at or above it, else the best under it."""
+    where = f"eps {protocol['eps']:g}, sticky p = {protocol['sticky_action_prob']:g}"
+    hits = under(names, protocol)
+    if not hits:
+        return f"no run is evaluated at {where} yet"
+    reached = sorted((e["env_step"], name) for e, name in hits if e["mean"] >= protocol["bar"])
+    if reached:
+        steps, name = reached[0]
+        late = "" if steps <= protocol.get("within", steps) else f", later than {protocol['within'] // 1000}k"
+        return f"first reached at {steps // 1000}k agent steps ({name}, {where}){late}"
+    best, name = max(hits, key=lambda hit: hit[0]["mean"])
+    return f"not reached; the best at {where} is {best['mean']:.1f} ({name} at {best['env_step'] // 1000}k)"
+
+
+def row(name: str, plan) -> str:
+    state, reached = rundata.progress(name)
+    cells = [name, f"`{' '.join(plan.flags)}`", f"{state} ({reached:,} steps)"]
+    for kind in KINDS:
+        cells += [rundata.protocol_text(name, kind), rundata.first_at_text(rundata.evaluations(name, kind), 18)]
+    plain = rundata.evaluations(plan.compare_with)
+    cells += [
+        f"{rundata.first_at_text(plain, 18)} ({plan.compare_with})",
+        rundata.ms_text(rundata.learning_ms_per_step(name)),
+        rundata.machine_and_commit(name),
+    ]
+    return f"| {' | '.join(cells)} |"
+
+
+def eval_rows(name: str) -> list[str]:
+    second = {e["env_step"]: f"{e['mean']:.1f} +- {e['std']:.1f}" for e in rundata.evaluations(name, "eval2")}
+    return [
+        f"| {name} | {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- {e['std']:.1f} | "
+        f"{second.get(e['env_step'], '-')} |"
+        for e in rundata.evaluations(name)
+    ]
 
 
 def build() -> list[Path]:
-    planned = runs(STUDY)
+    plan, planned = settings(STUDY), runs(STUDY)
     started = [n for n in planned if rundata.progress(n)[0] != "not started"]
-    rows, evals, bests = [], [], []
-    for name in started:
-        state, reached = rundata.progress(name)
-        main, easy = rundata.evaluations(name), rundata.evaluations(name, "eval2")
-        plain = rundata.evaluations(planned[name].compare_with)
-        bests.append(f"{name} {max(e['mean'] for e in main):.1f} by {reached // 1000}k")
-        rows.append(
-            f"| {name} | {state} ({reached:,} steps) | {rundata.first_at_text(main, 18)} | "
-            f"{rundata.first_at_text(easy, 18)} | {rundata.first_at_text(plain, 18)} ({planned[name].compare_with}) | "
-            f"{rundata.ms_text(rundata.learning_ms_per_step(name))} | {rundata.machine_and_commit(name)} |"
-        )
-        easy_at = {e["env_step"]: f"{e['mean']:.1f} +- {e['std']:.1f}" for e in easy}
-        evals += [
-            f"| {name} | {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- {e['std']:.1f} | "
-            f"{easy_at.get(e['env_step'], '-')} |"
-            for e in main
-        ]
+    target, moonshot = plan["target"], plan["moonshot"]
+    headline = (
+        f"**Target, >= {target['bar']} within {target['within'] // 1000}k agent steps: "
+        f"{bar_text(started, target)}. Moonshot, >= {moonshot['bar']}: {bar_text(started, moonshot)}.**"
+    )
     plot_runs(
         [rundata.files(planned[n]) for n in started],
         HERE / "sticky.png",
         hlines=(18,),
-        title="Pong, fast preset trained with sticky actions (p = 0.25): evaluation at eps 0.05 with "
-        "sticky actions, and at eps 0.01 without",
+        title="Pong trained with sticky actions (p = 0.25): each run's two evaluations (protocols on the page)",
     )
     page = pages.write(
         STUDY,
-        rows="\n".join(rows),
-        bests=", ".join(bests),
-        evals="\n".join(evals),
+        headline=headline,
+        rows="\n".join(row(n, planned[n]) for n in started),
+        evals="\n".join(line for n in started for line in eval_rows(n)),
         findings=pages.bullets(pages.sections(STUDY, "findings.md"), started, "- none yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none"),
     )

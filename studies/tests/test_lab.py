@@ -19,6 +19,7 @@ from jax_ddqn.learner import LearnerState
 from studies import figures, lab, pages, plans, rundata
 from studies.data_efficient import report as data_efficient
 from studies.overestimation import report as overestimation
+from studies.sticky import report as sticky
 
 
 def test_every_plan_loads_and_names_each_run_once():
@@ -277,3 +278,27 @@ def test_a_recipe_whose_runs_play_the_average_at_the_main_protocol_gets_a_row_fo
         "r-s1: 25k, then lowest 0.0 at 50k (< 15) | 50k, 8 min |",
         "| q | q-s0: 50k, then lowest 0.0 at 75k (< 15); q-s1: 25k, then lowest 0.0 at 50k (< 15) | 50k, 8 min |",
     ]
+
+
+def test_the_sticky_pages_bars_read_every_evaluation_under_their_protocol(monkeypatch):
+    """The headline's bars come from the runs: the soonest evaluation of either kind at the bar's eps and sticky
+    actions, flagged when later than its budget; else the best under that protocol; else that none ran it."""
+
+    def e(kind, step, mean, eps, sticky_p):
+        return {"kind": kind, "env_step": step, "mean": mean, "eps": eps, "sticky_action_prob": sticky_p}
+
+    data = {
+        "a": [e("eval", 100_000, 17.0, 0.01, 0.25), e("eval2", 100_000, 19.0, 0.01, 0.0)],
+        "b": [e("eval", 50_000, 12.0, 0.05, 0.25), e("eval2", 600_000, 16.5, 0.01, 0.25)],
+    }
+    monkeypatch.setattr(rundata, "records", data.__getitem__)
+    target = dict(bar=16, within=500_000, eps=0.01, sticky_action_prob=0.25)
+    assert sticky.bar_text(["a", "b"], target) == "first reached at 100k agent steps (a, eps 0.01, sticky p = 0.25)"
+    assert sticky.bar_text(["b"], target) == (
+        "first reached at 600k agent steps (b, eps 0.01, sticky p = 0.25), later than 500k"
+    )
+    moonshot = dict(bar=18, eps=0.05, sticky_action_prob=0.25)
+    assert sticky.bar_text(["a", "b"], moonshot) == (
+        "not reached; the best at eps 0.05, sticky p = 0.25 is 12.0 (b at 50k)"
+    )
+    assert sticky.bar_text(["a"], moonshot) == "no run is evaluated at eps 0.05, sticky p = 0.25 yet"
