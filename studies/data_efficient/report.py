@@ -57,13 +57,36 @@ def seeds_table(groups: dict[str, list[str]]) -> str:
         "| --- | --- | --- |",
     ]
     for recipe, refs in groups.items():
-        kinds = {"eval": recipe}
-        if all(rundata.averaged_at_main_protocol(r) for r in refs):
-            kinds = {"eval": f"{recipe}: online net (eval)", "eval2": f"{recipe}: averaged net (eval2)"}
-        for kind, row in kinds.items():
+        for kind, row in nets(recipe, refs).items():
             cells = "; ".join(seed_cell(r, kind) for r in refs)
             lines.append(f"| {row} | {cells} | {rundata.seed_median(refs, 18, kind)} |")
     return "\n".join(lines)
+
+
+def nets(recipe: str, refs: list[str]) -> dict[str, str]:
+    """The evaluation kinds that score the recipe, each with its name: eval alone, or eval (the online net) and
+    eval2 (the average) where every seed's eval2 plays the average on eval's games."""
+    if all(rundata.averaged_at_main_protocol(r) for r in refs):
+        return {"eval": f"{recipe}: online net (eval)", "eval2": f"{recipe}: averaged net (eval2)"}
+    return {"eval": recipe}
+
+
+def target_text(groups: dict[str, list[str]], within: int = 100_000, seeds: int = 3) -> str:
+    """The target, a median over `seeds` seeds of the first evaluation >= 18 within `within` agent steps, against
+    every recipe with that many seeds (each of its nets): met by which, else the soonest such median, or pending."""
+    medians, pending = [], 0
+    for recipe, refs in groups.items():
+        for kind, row in nets(recipe, refs).items() if len(refs) >= seeds else ():
+            figures = rundata.seed_median_figures(refs, 18, kind)
+            pending += figures is None
+            if figures is not None and np.isfinite(figures[0]):
+                medians.append((figures[0], row))
+    if medians and min(medians)[0] <= within:
+        return f"met by {min(medians)[1]} (median {min(medians)[0] / 1000:.0f}k)"
+    soonest = f"the soonest median of {seeds} seeds is {min(medians)[0] / 1000:.0f}k ({min(medians)[1]})"
+    return f"not met so far: {soonest if medians else f'no recipe of {seeds} seeds has a median yet'}" + (
+        f"; {pending} recipe(s) with seeds still running" if pending else ""
+    )
 
 
 def build() -> list[Path]:
@@ -83,14 +106,14 @@ def build() -> list[Path]:
         )
         picture, written = "![curves](screens.png)", [HERE / "screens.png"]
     done = all(rundata.progress(n)[0] == "done" for n in planned)
-    first, name = min((rundata.first_steps_to(n, 18), n) for n in planned)
+    first, name = min((rundata.first_steps_to(n, 18, kind), n) for n in planned for kind in nets(n, [n]))
     soonest = f"{first / 1000:.0f}k ({name})" if np.isfinite(first) else "none"
-    met = "met" if first <= 100_000 else "not met"
-    headline = (
-        f"**{'Screens done' if done else 'In progress (status below)'}, one seed each to 150k agent steps: the "
-        f"soonest first evaluation >= 18 of a screen is at {soonest}; the target of 100k is {met} so far.**"
-    )
     seeded = {recipe: refs for recipe, refs in recipes(started).items() if len(refs) > 1}
+    headline = (
+        f"**{'Screens done' if done else 'In progress (status below)'}: the soonest first evaluation >= 18 of any "
+        f"one run (either net) is at {soonest}; the target, a first evaluation >= 18 within 100k agent steps as a "
+        f"median of 3 seeds, is {target_text({'fast': FAST_SEEDS, **seeded})}.**"
+    )
     page = pages.write(
         STUDY,
         headline=headline,

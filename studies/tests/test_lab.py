@@ -251,7 +251,8 @@ def test_protocol_reads_one_protocol_of_a_committed_protocols_result(tmp_path, m
 def test_a_recipe_whose_runs_play_the_average_at_the_main_protocol_gets_a_row_for_each_net(monkeypatch):
     """A run whose eval2 plays the averaged net on eval's games (same step, eps, sticky actions, seed) is two
     recipes' seed: the seeds table gives the online net's row (eval) and the average's (eval2), each with its own
-    first >= 18 and median. Another second protocol (eps 0.05, another seed) keeps the one row. Figures by hand."""
+    first >= 18 and median. Another second protocol (eps 0.05, another seed) keeps the one row. The page's target
+    (a median of three seeds) reads each net of every recipe with three. Figures by hand."""
 
     def evals(kind, policy, hits, eps=0.01, seed=7):
         return [
@@ -271,6 +272,12 @@ def test_a_recipe_whose_runs_play_the_average_at_the_main_protocol_gets_a_row_fo
     monkeypatch.setattr(rundata, "progress", lambda name: ("done", 75_000))
     monkeypatch.setattr(rundata, "find", planned.__getitem__)
     assert rundata.averaged_at_main_protocol("r-s0") and not rundata.averaged_at_main_protocol("q-s0")
+    data["r-s2"] = evals("eval", "online", {50_000}) + evals("eval2", "averaged", {50_000})
+    groups = {"r": ["r-s0", "r-s1", "r-s2"], "q": ["q-s0", "q-s1"]}  # q: two seeds, so no median of three
+    assert data_efficient.target_text(groups) == "met by r: averaged net (eval2) (median 50k)"
+    assert data_efficient.target_text(groups, within=40_000) == (
+        "not met so far: the soonest median of 3 seeds is 50k (r: averaged net (eval2))"
+    )
     table = data_efficient.seeds_table({"r": ["r-s0", "r-s1"], "q": ["q-s0", "q-s1"]}).splitlines()[2:]
     assert table == [
         "| r: online net (eval) | r-s0: 75k; r-s1: not by 75k | not reached by 75k on 1 of 2 seeds |",
