@@ -190,7 +190,7 @@ def seed_median_figures(refs: list[str], bar: float, kind: str = "eval") -> tupl
     known, soonest = [], []
     for ref in refs:
         rs, (state, steps_now) = records(ref), progress(ref)
-        hit = first_at([r for r in rs if r["kind"] == kind], bar)
+        hit = first_at(evaluations(ref, kind), bar)
         if hit is not None:
             known.append((hit["env_step"], hit["wall_s"] / 60))
         elif state in ("done", "stopped"):  # it will not get there

@@ -76,17 +76,21 @@ def target_text(groups: dict[str, list[str]], within: int = 100_000, seeds: int 
     every recipe with that many seeds (each of its nets): met by which, else the soonest such median, or pending."""
     medians, pending = [], 0
     for recipe, refs in groups.items():
-        for kind, row in nets(recipe, refs).items() if len(refs) >= seeds else ():
+        if len(refs) < seeds:
+            continue
+        for kind, row in nets(recipe, refs).items():
             figures = rundata.seed_median_figures(refs, 18, kind)
             pending += figures is None
             if figures is not None and np.isfinite(figures[0]):
                 medians.append((figures[0], row))
-    if medians and min(medians)[0] <= within:
-        return f"met by {min(medians)[1]} (median {min(medians)[0] / 1000:.0f}k)"
-    soonest = f"the soonest median of {seeds} seeds is {min(medians)[0] / 1000:.0f}k ({min(medians)[1]})"
-    return f"not met so far: {soonest if medians else f'no recipe of {seeds} seeds has a median yet'}" + (
-        f"; {pending} recipe(s) with seeds still running" if pending else ""
-    )
+    if not medians:
+        soonest = f"no recipe of {seeds} seeds has a median yet"
+    else:
+        steps, row = min(medians)
+        if steps <= within:
+            return f"met by {row} (median {steps / 1000:.0f}k)"
+        soonest = f"the soonest median of {seeds} seeds is {steps / 1000:.0f}k ({row})"
+    return f"not met so far: {soonest}" + (f"; {pending} recipe(s) with seeds still running" if pending else "")
 
 
 def build() -> list[Path]:
