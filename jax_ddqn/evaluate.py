@@ -1,6 +1,7 @@
 """Evaluation (report sections 6.2-6.3): score mean +- std, min/max, episode length, action distribution.
 
     python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --episodes 10 --eps 0.01 [--video agent.gif] [--json-out PATH]
+    python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --policy averaged    # the Polyak average, where the run kept one
     python -m jax_ddqn.evaluate CHECKPOINT_OR_RUN_DIR --protocols --episodes 30    # the four standard protocols
 
 `--protocols` plays `--episodes` episodes under each of eps 0.01 and 0.05, with and without sticky actions
@@ -25,7 +26,7 @@ import numpy as np
 import tyro
 
 from jax_ddqn import checkpoint
-from jax_ddqn.config import Config, from_dict
+from jax_ddqn.config import Config, PolicyNet, from_dict
 from jax_ddqn.envs import AtariEnvs, make_vector_env
 from jax_ddqn.learner import make_learner, policy_params
 from jax_ddqn.run_log import METRICS_FILE
@@ -183,15 +184,22 @@ def record_video(
     return dict(video=str(path), score=score, steps=len(frames) - 1)
 
 
-def load_agent(path: str | Path):
+def load_agent(path: str | Path, policy: PolicyNet | None = None):
     """(config, params, checkpoint path) from a checkpoint or run directory, e.g. pretrained/pong; the params are
-    the net the run evaluates (its eval_policy: the online net, or their average)."""
+    the net `policy` names (the online net, or the Polyak average a run with policy_average_tau > 0 keeps), by
+    default the one the run evaluates (its eval_policy)."""
     ckpt = checkpoint.resolve(path)
     meta = checkpoint.read_meta(ckpt)
     c = from_dict(meta["config"])
     learner = make_learner(c, meta["n_actions"])
     state = checkpoint.restore_learner(ckpt, learner.init(jax.random.PRNGKey(0)))
-    return c, policy_params(state, c.eval_policy), ckpt
+    policy = policy or c.eval_policy
+    if policy == "averaged" and state.averaged_params is None:
+        raise checkpoint.CheckpointError(
+            f"{ckpt} keeps no averaged net (its run trained with policy_average_tau 0); the online net plays with "
+            "policy 'online'"
+        )
+    return c, policy_params(state, policy), ckpt
 
 
 def default_json_out(ckpt: Path, prefix: str = "eval") -> Path | None:
@@ -239,6 +247,9 @@ class EvalArgs:
     nothing, only printed, for a shipped agent under pretrained/ or a loose checkpoint)."""
     video: str = ""
     """Also record one episode to this .gif or .mp4 path."""
+    policy: PolicyNet | None = None
+    """The net that plays: the online net, or the Polyak average of it (runs with policy_average_tau > 0 keep one;
+    a run that acts with it, act_policy averaged, is best judged by it). Default: the run's eval_policy."""
     protocols: bool = False
     """Evaluate under eps 0.01 and 0.05, each with and without sticky actions (p = 0.25), --episodes each (ignores
     --eps and --sticky-action-prob), and print the table."""
@@ -269,11 +280,12 @@ def main(argv: list[str] | None = None) -> dict:
     if not 0.0 <= args.eps <= 1.0 or args.episodes < 1:
         raise SystemExit(f"error: need eps in [0, 1] and episodes >= 1, got eps={args.eps}, episodes={args.episodes}")
     try:
-        c, params, ckpt = load_agent(args.path)
+        c, params, ckpt = load_agent(args.path, args.policy)
     except checkpoint.CheckpointError as e:
         raise SystemExit(f"error: {e}") from None
+    policy = args.policy or c.eval_policy
     if args.protocols:
-        return _protocols(args, c, params, ckpt)
+        return _protocols(args, c, params, ckpt, policy)
     result = evaluate(
         c,
         params,
@@ -284,6 +296,7 @@ def main(argv: list[str] | None = None) -> dict:
         sticky_action_prob=args.sticky_action_prob,
     )
     result["checkpoint"] = str(ckpt)
+    result["policy"] = policy
     if args.video:
         result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
     out = write_json(result, args.json_out, ckpt)
@@ -291,7 +304,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(
         f"{c.game}: {result['mean']:.2f} +- {result['std']:.2f} over {args.episodes} episodes "
         f"(min {result['min']:.0f}, max {result['max']:.0f}, mean length {result['mean_length']:.0f} steps) "
-        f"at eps {args.eps}"
+        f"at eps {args.eps}, {policy} net"
     )
     print(f"actions: {dist}")
     if out is None:
@@ -302,7 +315,7 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
-def _protocols(args: EvalArgs, c: Config, params, ckpt: Path) -> dict:
+def _protocols(args: EvalArgs, c: Config, params, ckpt: Path, policy: PolicyNet) -> dict:
     """`main --protocols`: every protocol on the same seeds, the table printed, the JSON where main writes it."""
     rows = [
         evaluate(
@@ -316,9 +329,9 @@ def _protocols(args: EvalArgs, c: Config, params, ckpt: Path) -> dict:
         )
         for eps, sticky in PROTOCOLS
     ]
-    result = dict(checkpoint=str(ckpt), seed=args.seed, protocols=rows, table=protocol_table(rows))
+    result = dict(checkpoint=str(ckpt), policy=policy, seed=args.seed, protocols=rows, table=protocol_table(rows))
     out = write_json(result, args.json_out, ckpt, prefix="eval-protocols")
-    print(f"{c.game}, {ckpt}: evaluation returns (not training returns), seed {args.seed}:")
+    print(f"{c.game}, {ckpt}, {policy} net: evaluation returns (not training returns), seed {args.seed}:")
     print(result["table"])
     print(
         f"wrote {out}"

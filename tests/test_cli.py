@@ -155,8 +155,9 @@ def test_evaluate_cli_and_video(trained_run, tmp_path):
         "--json-out",
         str(tmp_path / "eval.json"),
     ).stdout
-    assert "+-" in out and "actions:" in out
+    assert "+-" in out and "actions:" in out and "at eps 0.5, online net" in out
     result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["policy"] == "online"
     assert result["episodes"] == 2 and len(result["returns"]) == 2
     assert abs(sum(result["action_distribution"].values()) - 1.0) < 1e-6
     assert result["min"] <= result["mean"] <= result["max"] and result["mean_length"] > 0
@@ -164,6 +165,13 @@ def test_evaluate_cli_and_video(trained_run, tmp_path):
 
     frames = imageio.mimread(gif)
     assert frames[0].shape[:2] == (210, 160)
+
+
+def test_evaluate_refuses_the_averaged_net_of_a_run_that_kept_none(trained_run):
+    proc = run("-m", "jax_ddqn.evaluate", str(trained_run), "--policy", "averaged", check=False, timeout=120)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "keeps no averaged net (its run trained with policy_average_tau 0)" in proc.stderr
+    assert "policy 'online'" in proc.stderr
 
 
 def test_checkpoint_roundtrip_gives_identical_q_values(trained_run):

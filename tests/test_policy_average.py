@@ -95,7 +95,8 @@ def test_checkpoints_keep_the_average_and_old_ones_without_it_still_load(tmp_pat
 def test_each_evaluation_plays_the_net_its_config_names(tmp_path, monkeypatch):
     """A real tiny run whose first evaluation plays the average and whose second plays the online net: each
     evaluation gets that net of the learner at its step (the last one's is the final checkpoint's), logs which
-    it played, and `load_agent` on best/ plays the average too. Catches: the nets swapped or both the online."""
+    it played, and `load_agent` on best/ plays the average too, or the online net when asked. Catches: the nets
+    swapped or both the online."""
     import jax_ddqn.loop as loop
 
     played = []
@@ -129,6 +130,9 @@ def test_each_evaluation_plays_the_net_its_config_names(tmp_path, monkeypatch):
     assert not all(np.array_equal(a, b) for a, b in zip(leaves(final.params), leaves(final.averaged_params)))
     _, best_params, _ = load_agent(run_dir / checkpoint.BEST)  # best: the last evaluation (means 1, 3)
     for got, want in zip(leaves(best_params), leaves(played[-2])):
+        np.testing.assert_array_equal(got, want)
+    _, best_online, _ = load_agent(run_dir / checkpoint.BEST, "online")  # `evaluate --policy online`
+    for got, want in zip(leaves(best_online), leaves(played[-1])):
         np.testing.assert_array_equal(got, want)
 
 
