@@ -10,6 +10,7 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[protocol data_efficient/probes/warm2k-s0-100k.json 0.05 0]]  mean +- std of one protocol (eval eps, sticky
                                   probability) in a committed `python -m jax_ddqn.evaluate CKPT --protocols
                                   --json-out FILE` result, FILE from studies/: -11.1 +- 12.4
+    [[protocolgames data_efficient/probes/warm2k-s0-100k.json 0.05 0]]  that protocol's games, as `games`
     [[snapshots data_efficient/probes/mdqn-s0-100k-snapshots.json]]  a committed `studies/snapshots.py` result:
                                   each snapshot's mean and games won, in step order: 100k -8.9 (3 of 10 won), ...
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
@@ -79,11 +80,16 @@ def _pm(e: dict) -> str:
     return f"{e['mean']:.1f} +- {e['std']:.1f}"
 
 
+def _games_text(scores: list[float]) -> str:
+    """Lowest first, repeats counted: -21 x7, -15, 20 x2."""
+    return ", ".join(f"{s:g}" + (f" x{n}" if n > 1 else "") for s, n in sorted(Counter(scores).items()))
+
+
 def _games(run: str, at: str) -> str:
     scores = _eval_at(run, at).get("returns")
     if not scores:
         raise FigureError(f"{run}'s evaluation at {at} records no games")
-    return ", ".join(f"{s:g}" + (f" x{n}" if n > 1 else "") for s, n in sorted(Counter(scores).items()))
+    return _games_text(scores)
 
 
 def _lengths(run: str, at: str) -> str:
@@ -93,13 +99,13 @@ def _lengths(run: str, at: str) -> str:
     return ", ".join(f"{s:g} ({n})" for s, n in sorted(zip(e["returns"], e["lengths"])))
 
 
-def _protocol(path: str, eps: str, sticky: str) -> str:
+def _one_protocol(path: str, eps: str, sticky: str) -> dict:
     held = _committed(path, "--protocols")["protocols"]
     hit = [p for p in held if p["eps"] == float(eps) and p["sticky_action_prob"] == float(sticky)]
     if len(hit) != 1:
         have = ", ".join(f"eps {p['eps']:g} sticky {p['sticky_action_prob']:g}" for p in held)
         raise FigureError(f"{path} has no protocol eps {eps} sticky {sticky}; it has: {have}")
-    return _pm(hit[0])
+    return hit[0]
 
 
 def _committed(path: str, made_by: str) -> dict:
@@ -207,7 +213,8 @@ FIGURES: dict[str, Callable[..., str]] = {
     "evalmax": lambda run, at: f"{_eval_at(run, at)['max']:g}",
     "games": _games,
     "lengths": _lengths,
-    "protocol": _protocol,
+    "protocol": lambda path, eps, sticky: _pm(_one_protocol(path, eps, sticky)),
+    "protocolgames": lambda path, eps, sticky: _games_text(_one_protocol(path, eps, sticky)["returns"]),
     "snapshots": _snapshots,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),

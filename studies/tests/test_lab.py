@@ -235,13 +235,14 @@ def test_status_lists_every_planned_run_with_the_command_that_continues_it():
 def test_protocol_reads_one_protocol_of_a_committed_protocols_result(tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "ROOT", tmp_path)
     (tmp_path / "studies" / "s").mkdir(parents=True)
-    one = dict(mean=-11.13, std=12.4, eps=0.05, sticky_action_prob=0.0)
-    other = dict(mean=0.3, std=18.9, eps=0.01, sticky_action_prob=0.0)
+    one = dict(mean=-11.13, std=12.4, eps=0.05, sticky_action_prob=0.0, returns=[20.0, -21.0, 20.0])
+    other = dict(mean=0.3, std=18.9, eps=0.01, sticky_action_prob=0.0, returns=[3.0])
     (tmp_path / "studies" / "s" / "p.json").write_text(json.dumps({"protocols": [other, one]}))
     assert (
         figures.render("[[protocol s/p.json 0.05 0]]; [[protocol s/p.json 0.01 0]]", "t")
         == "-11.1 +- 12.4; 0.3 +- 18.9"
     )
+    assert figures.render("[[protocolgames s/p.json 0.05 0]]", "t") == "-21, 20 x2"
     with pytest.raises(figures.FigureError, match="has no protocol eps 0.05 sticky 0.25; it has: eps 0.01 sticky 0"):
         figures.render("[[protocol s/p.json 0.05 0.25]]", "t")
     with pytest.raises(figures.FigureError, match="no studies/s/q.json"):
