@@ -476,6 +476,13 @@ MUTATIONS = [
         ),
     ),
     Mutation(
+        "eval: `evaluate --policy` ignored, the run's eval_policy always plays",
+        "jax_ddqn/evaluate.py",
+        "    policy = policy or c.eval_policy\n",
+        "    policy = c.eval_policy\n",
+        (AVG + "test_each_evaluation_plays_the_net_its_config_names",),
+    ),
+    Mutation(
         "updates_per_env_step ignored (one update per agent step at most)",
         "jax_ddqn/config.py",
         "return c.num_envs * c.updates_per_env_step // c.env_steps_per_update, 1",
