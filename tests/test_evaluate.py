@@ -136,10 +136,18 @@ def test_protocols_evaluates_each_standard_protocol_on_the_same_seeds(monkeypatc
             max=score + 1,
         )
 
-    monkeypatch.setattr(evaluate_module, "load_agent", lambda path: (preset("tiny"), None, Path(path)))
+    asked = []
+
+    def fake_load_agent(path, policy=None):
+        asked.append(policy)
+        return preset("tiny"), None, Path(path)
+
+    monkeypatch.setattr(evaluate_module, "load_agent", fake_load_agent)
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
     out = tmp_path / "protocols.json"
-    result = evaluate_module.main(["agent", "--protocols", "--episodes", "30", "--seed", "7", "--json-out", str(out)])
+    argv = ["agent", "--protocols", "--episodes", "30", "--seed", "7", "--policy", "averaged", "--json-out", str(out)]
+    result = evaluate_module.main(argv)
+    assert asked == ["averaged"] and result["policy"] == "averaged"  # the net asked for, named in the JSON
     assert sorted(calls) == sorted([(0.01, 0.0, 7, 30), (0.05, 0.0, 7, 30), (0.01, 0.25, 7, 30), (0.05, 0.25, 7, 30)])
     rows = result["table"].splitlines()[2:]
     assert len(rows) == 4

@@ -162,7 +162,9 @@ def test_evaluating_the_shipped_agent_writes_nothing(capsys):
 
 def test_evaluating_a_run_dir_writes_eval_json_beside_its_checkpoints(tmp_path, monkeypatch):
     """Where main writes; loading and playing are stubbed (the test above does both for real)."""
-    monkeypatch.setattr(evaluate, "load_agent", lambda path: (preset("default"), None, checkpoint.resolve(path)))
+    monkeypatch.setattr(
+        evaluate, "load_agent", lambda path, policy=None: (preset("default"), None, checkpoint.resolve(path))
+    )
     monkeypatch.setattr(
         evaluate,
         "evaluate",
