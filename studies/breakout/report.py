@@ -1,4 +1,4 @@
-"""The Breakout page: the second game's run, its evaluations and its curve."""
+"""The Breakout page: each run with its command and evaluations, their curves, and the target against them all."""
 
 from __future__ import annotations
 
@@ -12,41 +12,79 @@ STUDY = "breakout"
 HERE = LAB / STUDY
 
 
-def build() -> list[Path]:
-    bar, ((name, run),) = settings(STUDY)["bar"], runs(STUDY).items()
+def headline(started: list[str], bar: float) -> str:
+    """The target against every started run: the soonest evaluation at the bar, else the best of any run."""
+    if not started:
+        return "**No run started yet.**"
+    reached = sorted(
+        (e["env_step"], name) for name in started if (e := rundata.first_at(rundata.evaluations(name), bar))
+    )
+    if reached:
+        steps, name = reached[0]
+        return f"**The target, an evaluation mean >= {bar:g}, was first reached at {steps // 1000}k ({name}).**"
+    best = max(started, key=lambda name: max((e["mean"] for e in rundata.evaluations(name)), default=float("-inf")))
+    done = sum(rundata.progress(name)[0] == "done" for name in started)
+    return (
+        f"**The target, an evaluation mean >= {bar:g}, is not reached so far ({done} of {len(started)} runs done): "
+        f"the best evaluation is {rundata.best_eval_text(rundata.evaluations(best))} ({best}).**"
+    )
+
+
+def row(name: str, plan, bar: float) -> str:
     state, reached = rundata.progress(name)
     evals = rundata.evaluations(name)
-    rows = [
+    cells = [
+        name,
+        f"`{' '.join(plan.flags)}`",
+        f"{state} ({reached:,} agent steps)",
+        rundata.first_at_text(evals, bar),
+        rundata.best_eval_text(evals),
+        rundata.ms_text(rundata.learning_ms_per_step(name)),
+        rundata.machine_and_commit(name),
+    ]
+    return f"| {' | '.join(cells)} |"
+
+
+def section(name: str, plan, findings: dict[str, str], notes: dict[str, str]) -> str:
+    """A run's command, its evaluations, what they say and how it ran."""
+    state, _ = rundata.progress(name)
+    command = " ".join(["python train.py", *plan.train_flags(), "--run-dir", str(plan.live.relative_to(LAB.parent))])
+    evals = [
         f"| {e['env_step'] / 1000:.0f}k | {e['wall_s'] / 60:.0f} | {e['mean']:.1f} +- {e['std']:.1f} | "
         f"{e['min']:g} | {e['max']:g} |"
-        for e in evals
+        for e in rundata.evaluations(name)
     ]
+    return "\n".join(
+        [
+            f"## {name}",
+            "",
+            f"```bash\n{command}\n```",
+            "",
+            "| agent steps | minutes | eval mean +- std | min | max |",
+            "| --- | --- | --- | --- | --- |",
+            *evals,
+            "",
+            f"What it says{'' if state == 'done' else ' so far'}: {findings.get(name, 'none yet')}",
+            "",
+            f"How it ran: {notes.get(name, 'none')}",
+        ]
+    )
+
+
+def build() -> list[Path]:
+    bar, planned = settings(STUDY)["bar"], runs(STUDY)
+    started = [n for n in planned if rundata.progress(n)[0] != "not started"]
     plot_runs(
-        [rundata.files(run)],
+        [rundata.files(planned[n]) for n in started],
         HERE / "breakout-curve.png",
         hlines=(bar,),
-        title="Breakout, fast preset with replay 100k, seed 0: evaluation (10 episodes, eps 0.01) and training scores",
+        title="Breakout: each run's evaluation (10 episodes, eps 0.01) and training scores",
     )
-    if state != "done":
-        headline = f"**In progress: the run has not reached {run.total_steps:,} agent steps (status below).**"
-    else:
-        reached_bar = "reached" if rundata.first_at(evals, bar) else "not reached"
-        headline = (
-            f"**Done: {run.total_steps:,} agent steps. The target, an evaluation mean >= {bar}, was {reached_bar}: "
-            f"best {rundata.best_eval_text(evals)}.**"
-        )
     findings, notes = pages.sections(STUDY, "findings.md"), pages.sections(STUDY, "notes.md")
     page = pages.write(
         STUDY,
-        headline=headline,
-        summary=(
-            f"| {name} | {state} ({reached:,} agent steps) | {rundata.first_at_text(evals, bar)} | "
-            f"{rundata.best_eval_text(evals)} | {rundata.machine_and_commit(name)} |"
-        ),
-        command=" ".join(["python train.py", *run.train_flags(), "--run-dir", str(run.live.relative_to(LAB.parent))]),
-        evals="\n".join(rows),
-        findings=findings.get(name, "none yet"),
-        so_far="" if state == "done" else " so far",
-        notes=notes.get(name, "none"),
+        headline=headline(started, bar),
+        rows="\n".join(row(n, planned[n], bar) for n in started),
+        runs="\n\n".join(section(n, planned[n], findings, notes) for n in started),
     )
     return [page, HERE / "breakout-curve.png"]
