@@ -196,8 +196,8 @@ def load_agent(path: str | Path, policy: PolicyNet | None = None):
     policy = policy or c.eval_policy
     if policy == "averaged" and state.averaged_params is None:
         raise checkpoint.CheckpointError(
-            f"{ckpt} keeps no averaged net (its run trained with policy_average_tau 0); the online net plays with "
-            "policy 'online'"
+            f"{ckpt} keeps no averaged net (its run trained with policy_average_tau 0); its online net plays with "
+            "policy 'online' (evaluate --policy online)"
         )
     return c, policy_params(state, policy), ckpt
 
