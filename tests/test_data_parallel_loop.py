@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -25,8 +23,8 @@ from jax_ddqn import checkpoint
 from jax_ddqn.config import ConfigError, preset
 from jax_ddqn.loop import train
 from jax_ddqn.run_log import read_metrics
+from tests.simulated_devices import run_on_simulated_devices
 
-ROOT = Path(__file__).resolve().parents[1]
 DEVICES = 2
 # Global agent steps (8 lanes per iteration: 4 per device); warm-up is the preset's 256. 50-step episodes (200
 # frames): every lane ends one in each segment. An evaluation at the end of each segment plays device 0's params.
@@ -87,24 +85,7 @@ def two_device_run(out: Path) -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> tuple[Path, dict[str, np.ndarray]]:
     out = tmp_path_factory.mktemp("data-parallel")
-    # rbg keys for the reason tests/test_parallel.py gives (threefry's network init compiles ~3x slower on XLA:CPU);
-    # nothing here compares against numbers drawn by another generator.
-    env = {
-        **os.environ,
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}",
-        "JAX_PLATFORMS": "cpu",
-        "JAX_DEFAULT_PRNG_IMPL": "rbg",
-    }
-    proc = subprocess.run(
-        [sys.executable, "-m", "tests.test_data_parallel_loop", str(out)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr[-6000:]
+    run_on_simulated_devices("tests.test_data_parallel_loop", out, DEVICES)
     return out / "run", dict(np.load(out / "results.npz"))
 
 

@@ -8,11 +8,8 @@ compare those in numpy. Mutations each test was run against and caught are named
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 from functools import partial
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,9 +17,9 @@ import numpy as np
 import pytest
 
 from jax_ddqn import make_learner, parallel, preset, prioritized, replay
+from tests.simulated_devices import run_on_simulated_devices
 from tests.test_update_reference import hand_batch
 
-ROOT = Path(__file__).resolve().parents[1]
 N_ACTIONS = 4
 DEVICES = 2
 LEARN_CALLS = 3
@@ -197,25 +194,7 @@ def two_device_results() -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict[str, np.ndarray]:
     out = tmp_path_factory.mktemp("parallel") / "results.npz"
-    # rbg rather than threefry keys: XLA:CPU took ~10 s of CPU to compile threefry's network init and ~3 s for
-    # rbg's, and nothing checked here depends on which generator draws the numbers (every key is derived the same
-    # way on the devices and in the reference).
-    env = {
-        **os.environ,
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={DEVICES}",
-        "JAX_PLATFORMS": "cpu",
-        "JAX_DEFAULT_PRNG_IMPL": "rbg",
-    }
-    proc = subprocess.run(
-        [sys.executable, "-m", "tests.test_parallel", str(out)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr[-6000:]
+    run_on_simulated_devices("tests.test_parallel", out, DEVICES)
     return dict(np.load(out))
 
 
