@@ -26,7 +26,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from throughput import ROOT, interleaved_ms
+from throughput import ROOT, filled_buffer, interleaved_ms
 from update_cases import case_config, run_cases_and_write, runs_of
 
 from jax_ddqn import replay
@@ -54,29 +54,6 @@ VARIANTS = {
     "screen 64x64": dict(screen_size=64),
     "screen 84x84": dict(screen_size=84),
 }
-
-
-def filled_buffer(c, rows: int = 64):
-    """`rows` env iterations of random frames through `replay.add` (priorities at the running max when PER is on)."""
-    buf = replay.init(
-        c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
-    )
-    rng = np.random.default_rng(0)
-    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
-    n = c.num_envs
-    for i in range(rows):
-        buf = add(
-            buf,
-            replay.StepRow(
-                rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
-                rng.integers(0, 6, n),
-                rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
-                rng.random(n) < 0.05,
-                np.ones(n, bool),
-                np.full(n, i == 0),
-            ),
-        )
-    return buf
 
 
 def learn_keeping_priorities(learner):

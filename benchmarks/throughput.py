@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import resource
@@ -210,10 +211,13 @@ def state_and_metrics(learner):
     return learn
 
 
-def _filled_buffer(c, rows: int):
-    buf = replay.init(c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack)
+def filled_buffer(c, rows: int = 64):
+    """`rows` env iterations of random frames through `replay.add` (priorities at the running max when PER is on)."""
+    buf = replay.init(
+        c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
+    )
     rng = np.random.default_rng(0)
-    add = jax.jit(replay.add, donate_argnums=0)
+    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
     n = c.num_envs
     for i in range(rows):
         buf = add(
@@ -221,13 +225,13 @@ def _filled_buffer(c, rows: int):
             replay.StepRow(
                 rng.integers(0, 256, (n, c.screen_size, c.screen_size), dtype=np.uint8),
                 rng.integers(0, 6, n),
-                np.zeros(n, np.float32),
-                np.zeros(n, bool),
+                rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
+                rng.random(n) < 0.05,
                 np.ones(n, bool),
                 np.full(n, i == 0),
             ),
         )
-    return buf, add
+    return buf
 
 
 def fused_program(c, rows: int = 64):
@@ -235,7 +239,8 @@ def fused_program(c, rows: int = 64):
     `rows` env iterations of random frames."""
     learner = make_learner(c, 6)
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
-    holder["buf"], add = _filled_buffer(c, rows)
+    holder["buf"] = filled_buffer(c, rows)
+    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
     learn = jax.jit(learner.learn, donate_argnums=1)  # as the host loop: an undonated returned buffer is copied
     row = replay.StepRow(
         np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8),
@@ -272,7 +277,7 @@ def unrolled_program(c):
         return state, metrics
 
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
-    buf, _ = _filled_buffer(c, 64)
+    buf = filled_buffer(c)
     learn = jax.jit(learn_unrolled)
 
     def call():
