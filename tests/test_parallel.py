@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jax_ddqn import make_learner, parallel, preset, prioritized, replay
+from jax_ddqn import make_learner, parallel, prioritized, replay
 from tests.simulated_devices import run_on_simulated_devices
+from tests.test_update_reference import config as reference_config
 from tests.test_update_reference import hand_batch
 
 N_ACTIONS = 4
@@ -35,25 +36,7 @@ def config():
     # of the smaller gradients. PER is on for `learn`; `update` is unweighted either way. One update per `learn`
     # call (env_steps_per_update = num_envs), so a call is one `sample_and_update` and its reference is one
     # update: K > 1 is the same scan as on one device (tests/test_update_reference.py checks it there).
-    return preset(
-        "tiny",
-        gamma=0.9,
-        huber_delta=0.5,
-        learning_rate=1e-2,
-        lr_decay_every_updates=1,
-        lr_decay_factor=0.5,
-        adam_eps=1e-4,
-        max_grad_norm=10.0,
-        target_tau=0.3,
-        target_update_every_updates=1,
-        target_hard_copy_every_updates=2,
-        env_steps_per_update=4,
-        replay_capacity=200,
-        warmup_env_steps=40,
-        batch_size=8,
-        per_alpha=0.6,
-        per_beta_start=0.4,
-    )
+    return reference_config(max_grad_norm=10.0, env_steps_per_update=4, per_alpha=0.6, per_beta_start=0.4)
 
 
 # --- the two-device program (runs in the subprocess) ---------------------------------------------------------
