@@ -11,6 +11,7 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
                                   probability) in a committed `python -m jax_ddqn.evaluate CKPT --protocols
                                   --json-out FILE` result, FILE from studies/: -11.1 +- 12.4
     [[protocolgames data_efficient/probes/warm2k-s0-100k.json 0.05 0]]  that protocol's games, as `games`
+    [[protocols pretrained/pong/eval-protocols.json]]  every protocol of such a result as a table, a row each
     [[snapshots data_efficient/probes/mdqn-s0-100k-snapshots.json]]  a committed `studies/snapshots.py` result:
                                   each snapshot's mean and games won, in step order: 100k -8.9 (3 of 10 won), ...
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
@@ -26,6 +27,12 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[return noisy-s0 25k 200k]]  one such mean
     [[episodes lean-s0 162.5k 212.5k]]  the lowest and highest training episode score from the first step to
                                   the second (left out): 7 to 21
+
+A shipped agent's (a folder pretrained/NAME that studies/ship_agent.py wrote; a FILE of it is named from the
+repository root, as pretrained/pong/eval-protocols.json above):
+
+    [[agent pretrained/pong]]     its eval.json, the fresh evaluation it shipped with: 19.6 +- 0.9 (min 18, max 21)
+    [[agentbest pretrained/pong]] the periodic evaluation of the checkpoint it ships, from its curve: 20.2 at 502k
 
 Not from a run: `cost` reads benchmarks/results/extensions-cost.json, the data of docs/extensions-cost.md.
 
@@ -43,14 +50,17 @@ import json
 import re
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
+from jax_ddqn.run_log import read_metrics
 from studies import rundata
 from studies.plans import ROOT, PlanError
 
 PLACEHOLDER = re.compile(r"\[\[([^\[\]]+)\]\]")
 EXTENSIONS_COST = ROOT / "benchmarks" / "results" / "extensions-cost.json"  # benchmarks/extensions_cost.py writes it
+AGENTS = "pretrained"  # the folder of the shipped agents, each one studies/ship_agent.py wrote
 
 
 class FigureError(ValueError):
@@ -109,10 +119,42 @@ def _one_protocol(path: str, eps: str, sticky: str) -> dict:
 
 
 def _committed(path: str, made_by: str) -> dict:
-    where = ROOT / "studies" / path
+    where = ROOT / path if path.startswith(f"{AGENTS}/") else ROOT / "studies" / path
     if not where.exists():
         raise FigureError(f"no {where.relative_to(ROOT)}: commit the {made_by} result there")
     return json.loads(where.read_text())
+
+
+def protocols_table(path: str) -> str:
+    """Every protocol of a committed `--protocols` result, a table row each."""
+    held = _committed(path, "--protocols")["protocols"]
+    lines = ["| eps | sticky actions | episodes | mean +- std | min | max |", "| --- | --- | --- | --- | --- | --- |"]
+    lines += [
+        f"| {p['eps']} | p = {p['sticky_action_prob']} | {p['episodes']} | {_pm(p)} | {p['min']:g} | {p['max']:g} |"
+        for p in held
+    ]
+    return "\n".join(lines)
+
+
+def _agent_dir(path: str) -> Path:
+    where = ROOT / path
+    if where.parent != ROOT / AGENTS or not (where / "eval.json").is_file():
+        raise FigureError(f"{path} is not a shipped agent (a folder {AGENTS}/NAME with an eval.json)")
+    return where
+
+
+def _agent(path: str) -> str:
+    e = json.loads((_agent_dir(path) / "eval.json").read_text())
+    return f"{_pm(e)} (min {e['min']:g}, max {e['max']:g})"
+
+
+def _agent_best(path: str) -> str:
+    where = _agent_dir(path)
+    step = json.loads((where / "eval.json").read_text())["shipped_from"]["env_steps"]
+    evals = [e for e in read_metrics(where) if e["kind"] == "eval" and e["env_step"] == step]
+    if len(evals) != 1:
+        raise FigureError(f"{path}/metrics.jsonl has no one evaluation at its checkpoint's {step} agent steps")
+    return f"{evals[0]['mean']:.1f} at {_step_text(step)}"
 
 
 def _snapshots(path: str) -> str:
@@ -215,7 +257,10 @@ FIGURES: dict[str, Callable[..., str]] = {
     "lengths": _lengths,
     "protocol": lambda path, eps, sticky: _pm(_one_protocol(path, eps, sticky)),
     "protocolgames": lambda path, eps, sticky: _games_text(_one_protocol(path, eps, sticky)["returns"]),
+    "protocols": protocols_table,
     "snapshots": _snapshots,
+    "agent": _agent,
+    "agentbest": _agent_best,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies import pages, plans, rundata
+from studies import figures, pages, plans, rundata
 from studies.plans import LAB, ROOT, settings
 
 PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
@@ -178,25 +178,14 @@ def default_pace() -> str:
     )
 
 
-def protocols_table() -> str:
-    """The shipped agent under every protocol (pretrained/pong/eval-protocols.json)."""
-    protocols = json.loads((PRETRAINED / "eval-protocols.json").read_text())["protocols"]
-    lines = ["| eps | sticky actions | episodes | mean +- std | min | max |", "| --- | --- | --- | --- | --- | --- |"]
-    lines += [
-        f"| {p['eps']} | p = {p['sticky_action_prob']} | {p['episodes']} | {p['mean']:.1f} +- {p['std']:.1f} | "
-        f"{p['min']:g} | {p['max']:g} |"
-        for p in protocols
-    ]
-    return "\n".join(lines)
-
-
 def build() -> list[Path]:
     entries = rows()
     (LAB / "results.json").write_text(
         json.dumps({"protocol": PROTOCOL, "same_cpu": SAME_CPU, "rows": entries}, indent=1) + "\n"
     )
     page = LAB / "results.md"
-    fields = dict(headline=table(entries, page), protocols=protocols_table(), pace=default_pace())
+    protocols = figures.protocols_table(f"{PRETRAINED.relative_to(ROOT)}/eval-protocols.json")
+    fields = dict(headline=table(entries, page), protocols=protocols, pace=default_pace())
     for study in plans.studies():
         fields[f"{study}_status"] = (
             ", ".join(

@@ -6,7 +6,9 @@ DEST gets the run's config.json and metrics.jsonl (the real curve the notebooks 
 summary.json and curve.png when the run has them, `checkpoints/step_<N>/` copied from
 RUN/best (the learner at the run's best periodic evaluation; the latest checkpoint if the
 run has no best/), and eval.json: a fresh evaluation of that checkpoint by
-`python -m jax_ddqn.evaluate` on seeds the training evaluations never used.
+`python -m jax_ddqn.evaluate` on seeds the training evaluations never used. DEST/README.md is then built by
+`python studies/lab.py report` from DEST/page.md, whose figures are placeholders read from these files
+(studies/figures.py: agent, agentbest, protocol, protocols).
 """
 
 from __future__ import annotations

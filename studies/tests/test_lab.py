@@ -249,6 +249,34 @@ def test_protocol_reads_one_protocol_of_a_committed_protocols_result(tmp_path, m
         figures.render("[[protocol s/q.json 0.05 0]]", "t")
 
 
+def test_a_shipped_agents_figures_read_its_own_files(tmp_path, monkeypatch):
+    monkeypatch.setattr(figures, "ROOT", tmp_path)
+    agent = tmp_path / "pretrained" / "a"
+    agent.mkdir(parents=True)
+    fresh = dict(mean=19.63, std=0.92, min=18.0, max=21.0, shipped_from=dict(env_steps=502_000))
+    (agent / "eval.json").write_text(json.dumps(fresh))
+    periodic = [dict(kind="eval", env_step=s, mean=m) for s, m in ((477_000, 8.5), (502_000, 20.2), (527_000, 19.0))]
+    (agent / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in periodic))
+    protocols = [
+        dict(eps=0.01, sticky_action_prob=0.0, episodes=30, mean=20.03, std=0.8, min=18.0, max=21.0),
+        dict(eps=0.05, sticky_action_prob=0.25, episodes=30, mean=4.53, std=4.5514, min=-7.0, max=12.0),
+    ]
+    (agent / "eval-protocols.json").write_text(json.dumps({"protocols": protocols}))
+    assert figures.render("[[agent pretrained/a]]; [[agentbest pretrained/a]]", "t") == (
+        "19.6 +- 0.9 (min 18, max 21); 20.2 at 502k"
+    )
+    assert figures.render("[[protocol pretrained/a/eval-protocols.json 0.05 0.25]]", "t") == "4.5 +- 4.6"
+    assert figures.render("[[protocols pretrained/a/eval-protocols.json]]", "t").splitlines()[2:] == [
+        "| 0.01 | p = 0.0 | 30 | 20.0 +- 0.8 | 18 | 21 |",
+        "| 0.05 | p = 0.25 | 30 | 4.5 +- 4.6 | -7 | 12 |",
+    ]
+    with pytest.raises(figures.FigureError, match="studies/a is not a shipped agent"):
+        figures.render("[[agent studies/a]]", "t")
+    (agent / "metrics.jsonl").write_text(json.dumps(periodic[0]) + "\n")
+    with pytest.raises(figures.FigureError, match="no one evaluation at its checkpoint's 502000 agent steps"):
+        figures.render("[[agentbest pretrained/a]]", "t")
+
+
 def test_a_recipe_whose_runs_play_the_average_at_the_main_protocol_gets_a_row_for_each_net(monkeypatch):
     """A run whose eval2 plays the averaged net on eval's games (same step, eps, sticky actions, seed) is two
     recipes' seed: the seeds table gives the online net's row (eval) and the average's (eval2), each with its own

@@ -1,6 +1,6 @@
 """Every generated page is what the committed runs give: `python studies/lab.py report` rewrites each study's
-page, the results index and the README's table, and a page edited by hand, or left behind by a change to the data
-or the code, differs. The test puts every file back as it found it."""
+page, each shipped agent's, the results index and the README's table, and a page edited by hand, or left behind
+by a change to the data or the code, differs. The test puts every file back as it found it."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from studies import lab, rundata
 def snapshot() -> dict[Path, bytes]:
     """Every file the report may write: the lab's pages, data and pictures, and the README."""
     files = [lab.ROOT / "README.md", *(p for p in (lab.ROOT / "studies").rglob("*") if p.is_file())]
+    files += (lab.ROOT / "pretrained").glob("*/README.md")
     return {p: p.read_bytes() for p in files if "runs" not in p.relative_to(lab.ROOT).parts}
 
 
