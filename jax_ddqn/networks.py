@@ -27,9 +27,9 @@ ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] 
 class Im2ColConv(nn.Module):
     """Strided conv as strided slices + one matmul; same params, padding and outputs as `nn.Conv`.
 
-    XLA's CPU convolutions are slow for these small Atari layers; a single
-    [B*H'*W', k*k*C] x [k*k*C, F] matmul is 1.5-2x faster forward and backward
-    (benchmarks/throughput.py), and the kernel layout [kh, kw, C, F] is nn.Conv's.
+    XLA's CPU convolutions are slow for these small Atari layers; a single [B*H'*W', k*k*C] x [k*k*C, F] matmul
+    is faster forward and backward (docs/benchmarks.md: the "fused K=2" columns, with and without XLA convs, from
+    benchmarks/throughput.py), and the kernel layout [kh, kw, C, F] is nn.Conv's.
     """
 
     features: int

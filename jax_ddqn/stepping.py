@@ -142,7 +142,7 @@ def act_and_add(
     learner: Learner, frame_stack: int, branch: Callable, params, buffer, obs, row, key, iteration, eps, add
 ):
     """Acting and the replay add as one dispatch on the host loop, whose per-call overhead is a large share of an
-    env step that raw ALE takes ~1-2 ms for."""
+    env step (raw AtariVectorEnv's time per step is on docs/benchmarks.md, the env-layer rows)."""
     actions = learner.act(params, obs, jax.random.fold_in(key, iteration), eps)
     return actions, branch(add, partial(replay.add, frame_stack=frame_stack), lambda b, _: b, buffer, row)
 
