@@ -211,13 +211,20 @@ def state_and_metrics(learner):
     return learn
 
 
+@functools.cache
+def jitted_add(frame_stack: int):
+    """`replay.add` jitted with the buffer donated, one per frame stack, so a buffer filled here and the program that
+    adds to it afterwards share one compiled add."""
+    return jax.jit(functools.partial(replay.add, frame_stack=frame_stack), donate_argnums=0)
+
+
 def filled_buffer(c, rows: int = 64):
     """`rows` env iterations of random frames through `replay.add` (priorities at the running max when PER is on)."""
     buf = replay.init(
         c.replay_capacity, c.num_envs, (c.screen_size, c.screen_size), c.frame_stack, prioritized=c.per_alpha > 0
     )
     rng = np.random.default_rng(0)
-    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
+    add = jitted_add(c.frame_stack)
     n = c.num_envs
     for i in range(rows):
         buf = add(
@@ -240,7 +247,7 @@ def fused_program(c, rows: int = 64):
     learner = make_learner(c, 6)
     holder = {"state": learner.init(jax.random.PRNGKey(0))}
     holder["buf"] = filled_buffer(c, rows)
-    add = jax.jit(functools.partial(replay.add, frame_stack=c.frame_stack), donate_argnums=0)
+    add = jitted_add(c.frame_stack)
     learn = jax.jit(learner.learn, donate_argnums=1)  # as the host loop: an undonated returned buffer is copied
     row = replay.StepRow(
         np.zeros((c.num_envs, c.screen_size, c.screen_size), np.uint8),

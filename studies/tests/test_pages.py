@@ -10,7 +10,7 @@ from studies import lab, rundata
 
 
 def snapshot() -> dict[Path, bytes]:
-    """Every file the report may write: the lab's pages, data and pictures, and the README."""
+    """Every file the report may write: the lab's pages, data and pictures, the shipped agents' pages, the README."""
     files = [lab.ROOT / "README.md", *(p for p in (lab.ROOT / "studies").rglob("*") if p.is_file())]
     files += (lab.ROOT / "pretrained").glob("*/README.md")
     return {p: p.read_bytes() for p in files if "runs" not in p.relative_to(lab.ROOT).parts}
