@@ -1,8 +1,8 @@
 """Train a Double DQN agent on an ALE game.
 
-    python train.py                                # Pong, default preset
+    python train.py                                # Pong, the `fast` preset (config.DEFAULT_PRESET)
     python train.py --game breakout --preset seed  # the report's settings on Breakout
-    python train.py --resume runs/pong-default-s0  # continue a run from its latest checkpoint
+    python train.py --resume runs/pong-fast-s0     # continue a run from its latest checkpoint
     python train.py --preset tiny --help           # every setting, with that preset's defaults
 
 On P machines (one process each), the same command on each with --coordinator HOST:PORT (process 0's address)
@@ -18,7 +18,7 @@ import tyro
 
 from jax_ddqn import parallel
 from jax_ddqn.checkpoint import CheckpointError
-from jax_ddqn.config import PRESET_NAMES, Config, ConfigError, cli_default
+from jax_ddqn.config import DEFAULT_PRESET, PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
 from jax_ddqn.loop import NonFiniteError, train
 from jax_ddqn.run_dir import RunDirError, load_run_config, resume_config
@@ -35,7 +35,7 @@ def parse(argv: list[str]) -> tuple[Config, bool]:
         saved = load_run_config(known.resume)
         asked = [*rest, "--preset", known.preset] if known.preset else rest  # so a --preset given is checked too
         return resume_config(saved, tyro.cli(Config, args=asked, default=saved, description=__doc__)), True
-    name = known.preset or "default"
+    name = known.preset or DEFAULT_PRESET
     help_text = f"{__doc__}\nPresets: {', '.join(PRESET_NAMES)} (defaults below are preset '{name}')."
     config = tyro.cli(Config, args=["--preset", name, *rest], default=cli_default(name), description=help_text)
     check_game(config.game)

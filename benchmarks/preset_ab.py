@@ -1,13 +1,13 @@
-"""Two presets' cost per agent step, side by side on one machine: the `fast` preset against `default`.
+"""Two presets' cost per agent step, side by side on one machine: the `fast` preset against `ddqn`.
 
-    python benchmarks/preset_ab.py [--presets default fast --steps 10000 --rounds 2]
+    python benchmarks/preset_ab.py [--presets ddqn fast --steps 10000 --rounds 2]
         [--out benchmarks/results/preset-ab.json]
 
-The wall-clock target of #20 (half of `default`'s minutes to a first evaluation >= 18, on the same machine) is
-agent steps times the cost of each. The study's runs give the agent steps (a seed replays bit for bit on the
-AMD EPYCs compared, docs/reproducibility.md) but ran on different CPUs; this gives the cost of each, measured in
-one run. Each leg is a fresh `train.py --preset P` run: its warm-up (`warmup_env_steps`, no learning), then
-`--steps` agent steps of learning, no evaluation; the figure per leg is the median of its learning train
+The wall-clock target of #20 (half of `ddqn`'s minutes, then named `default`, to a first evaluation >= 18, on the
+same machine) is agent steps times the cost of each. The study's runs give the agent steps (a seed replays bit for
+bit on the AMD EPYCs compared, docs/reproducibility.md) but ran on different CPUs; this gives the cost of each,
+measured in one run. Each leg is a fresh `train.py --preset P` run: its warm-up (`warmup_env_steps`, no learning),
+then `--steps` agent steps of learning, no evaluation; the figure per leg is the median of its learning train
 records' steps/s, the first (which holds the compilation) dropped. Presets alternate leg by leg, so drift in the
 machine's speed hits both.
 """
@@ -65,7 +65,7 @@ def leg(name: str, steps: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--presets", nargs=2, default=["default", "fast"])
+    ap.add_argument("--presets", nargs=2, default=["ddqn", "fast"])
     ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/preset-ab.json")

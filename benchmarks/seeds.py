@@ -1,6 +1,6 @@
 """S seeds in one program (`--num-seeds S`) against S separate processes, side by side on this machine.
 
-    python benchmarks/seeds.py [--seeds 1 2 4 8 --steps 1600 --rounds 1 --preset default]
+    python benchmarks/seeds.py [--seeds 1 2 4 8 --steps 1600 --rounds 1 --preset ddqn]
         [--out benchmarks/results/seeds.json --page docs/seeds.md] [--add | --from-json]
 
 For each S, in turn (one program, then S processes started together, then the next S, and again per round, so
@@ -11,7 +11,7 @@ each one's first learning train record, past its compilation, to the first of th
 time-stamped by polling), over that window. One program: its median over its learning log windows, the first
 (compilation) dropped, times S. Per seed: that divided by S. (Run 1 summed each process's own median for S
 processes too, which overstates them where their learning did not overlap; the page says so.) Learning at the
-preset's replay ratio is what costs: an agent step of `default` is one gradient update. The S = 1 pair is one run
+preset's replay ratio is what costs: an agent step of `ddqn` is one gradient update. The S = 1 pair is one run
 twice: its gap is the noise floor. With `--add`, this run's rows join the runs already in `--out` (same preset and
 machine only), each row labelled by its run, so S = 8 can be measured in a later session without redoing S = 1, 2, 4.
 """
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jax_ddqn.config import preset
+from jax_ddqn.config import present_name, preset
 from jax_ddqn.machine import describe
 from jax_ddqn.run_dir import run_info
 from jax_ddqn.run_log import read_metrics
@@ -245,13 +245,14 @@ def run_line(i: int, run: dict) -> str:
 def page(result: dict) -> str:
     rows, verdict = table(result)
     runs = runs_of(result)
-    every = preset(runs[0]["args"]["preset"]).env_steps_per_update
+    name = present_name(runs[0]["args"]["preset"])
+    every = preset(name).env_steps_per_update
     updates = "one gradient update per agent step" if every == 1 else f"one gradient update per {every} agent steps"
     return PAGE.format(
         rows=rows,
         verdict=verdict,
         updates=updates,
-        preset=runs[0]["args"]["preset"],
+        preset=name,
         runs="\n\n".join(run_line(i, r) for i, r in enumerate(runs, 1)),
     )
 
@@ -261,7 +262,10 @@ def added_to(path: Path, run: dict) -> dict:
     runs of one preset on one kind of machine share a table (wall-clock compares on the same machine only)."""
     runs = runs_of(json.loads(path.read_text())) if path.exists() else []
     for old in runs:
-        if (old["machine"], old["args"]["preset"]) != (run["machine"], run["args"]["preset"]):
+        if (old["machine"], present_name(old["args"]["preset"])) != (
+            run["machine"],
+            present_name(run["args"]["preset"]),
+        ):
             raise SystemExit(
                 f"{path} holds a run on {describe(old['machine'])} with preset {old['args']['preset']}; "
                 f"this one is on {describe(run['machine'])} with {run['args']['preset']}: write it to "
@@ -276,7 +280,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1_600)
     ap.add_argument("--warmup", type=int, default=1_600)
     ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--preset", default="default")
+    ap.add_argument("--preset", default="ddqn")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/seeds.json")
     ap.add_argument("--page", type=Path, default=ROOT / "docs/seeds.md")
     ap.add_argument("--add", action="store_true", help="add this run's rows to the runs already in --out")

@@ -28,7 +28,7 @@ from seeds import runs_of as seeds_runs
 from seeds import table as seeds_table
 
 from jax_ddqn import replay
-from jax_ddqn.config import preset
+from jax_ddqn.config import present_name, preset
 from jax_ddqn.envs import make_vector_env
 from jax_ddqn.learner import make_learner
 from jax_ddqn.machine import describe
@@ -81,7 +81,7 @@ def repeated(call, n: int):
 def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
     """Steps/s of the raw vector env, our two env halves, the XLA-scan ceiling and the policy forward alone, all
     interleaved round by round, `chunk` env steps per call."""
-    c = preset("default", num_envs=num_envs)
+    c = preset("ddqn", num_envs=num_envs)
     rng = np.random.default_rng(0)
     raw = make_vector_env(c, num_envs)
     raw.reset(seed=0)
@@ -408,7 +408,7 @@ def bench_learners(quick: bool) -> list[dict]:
     rows = []
     # The Nature CNN at both sizes (the speed issue's network), then the default preset's own 42x42 network.
     nature = [(42, 32), (84, 32)] if quick else [(42, 32), (42, 128), (84, 32), (84, 128)]
-    cases = [(side, batch, "nature") for side, batch in nature] + [(42, 32, preset("default").architecture)]
+    cases = [(side, batch, "nature") for side, batch in nature] + [(42, 32, preset("ddqn").architecture)]
     for side, batch, architecture in cases:
         shared = dict(
             screen_size=side,
@@ -418,9 +418,9 @@ def bench_learners(quick: bool) -> list[dict]:
             warmup_env_steps=1_000,
             architecture=architecture,
         )
-        k2, k1, k8 = (preset("default", env_steps_per_update=s, **shared) for s in (4, 8, 1))  # K = 8 envs / s
+        k2, k1, k8 = (preset("ddqn", env_steps_per_update=s, **shared) for s in (4, 8, 1))  # K = 8 envs / s
         xla = preset(
-            "default", env_steps_per_update=4, conv_impl="xla", loop="host", **shared
+            "ddqn", env_steps_per_update=4, conv_impl="xla", loop="host", **shared
         )  # XLA convs: host loop only
         programs = dict(
             fused_k8=fused_program(k8),
@@ -629,7 +629,7 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
         rows.append((f"learner >= 2x plain JAX ({net})", measured, ratio >= 2.0, why))
 
     def fastest_run(name):  # the preset's faster loop: what a user choosing `--loop` gets
-        runs = [e for e in r["end_to_end"] if e["preset"] == name and e["learning_steps_per_s"]]
+        runs = [e for e in r["end_to_end"] if present_name(e["preset"]) == name and e["learning_steps_per_s"]]
         return max(runs, key=lambda e: e["learning_steps_per_s"], default=None)
 
     def update_bound(name, architecture, screen, run, needed_sps):  # why an end-to-end figure falls short
@@ -655,17 +655,17 @@ def targets(r: dict) -> list[tuple[str, str, bool, str]]:
                 "-" if sps >= 150 else update_bound("cleanrl", "nature", 84, cleanrl, 150),
             )
         )
-    if (default := fastest_run("default")) is not None:
+    if (default := fastest_run("ddqn")) is not None:
         share = default["learning_steps_per_s"] / env8["raw_steps_per_s"]
-        d = preset("default")
+        d = preset("ddqn")
         rows.append(
             (
-                f"default end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
+                f"`ddqn` end to end >= 0.7x the raw env limit (`--loop {default.get('loop', 'host')}`)",
                 f"{share:.2f}x of raw 8-env steps/s",
                 share >= 0.7,
                 "-"
                 if share >= 0.7
-                else update_bound("default", d.architecture, d.screen_size, default, 0.7 * env8["raw_steps_per_s"]),
+                else update_bound("ddqn", d.architecture, d.screen_size, default, 0.7 * env8["raw_steps_per_s"]),
             )
         )
     for side in sorted({x["screen"] for x in r["replay"]}):
@@ -693,7 +693,7 @@ def seeds_section(path: Path) -> list[str]:
         "## Many seeds in one program (`--num-seeds S`) against S processes",
         "",
         "Separate runs, not this page's (`benchmarks/seeds.py`, preset "
-        f"`{seeds_runs(r)[0]['args']['preset']}`); how they were measured: [seeds.md](seeds.md).",
+        f"`{present_name(seeds_runs(r)[0]['args']['preset'])}`); how they were measured: [seeds.md](seeds.md).",
         "",
         rows,
         "",
@@ -812,7 +812,7 @@ def write_markdown(result: dict, path: Path) -> None:
         "| --- | --- | --- | --- | --- |",
     ]
     lines += [
-        f"| {e['preset']} | {e.get('loop', 'host')} | {e['env_steps']:,} | {e['wall_s']:.0f} | "
+        f"| {present_name(e['preset'])} | {e.get('loop', 'host')} | {e['env_steps']:,} | {e['wall_s']:.0f} | "
         f"{fmt(e['learning_steps_per_s'], '.0f')} |"
         for e in r["end_to_end"]
     ]
@@ -854,7 +854,7 @@ def main() -> None:
     result["replay"] = bench_replay()
     result["end_to_end"] = [
         bench_end_to_end(name, loop, steps)
-        for name, steps in (("default", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))
+        for name, steps in (("ddqn", 6_000 if args.quick else 20_000), ("cleanrl", 4_000 if args.quick else 10_000))
         for loop in ("host", "compiled")
     ]
     out = Path(args.out)

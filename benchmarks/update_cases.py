@@ -27,7 +27,7 @@ CASES = {  # name: preset overrides; K = 8 updates per call, the default preset'
 def case_config(overrides: dict) -> Config:
     """A case's config: the default preset's learner (8 envs, one update per agent step) with a small replay."""
     return preset(
-        "default", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000, **overrides
+        "ddqn", num_envs=8, env_steps_per_update=1, replay_capacity=8_000, warmup_env_steps=1_000, **overrides
     )
 
 

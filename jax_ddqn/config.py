@@ -58,8 +58,9 @@ class Config:
     """
 
     # --- run -------------------------------------------------------------------
-    preset: str = "default"
-    """Named preset the other defaults came from (default, fast, seed, cleanrl, tiny)."""
+    preset: str = "ddqn"
+    """Named preset the other defaults came from (ddqn, fast, seed, cleanrl, tiny); `python train.py` without
+    --preset runs DEFAULT_PRESET, and these field defaults are `ddqn`'s."""
     game: str = "pong"
     """ALE game, snake_case ROM name (pong, breakout, ms_pacman, ...)."""
     seed: int = 0
@@ -284,7 +285,7 @@ def _require(ok: bool, field: str, value, allowed: str) -> None:
 
 def validate(c: Config) -> None:
     """Fail before any work starts, naming the field and what is allowed."""
-    _require(c.preset in PRESET_NAMES, "preset", c.preset, f"must be one of {PRESET_NAMES}")
+    _require(c.preset in PRESET_NAMES, "preset", c.preset, allowed_presets(c.preset))
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
     _require(c.conv_impl in CONV_IMPLS, "conv_impl", c.conv_impl, f"must be one of {CONV_IMPLS}")
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
@@ -536,13 +537,14 @@ def seed_configs(c: Config) -> list[Config]:
 
 
 PRESETS: dict[str, dict] = {
-    # Pure Double DQN tuned for fast Pong on 2 CPU cores (studies/pong_tuning/README.md, run tuneJ): the field
-    # defaults above, the crop the game's (GAME_CROPS). The other presets name every field they take from
-    # elsewhere, network and crop included.
-    "default": {},
-    # The default with 3-step returns and epsilon annealed over 50k agent steps instead of 150k: the extensions
-    # study's fastest candidate to a first evaluation >= 18 over three seeds (runs fast-s0..2; its figures are on
-    # studies/extensions/README.md and the results index, studies/results.md).
+    # Pure Double DQN (one-step targets) tuned for fast Pong on 2 CPU cores (studies/pong_tuning/README.md, run
+    # tuneJ): the field defaults above, the crop the game's (GAME_CROPS). Named `default` until `fast` became the
+    # preset train.py runs (RENAMED_PRESETS). The other presets name every field they take from elsewhere, network
+    # and crop included.
+    "ddqn": {},
+    # `ddqn` with 3-step returns and epsilon annealed over 50k agent steps instead of 150k: the extensions study's
+    # fastest candidate to a first evaluation >= 18 over three seeds (runs fast-s0..2), and the preset train.py
+    # runs (DEFAULT_PRESET). Its figures are on studies/extensions/README.md and the results index, studies/results.md.
     "fast": dict(n_step=3, eps_decay_env_steps=50_000),
     # The report's code listing (what actually ran), not its text; gamma is unset there, 0.99 here.
     "seed": dict(
@@ -604,12 +606,31 @@ PRESETS: dict[str, dict] = {
     ),
 }
 PRESET_NAMES = tuple(PRESETS)
+# What `python train.py` runs without --preset: the best recipe measured over three seeds, to a first evaluation >= 18
+# in the fewest agent steps and minutes (the results index, studies/results.md, holds the figures and the recipes
+# still being screened against it, studies/data_efficient/README.md).
+DEFAULT_PRESET = "fast"
+# Old preset names, each with its present one: saved configs (config.json, meta.json) that hold the old name load as
+# the new one (the preset's fields are saved beside it, so nothing else changes); the CLI refuses the old name, naming
+# the new one.
+RENAMED_PRESETS = {"default": "ddqn"}
+
+
+def present_name(name: str) -> str:
+    """A preset's present name: itself, or what a renamed one is called now (for saved configs and results)."""
+    return RENAMED_PRESETS.get(name, name)
+
+
+def allowed_presets(name: str) -> str:
+    """What an unknown preset name's error says is allowed (and what an old name is now called)."""
+    renamed = f"preset {name!r} is now named {RENAMED_PRESETS[name]!r}; " if name in RENAMED_PRESETS else ""
+    return f"{renamed}must be one of {PRESET_NAMES}"
 
 
 def preset(name: str, **overrides) -> Config:
     """The named preset, with field overrides; raises ConfigError for unknown names or fields."""
     if name not in PRESETS:
-        raise ConfigError(f"invalid preset={name!r}: must be one of {PRESET_NAMES}")
+        raise ConfigError(f"invalid preset={name!r}: {allowed_presets(name)}")
     fields = {f.name for f in dataclasses.fields(Config)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
@@ -641,10 +662,13 @@ RETIRED_FIELDS: dict[str, object] = {
 
 
 def from_dict(d: dict) -> Config:
-    """A saved config (config.json, a checkpoint's meta.json): keys that name no field are dropped, and a retired
-    field must hold the value the code now always uses."""
+    """A saved config (config.json, a checkpoint's meta.json): keys that name no field are dropped, a retired
+    field must hold the value the code now always uses, and a renamed preset loads as its present name."""
     for name, kept in RETIRED_FIELDS.items():
         if name in d and d[name] != kept:
             raise ConfigError(f"invalid {name}={d[name]!r}: the option was removed; the code runs {name}={kept!r}")
     fields = {f.name for f in dataclasses.fields(Config)}
-    return Config(**{k: v for k, v in d.items() if k in fields})
+    kept = {k: v for k, v in d.items() if k in fields}
+    if "preset" in kept:
+        kept["preset"] = present_name(kept["preset"])
+    return Config(**kept)

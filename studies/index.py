@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jax_ddqn.config import DEFAULT_PRESET
 from studies import figures, pages, plans, rundata
 from studies.plans import LAB, ROOT, settings
 
@@ -53,16 +54,16 @@ def fast_row() -> dict:
     )
 
 
-def default_row() -> dict:
+def ddqn_row() -> dict:
     plan = settings("extensions")
-    seeds = [*plan["default_seeds"], *plan["tuning_seeds"]]
+    seeds = [*plan["ddqn_seeds"], *plan["tuning_seeds"]]
     firsts = sorted(rundata.first_steps_to(n, 18) for n in seeds)
     reached = [f for f in firsts if np.isfinite(f)]
     lower = firsts[len(firsts) // 2 - 1]
-    bounds = [rundata.minutes_to(n, s) for n, s in plan["default_on_same_cpu"].items()]
+    bounds = [rundata.minutes_to(n, s) for n, s in plan["ddqn_on_same_cpu"].items()]
     return dict(
         game="Pong",
-        preset="default",
+        preset="ddqn",
         result=f"first eval >= 18 on {len(reached)} of {len(seeds)} seeds by 300k",
         agent_steps=lower,
         agent_steps_note="median at least",
@@ -106,7 +107,7 @@ def breakout_row() -> dict:
 
 
 def rows() -> list[dict]:
-    return [fast_row(), default_row(), pretrained_row(), breakout_row()]
+    return [fast_row(), ddqn_row(), pretrained_row(), breakout_row()]
 
 
 def table(entries: list[dict], page: Path) -> str:
@@ -130,7 +131,7 @@ def table(entries: list[dict], page: Path) -> str:
 
 
 def draw(path: Path) -> None:
-    """The front page's picture: evaluation means of the fast and default presets' seeds against agent steps."""
+    """The front page's picture: evaluation means of the fast and ddqn presets' seeds against agent steps."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -139,7 +140,7 @@ def draw(path: Path) -> None:
     plan = settings("extensions")
     groups = (
         ("fast", plan["fast_seeds"], "tab:blue"),
-        ("default", [*plan["default_seeds"], *plan["tuning_seeds"]], "tab:gray"),
+        ("ddqn", [*plan["ddqn_seeds"], *plan["tuning_seeds"]], "tab:gray"),
     )
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for label, names, color in groups:
@@ -168,13 +169,19 @@ def draw(path: Path) -> None:
 
 
 def default_pace() -> str:
-    """How long `python train.py` takes: the default's seeds' minutes to 300k agent steps on the same CPU model."""
+    """How long `python train.py` takes: its preset's same-CPU rerun of the median seed, minutes to its end, beside
+    the `ddqn` seeds' minutes to 300k agent steps on that CPU model."""
+    if DEFAULT_PRESET != "fast":
+        raise ValueError(f"the pace line reads fast's runs, but train.py runs {DEFAULT_PRESET!r}: point it at its runs")
     plan = settings("extensions")
-    spent = {n: rundata.minutes_to(n, s) for n, s in plan["default_on_same_cpu"].items() if s == 300_000}
+    rerun = plan["median_rerun"]
+    steps = rundata.progress(rerun)[1]
+    spent = {n: rundata.minutes_to(n, s) for n, s in plan["ddqn_on_same_cpu"].items() if s == 300_000}
     minutes = ", ".join(f"{m:.0f}" for m in spent.values())
     return (
-        f"`python train.py` (the `default` preset, 600k agent steps): its seeds ran their first 300k agent steps in "
-        f"{minutes} minutes on the AMD EPYC {SAME_CPU}, evaluations included ({', '.join(spent)})."
+        f"`python train.py` (the `fast` preset, 600k agent steps): its median seed ran its first "
+        f"{steps // 1000}k agent steps in {rundata.minutes_to(rerun, steps):.0f} minutes on the AMD EPYC {SAME_CPU}, "
+        f"evaluations included ({rerun}); the `ddqn` seeds ran 300k there in {minutes} minutes ({', '.join(spent)})."
     )
 
 

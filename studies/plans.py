@@ -18,7 +18,8 @@ class PlanError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class RunPlan:
-    """One planned run: train.py's flags beyond the default preset, and where it lives."""
+    """One planned run: train.py's flags (a preset, `python train.py`'s own if none, and fields beyond it), and where
+    it lives."""
 
     study: str
     name: str

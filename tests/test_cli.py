@@ -222,6 +222,7 @@ def test_refuses_to_overwrite_a_different_run(trained_run):
         (["--eps-end", "0.5", "--eps-start", "0.2"], "invalid eps_end=0.5: must be <= eps_start=0.2"),
         (["--env-steps-per-update", "3"], "invalid env_steps_per_update=3"),
         (["--preset", "turbo"], "invalid preset='turbo'"),
+        (["--preset", "default"], "invalid preset='default': preset 'default' is now named 'ddqn'"),
         (["--crop-top", "100", "--crop-bottom", "100"], "invalid crop_bottom=100: crop_top + crop_bottom must leave"),
         (["--crop-top", "300"], "invalid crop_top=300: crop_top + crop_bottom must leave at least 50 of the 210"),
     ],

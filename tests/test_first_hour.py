@@ -3,6 +3,7 @@ recorded, and the plot of a run. Fast: nothing here trains."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -31,17 +32,17 @@ def crop(c) -> tuple[int, int]:
 
 
 def test_default_preset_crops_pong_only():
-    assert crop(preset("default", game="pong")) == (34, 16)
-    assert crop(preset("default", game="ms_pacman")) == (0, 0)
-    assert crop(preset("default", game="breakout")) == (0, 0)
+    assert crop(preset("ddqn", game="pong")) == (34, 16)
+    assert crop(preset("ddqn", game="ms_pacman")) == (0, 0)
+    assert crop(preset("ddqn", game="breakout")) == (0, 0)
     assert game_crop("PongNoFrameskip-v4") == game_crop("Pong") == GAME_CROPS["pong"]
 
 
 @pytest.mark.parametrize("game", ["pong", "ms_pacman"])
 def test_an_explicit_crop_wins_for_every_game(game):
-    assert crop(preset("default", game=game, crop_top=12)) == (12, game_crop(game)[1])
-    assert crop(preset("default", game=game, crop_top=5, crop_bottom=7)) == (5, 7)
-    assert crop(preset("default", game=game, crop_top=0, crop_bottom=0)) == (0, 0)
+    assert crop(preset("ddqn", game=game, crop_top=12)) == (12, game_crop(game)[1])
+    assert crop(preset("ddqn", game=game, crop_top=5, crop_bottom=7)) == (5, 7)
+    assert crop(preset("ddqn", game=game, crop_top=0, crop_bottom=0)) == (0, 0)
 
 
 @pytest.mark.parametrize("name", [n for n in PRESETS if "crop_top" in PRESETS[n]])
@@ -68,7 +69,7 @@ def test_cli_resolves_the_crop_like_preset(argv, expected):
 
 
 def test_resolved_config_is_saved_as_ints_and_round_trips():
-    c = preset("default", game="ms_pacman")
+    c = preset("ddqn", game="ms_pacman")
     saved = json.loads(json.dumps(to_dict(c)))
     assert (saved["crop_top"], saved["crop_bottom"]) == (0, 0)
     assert from_dict(saved) == c
@@ -79,7 +80,7 @@ def test_resume_keeps_an_old_run_dirs_concrete_crop(tmp_path):
     for game in ("pong", "ms_pacman"):
         run_dir = tmp_path / game
         run_dir.mkdir()
-        old = dict(to_dict(preset("default", game=game, crop_top=34, crop_bottom=16)), total_env_steps=1_000_000)
+        old = dict(to_dict(preset("ddqn", game=game, crop_top=34, crop_bottom=16)), total_env_steps=1_000_000)
         (run_dir / "config.json").write_text(json.dumps(dict(config=old)))
         config, resume = train.parse(["--resume", str(run_dir), "--total-steps", "1200000"])
         assert resume and crop(config) == (34, 16) and config.total_env_steps == 1_200_000
@@ -93,9 +94,9 @@ def test_shipped_agent_config_keeps_its_crop():
 
 def test_bad_crop_is_refused_naming_the_field():
     with pytest.raises(ConfigError, match=r"invalid crop_top=-1: must be an int >= 0"):
-        preset("default", crop_top=-1)
+        preset("ddqn", crop_top=-1)
     with pytest.raises(ConfigError, match="invalid crop_bottom=170: crop_top"):
-        preset("default", game="ms_pacman", crop_bottom=170)
+        preset("ddqn", game="ms_pacman", crop_bottom=170)
 
 
 def test_help_states_the_per_game_crop_and_run_length(capsys):
@@ -108,8 +109,20 @@ def test_help_states_the_per_game_crop_and_run_length(capsys):
     assert "(default: 0)" in capsys.readouterr().out
 
 
+def test_python_train_py_runs_the_fast_preset_and_old_runs_of_default_load_as_ddqn():
+    """`fast` is what a newcomer's first command trains; run directories saved while `ddqn` was named `default`
+    (pretrained/pong, the studies' runs) still load, as `ddqn`, with their own fields."""
+    config, resume = train.parse([])
+    assert (config.preset, resume) == ("fast", False)
+    assert dataclasses.replace(config, preset="ddqn", n_step=1, eps_decay_env_steps=150_000) == preset("ddqn")
+    saved = json.loads(Path("pretrained/pong/config.json").read_text())["config"]
+    assert saved["preset"] == "default" and from_dict(saved).preset == "ddqn"
+    with pytest.raises(ConfigError, match="preset 'default' is now named 'ddqn'; must be one of"):
+        preset("default")
+
+
 def test_default_run_length_and_presets_that_set_their_own():
-    assert preset("default").total_env_steps == 600_000
+    assert preset("ddqn").total_env_steps == 600_000 and preset("fast").total_env_steps == 600_000
     assert preset("cleanrl").total_env_steps == 10_000_000 and preset("tiny").total_env_steps == 2_000
 
 
@@ -117,17 +130,17 @@ def test_default_run_length_and_presets_that_set_their_own():
 
 
 def test_start_lines_name_the_run_dir_and_the_commands():
-    run_dir = Path("runs/pong-default-s0")
-    text = "\n".join(start_lines(preset("default", game="ms_pacman", seed=3), run_dir, 9, "fresh run"))
-    assert "run dir runs/pong-default-s0" in text
+    run_dir = Path("runs/pong-ddqn-s0")
+    text = "\n".join(start_lines(preset("ddqn", game="ms_pacman", seed=3), run_dir, 9, "fresh run"))
+    assert "run dir runs/pong-ddqn-s0" in text
     assert "game ms_pacman, crop rows 0 top / 0 bottom, screen 42x42, architecture a3c42, 600,000 agent steps" in text
-    assert "changed from preset 'default': seed=3" in text
-    assert "tensorboard --logdir runs/pong-default-s0/tb" in text
-    assert "python -m jax_ddqn.evaluate runs/pong-default-s0/best --episodes 10 --eps 0.01" in text
-    assert "python train.py --resume runs/pong-default-s0" in text
+    assert "changed from preset 'ddqn': seed=3" in text
+    assert "tensorboard --logdir runs/pong-ddqn-s0/tb" in text
+    assert "python -m jax_ddqn.evaluate runs/pong-ddqn-s0/best --episodes 10 --eps 0.01" in text
+    assert "python train.py --resume runs/pong-ddqn-s0" in text
     # A run evaluated under another protocol prints the command that reproduces its own evaluations.
-    sticky = "\n".join(start_lines(preset("default", eval_eps=0.05), run_dir, 6, "fresh run"))
-    assert "python -m jax_ddqn.evaluate runs/pong-default-s0/best --episodes 10 --eps 0.05" in sticky
+    sticky = "\n".join(start_lines(preset("ddqn", eval_eps=0.05), run_dir, 6, "fresh run"))
+    assert "python -m jax_ddqn.evaluate runs/pong-ddqn-s0/best --episodes 10 --eps 0.05" in sticky
 
 
 def test_run_info_records_the_machine():
@@ -163,7 +176,7 @@ def test_evaluating_the_shipped_agent_writes_nothing(capsys):
 def test_evaluating_a_run_dir_writes_eval_json_beside_its_checkpoints(tmp_path, monkeypatch):
     """Where main writes; loading and playing are stubbed (the test above does both for real)."""
     monkeypatch.setattr(
-        evaluate, "load_agent", lambda path, policy=None: (preset("default"), None, checkpoint.resolve(path))
+        evaluate, "load_agent", lambda path, policy=None: (preset("ddqn"), None, checkpoint.resolve(path))
     )
     monkeypatch.setattr(
         evaluate,

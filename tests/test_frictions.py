@@ -75,8 +75,8 @@ def test_plot_without_matplotlib_says_which_extra_brings_it(tmp_path, monkeypatc
 def test_too_large_a_crop_top_is_named_with_what_is_allowed():
     # Pong's default crop drops 16 rows at the bottom: 144 at the top leaves the 50 rows the nets need.
     with pytest.raises(ConfigError, match=r"invalid crop_top=300: .* 50 of the 210 .*, so crop_top <= 144 with crop_"):
-        preset("default", crop_top=300)
-    assert preset("default", crop_top=144).crop_top == 144
+        preset("ddqn", crop_top=300)
+    assert preset("ddqn", crop_top=144).crop_top == 144
 
 
 def test_too_large_a_crop_bottom_is_named_with_what_is_allowed():

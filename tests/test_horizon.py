@@ -136,4 +136,4 @@ def test_each_update_samples_at_its_own_horizon(per_alpha, updates, horizons):
 
 
 def test_the_horizon_is_off_by_default():
-    assert preset("default").anneal_horizon_updates == 0 and preset("fast").anneal_horizon_updates == 0
+    assert preset("ddqn").anneal_horizon_updates == 0 and preset("fast").anneal_horizon_updates == 0

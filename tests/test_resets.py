@@ -135,4 +135,4 @@ def test_reset_optimizer_state_is_a_fresh_init_but_the_kept_leaves():
 
 
 def test_resets_are_off_by_default():
-    assert preset("default").reset_every_updates == 0 and preset("fast").reset_every_updates == 0
+    assert preset("ddqn").reset_every_updates == 0 and preset("fast").reset_every_updates == 0

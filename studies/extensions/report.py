@@ -1,4 +1,4 @@
-"""The extensions page: each extension alone and the preset candidates against the default preset, and the
+"""The extensions page: each extension alone and the preset candidates against the `ddqn` preset, and the
 `fast` preset's targets, from whatever has run."""
 
 from __future__ import annotations
@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jax_ddqn.config import present_name
 from jax_ddqn.machine import describe
 from studies import pages, rundata
 from studies.plans import LAB, ROOT, RunPlan, runs, settings
@@ -30,12 +31,12 @@ def preset_costs(plan: dict) -> str:
     lines = []
     for path in plan["preset_ab"]:
         ab = json.loads((ROOT / path).read_text())
-        ms_of = {(g["round"], g["preset"]): 1000 / g["steps_per_s"] for g in ab["legs"]}
-        per_round = sorted(ms_of[r, "fast"] / ms_of[r, "default"] for r in {g["round"] for g in ab["legs"]})
-        ms = ab["ms_per_agent_step"]
+        ms_of = {(g["round"], present_name(g["preset"])): 1000 / g["steps_per_s"] for g in ab["legs"]}
+        per_round = sorted(ms_of[r, "fast"] / ms_of[r, "ddqn"] for r in {g["round"] for g in ab["legs"]})
+        ms = {present_name(name): v for name, v in ab["ms_per_agent_step"].items()}
         lines.append(
-            f"- `{ab['command']}`, {ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}: `default` "
-            f"{ms['default']:.2f} ms, `fast` {ms['fast']:.2f} ms ({ab['ratio']:.2f}x; {per_round[0]:.2f}-"
+            f"- `{ab['command']}`, {ab['date']}, commit {ab['git_commit'][:7]}, {describe(ab['machine'])}: `ddqn` "
+            f"{ms['ddqn']:.2f} ms, `fast` {ms['fast']:.2f} ms ({ab['ratio']:.2f}x; {per_round[0]:.2f}-"
             f"{per_round[-1]:.2f}x round by round), over {ab['legs'][0]['learning_steps'] // 1000}k learning steps "
             f"([{Path(path).name}](../../{path}))"
         )
@@ -69,7 +70,7 @@ def same_cpu(plan: dict, planned: dict[str, RunPlan]) -> tuple[dict[str, str], s
             f"{state} ({reached:,} steps) | {rundata.first_at_text(rundata.evaluations(name), 18)} | "
             f"{evaluations_match(name, run.rerun_of)} | {machine} |"
         )
-    bounds = {name: rundata.minutes_to(name, steps) for name, steps in plan["default_on_same_cpu"].items()}
+    bounds = {name: rundata.minutes_to(name, steps) for name, steps in plan["ddqn_on_same_cpu"].items()}
     lower = sorted(bounds.values())[len(bounds) // 2]
     all_seeds = rundata.seed_median_figures(list(reruns), 18)
     median_seed = rundata.first_at(rundata.evaluations(plan["median_rerun"]), 18)
@@ -87,19 +88,19 @@ def same_cpu(plan: dict, planned: dict[str, RunPlan]) -> tuple[dict[str, str], s
     else:
         minutes, which = None, "median"
     if minutes is None:
-        verdict, headline = "Not known yet.", "half the default's minutes not yet measured on one CPU model"
+        verdict, headline = "Not known yet.", "half `ddqn`'s minutes not yet measured on one CPU model"
     else:
         within = minutes <= lower / 2
-        verdict = f"`fast`'s {which} minutes are {minutes / lower:.2f} of the default's lower bound: " + (
+        verdict = f"`fast`'s {which} minutes are {minutes / lower:.2f} of `ddqn`'s lower bound: " + (
             "within the target of half, measured on one CPU model."
             if within
-            else "over the target of half as far as this bound can tell (the default's true minutes to 18 are longer)."
+            else "over the target of half as far as this bound can tell (`ddqn`'s true minutes to 18 are longer)."
         )
         headline = (
-            f"half the default's minutes {'met' if within else 'not shown'} on one CPU model: the {which} "
-            f"{minutes:.0f} min against the default's more than {lower:.0f} there"
+            f"half `ddqn`'s minutes {'met' if within else 'not shown'} on one CPU model: the {which} "
+            f"{minutes:.0f} min against `ddqn`'s more than {lower:.0f} there"
         )
-    spent = ", ".join(f"{n} {bounds[n]:.1f} min to {s / 1000:.0f}k" for n, s in plan["default_on_same_cpu"].items())
+    spent = ", ".join(f"{n} {bounds[n]:.1f} min to {s / 1000:.0f}k" for n, s in plan["ddqn_on_same_cpu"].items())
     fields = dict(
         same_cpu=plan["same_cpu"],
         first_on=rundata.machines([r.rerun_of for r in reruns.values()]),
@@ -113,17 +114,17 @@ def same_cpu(plan: dict, planned: dict[str, RunPlan]) -> tuple[dict[str, str], s
     return fields, headline
 
 
-def draw(names: list[str], picture: str, title: str, baseline: str, default_now: str) -> None:
+def draw(names: list[str], picture: str, title: str, baseline: str, ddqn_now: str) -> None:
     from jax_ddqn.plot import plot_runs
 
     evals = [e for e in rundata.evaluations(baseline) if e["env_step"] <= 300_000]
-    reference = [(f"default ({baseline})", [e["env_step"] for e in evals], [e["mean"] for e in evals])]
+    reference = [(f"ddqn ({baseline})", [e["env_step"] for e in evals], [e["mean"] for e in evals])]
     plot_runs(
-        [rundata.files(rundata.find(n)) for n in [default_now, *names]],
+        [rundata.files(rundata.find(n)) for n in [ddqn_now, *names]],
         HERE / picture,
         hlines=(18, 20),
         references=reference,
-        title=f"Pong from the default preset: {title} (seed in each name)",
+        title=f"Pong from the ddqn preset: {title} (seed in each name)",
     )
 
 
@@ -132,19 +133,19 @@ def build() -> list[Path]:
     started = [n for n in planned if rundata.progress(n)[0] != "not started"]
     singles = {n: r for n, r in planned.items() if r.role == "extension"}
     candidates = {n: r for n, r in planned.items() if r.role == "candidate"}
-    base, now = plan["tuning_baseline"], plan["default_now"]
+    base, now = plan["tuning_baseline"], plan["ddqn_now"]
     draw([n for n in singles if n in started], "extensions.png", "each extension alone", base, now)
     draw([n for n in candidates if n in started], "candidates.png", "the preset candidates", base, now)
-    fast, default, tuning = plan["fast_seeds"], plan["default_seeds"], plan["tuning_seeds"]
+    fast, ddqn, tuning = plan["fast_seeds"], plan["ddqn_seeds"], plan["tuning_seeds"]
     fast_18, fast_20 = rundata.seed_median(fast, 18), rundata.seed_median(fast, 20)
-    fast_on, default_on = rundata.machines(fast), rundata.machines(default)
+    fast_on, ddqn_on = rundata.machines(fast), rundata.machines(ddqn)
     same_machine = (
         "the same CPU model, so the minutes compare."
-        if fast_on == default_on
-        else "different CPU models, so their minutes do not compare; the median seed ran again on the default's "
+        if fast_on == ddqn_on
+        else "different CPU models, so their minutes do not compare; the median seed ran again on `ddqn`'s "
         "CPU model (below)."
     )
-    six = sorted(rundata.first_steps_to(n, 18) for n in [*default, *tuning])
+    six = sorted(rundata.first_steps_to(n, 18) for n in [*ddqn, *tuning])
     same_cpu_fields, same_cpu_headline = same_cpu(plan, planned)
     if all(rundata.progress(n)[0] == "done" for n in [*singles, *candidates]):
         headline = (
@@ -156,32 +157,32 @@ def build() -> list[Path]:
     else:
         headline = "**In progress: not every planned run has finished (status below). Not yet a result.**"
     findings = pages.sections(STUDY, "findings.md")
-    tuned = pages.milestone_row(f"none (`default`, run {base})", "--seed 0", base)
+    tuned = pages.milestone_row(f"none (`ddqn`, run {base})", "--preset ddqn --seed 0", base)
     page = pages.write(
         STUDY,
         headline=headline,
         rows="\n".join(
             [
                 tuned,
-                pages.milestone_row(f"none (`default`, run {now})", "--target double --seed 0", now),
+                pages.milestone_row(f"none (`ddqn`, run {now})", "--preset ddqn --target double --seed 0", now),
                 *rows(singles),
             ]
         ),
         baseline=base,
-        default_now=now,
+        ddqn_now=now,
         findings=pages.bullets(findings, started, "- no run has finished yet"),
         candidate_rows="\n".join(rows(candidates)),
         fast_18=fast_18,
         fast_20=fast_20,
-        default_names=", ".join(default),
-        default_18=rundata.seed_median(default, 18),
+        ddqn_names=", ".join(ddqn),
+        ddqn_18=rundata.seed_median(ddqn, 18),
         fast_on=fast_on,
-        default_on=default_on,
+        ddqn_on=ddqn_on,
         same_machine=same_machine,
         tuning_names=", ".join(tuning),
-        default_reached=", ".join(f"{s / 1000:.0f}k" for s in six if np.isfinite(s)),
-        default_missed=str(sum(not np.isfinite(s) for s in six)),
-        default_lower=f"{six[len(six) // 2 - 1] / 1000:.0f}",
+        ddqn_reached=", ".join(f"{s / 1000:.0f}k" for s in six if np.isfinite(s)),
+        ddqn_missed=str(sum(not np.isfinite(s) for s in six)),
+        ddqn_lower=f"{six[len(six) // 2 - 1] / 1000:.0f}",
         preset_costs=preset_costs(plan),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none"),
         **same_cpu_fields,

@@ -1,5 +1,5 @@
-"""The Pong tuning history's page: every recipe tried for the `default` preset, in the order tried, from the runs'
-summaries (runs/NAME/summary.json); the default's seeds against the targets; the minute-30 shortfall."""
+"""The Pong tuning history's page: every recipe tried for the `default` preset (today's `ddqn`), in the order
+tried, from the runs' summaries (runs/NAME/summary.json); its seeds against the targets; the minute-30 shortfall."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def pairs(flags: list[str]) -> dict[str, str]:
 
 
 def is_default(flag: str, value: str) -> bool:
-    """Whether `--flag value` is today's default preset's own value."""
+    """Whether `--flag value` is today's `ddqn` preset's own value (the Config field defaults)."""
     field = flag.removeprefix("--").replace("-", "_")
     default = DEFAULTS.get(field, dataclasses.MISSING)
     if default is dataclasses.MISSING or default is None:
@@ -42,9 +42,9 @@ def command_today(plan: dict, name: str) -> str:
     own = pairs(list(run.flags))
     if "--preset" in own:  # its own preset, not the default of its day
         flags = own
-    else:
+    else:  # the day's default is today's `ddqn` with the day's flags
         flags = {**pairs(day_of(plan, name)["today"]), **own}
-        flags = {f: v for f, v in flags.items() if f == "--seed" or not is_default(f, v)}
+        flags = {"--preset": "ddqn", **{f: v for f, v in flags.items() if f == "--seed" or not is_default(f, v)}}
     args = " ".join(f"{f} {v}" for f, v in flags.items())
     return f"python train.py {args} --total-steps {run.total_steps} --run-dir runs/{name}"
 
@@ -67,7 +67,7 @@ def row(name: str) -> str:
 
 
 def days_table(plan: dict) -> str:
-    lines = ["| runs | commits | the `default` preset of the day | flags that rebuild it on today's default |"]
+    lines = ["| runs | commits | the `default` preset of the day | flags that rebuild it on today's `ddqn` |"]
     lines.append("| --- | --- | --- | --- |")
     for day in plan["days"]:
         today = f"`{' '.join(day['today'])}`" if day["today"] else "none"
@@ -183,11 +183,11 @@ def build() -> list[Path]:
         never_left=never_left([n for n in names if n in nature], -19),
         versions=versions(names),
         commands="\n".join(command_today(plan, n) for n in names),
-        default_seeds=seeds_table(plan["default_seeds"]),
+        ddqn_seeds=seeds_table(plan["ddqn_seeds"]),
         lr1e4_seeds=seeds_table(plan["lr1e4_seeds"]),
         slim_seeds=seeds_table(plan["slim_seeds"]),
         minute=str(plan["target_minutes"]),
-        default_at_minute=at_minute(plan["default_seeds"], plan["target_minutes"]),
+        default_at_minute=at_minute(plan["ddqn_seeds"], plan["target_minutes"]),
         lr1e4_at_minute=at_minute(plan["lr1e4_seeds"], plan["target_minutes"]),
         diagnoses=diagnoses(names),
         loop_ab=loop_ab(plan["loop_ab"]),

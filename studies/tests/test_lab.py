@@ -15,7 +15,9 @@ import pytest
 
 import train
 from jax_ddqn import checkpoint, replay
+from jax_ddqn.config import from_dict, to_dict
 from jax_ddqn.learner import LearnerState
+from jax_ddqn.run_dir import RESUME_CHANGES
 from studies import figures, lab, pages, plans, rundata
 from studies.data_efficient import report as data_efficient
 from studies.overestimation import report as overestimation
@@ -47,8 +49,25 @@ def test_every_planned_run_parses_as_train_py_flags():
             train.parse([*run.train_flags(), "--run-dir", "/tmp/x"])
 
 
+def test_every_planned_run_with_committed_files_parses_to_the_config_it_ran():
+    """A plan's flags rebuild the config its committed run ran (config.json), every field but the run directory,
+    the progress bar and what a resume may change: a preset's defaults moving under a plan (as `python train.py`'s
+    did, from `ddqn` to `fast`) would make its command run another recipe than its figures describe."""
+    free = {"run_dir", "progress", *RESUME_CHANGES}
+    checked = 0
+    for key, run in plans.every_run().items():
+        saved_file = run.archive / "config.json"
+        if run.study == "pong_tuning" or not saved_file.exists():  # the tuning history's flags are of its day
+            continue
+        saved = to_dict(from_dict(json.loads(saved_file.read_text())["config"]))
+        parsed = to_dict(train.parse([*run.train_flags(), "--run-dir", "/tmp/x"])[0])
+        assert {k: v for k, v in parsed.items() if k not in free and saved[k] != v} == {}, key
+        checked += 1
+    assert checked >= 40
+
+
 def test_fast_preset_is_the_config_the_study_measured():
-    """Its figures come from the runs fast-s0..2, which ran the default preset with these flags: the preset must
+    """Its figures come from the runs fast-s0..2, which ran the `ddqn` preset with these flags: the preset must
     be that config, or the figures beside it describe another one."""
     fast_s0 = plans.find("extensions/fast-s0")
     measured, _ = train.parse(list(fast_s0.flags))
