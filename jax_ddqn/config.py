@@ -606,9 +606,10 @@ PRESETS: dict[str, dict] = {
     ),
 }
 PRESET_NAMES = tuple(PRESETS)
-# What `python train.py` runs without --preset: the best recipe measured over three seeds, to a first evaluation >= 18
-# in the fewest agent steps and minutes (the results index, studies/results.md, holds the figures and the recipes
-# still being screened against it, studies/data_efficient/README.md).
+# What `python train.py` runs without --preset: the recipe measured over three seeds that reaches a first evaluation
+# >= 18 soonest in minutes on one machine. Its figures against the data-efficient targets are on the results index
+# (studies/results.md, "python train.py against the data-efficient targets"); the recipes screened to replace it are
+# on studies/data_efficient/README.md.
 DEFAULT_PRESET = "fast"
 # Old preset names, each with its present one: saved configs (config.json, meta.json) that hold the old name load as
 # the new one (the preset's fields are saved beside it, so nothing else changes); the CLI refuses the old name, naming

@@ -12,6 +12,7 @@ import numpy as np
 
 from jax_ddqn.config import DEFAULT_PRESET
 from studies import figures, pages, plans, rundata
+from studies.data_efficient import report as data_efficient
 from studies.plans import LAB, ROOT, settings
 
 PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
@@ -185,6 +186,77 @@ def default_pace() -> str:
     )
 
 
+def default_targets() -> str:
+    """`python train.py`'s preset against the data-efficient targets (studies/data_efficient/page.md): each
+    target, what the preset's three seeds measured, and whether that meets it."""
+    if DEFAULT_PRESET != "fast":
+        raise ValueError(
+            f"the targets table reads fast's runs, but train.py runs {DEFAULT_PRESET!r}: point it at its runs"
+        )
+    plan = settings("extensions")
+    seeds, rerun = plan["fast_seeds"], plan["median_rerun"]
+    firsts = [rundata.first_steps_to(n, 18) for n in seeds]
+    median_18 = sorted(firsts)[len(firsts) // 2]
+    reached = {n: rundata.progress(n)[1] for n in seeds}
+    by_300k = {n: [e for e in rundata.evaluations(n) if e["env_step"] <= 300_000] for n in seeds}
+    at_20 = [n for n in seeds if rundata.first_steps_to(n, 20) <= 300_000]
+    best = ", ".join(f"{max(e['mean'] for e in by_300k[n]):.1f}" for n in seeds)
+    lows = {n: data_efficient.lowest_after_first(n, 18) for n in seeds}
+    held = [n for n, low in lows.items() if low is not None and "(<" not in low]
+    hit = rundata.first_at(rundata.evaluations(rerun), 18)
+    minutes = hit["wall_s"] / 60 if hit else float("inf")
+    rows = [
+        (
+            "a first evaluation >= 18 within 100k agent steps (median of 3 seeds)",
+            f"{median_18 / 1000:.0f}k ({', '.join(f'{f / 1000:.0f}k' for f in firsts)})",
+            median_18 <= 100_000,
+        ),
+        (
+            ">= 20 within 300k (median of 3 seeds)",
+            f"{len(at_20)} of 3 seeds by 300k (best evaluations {best})",
+            len(at_20) >= 2,
+        ),
+        (
+            "every seed >= 20 by 500k",
+            f"not measured: the seeds ran to {', '.join(f'{s / 1000:.0f}k' for s in reached.values())}",
+            None,
+        ),
+        (
+            f"no evaluation below {data_efficient.STABLE_FLOOR} after a seed's first >= 18",
+            f"{len(held)} of 3 seeds; lowest after it: "
+            + "; ".join(f"{n} {low or 'none after'}" for n, low in lows.items()),
+            len(held) == len(seeds),
+        ),
+        (
+            "18 within 20 minutes on the machine measured, evaluations included",
+            f"{minutes:.0f} min, the median seed again on {rundata.machine(rerun)} ({rerun})",
+            minutes <= 20,
+        ),
+    ]
+    lines = ["| target | `fast`, seeds " + ", ".join(seeds) + " | met |", "| --- | --- | --- |"]
+    verdict = {True: "yes", False: "**no**", None: "-"}
+    lines += [f"| {target} | {figure} | {verdict[met]} |" for target, figure, met in rows]
+    return "\n".join(lines)
+
+
+def soonest_screened() -> str:
+    """What the soonest three-seed recipe of the data-efficient study costs beside `fast`: updates per agent step,
+    and how far its seeds ran."""
+    medians = []
+    for recipe, refs in data_efficient.seeded_recipes().items():
+        if len(refs) >= 3 and (figures := rundata.seed_median_figures(refs, 18)) and np.isfinite(figures[0]):
+            medians.append((figures[0], recipe, refs))
+    steps, recipe, refs = min(medians)
+    if recipe == "fast":
+        return "No recipe screened on three seeds reached 18 sooner than `fast`."
+    updates = rundata.saved_config(refs[0])["config"]["updates_per_env_step"]
+    ran = ", ".join(f"{rundata.progress(r)[1] / 1000:.0f}k" for r in refs)
+    return (
+        f"The soonest such recipe by its online net, {recipe}, makes {updates} gradient "
+        f"update{'s' * (updates > 1)} per agent step (`fast`: 1), and its seeds ran to {ran}."
+    )
+
+
 def build() -> list[Path]:
     entries = rows()
     (LAB / "results.json").write_text(
@@ -192,7 +264,14 @@ def build() -> list[Path]:
     )
     page = LAB / "results.md"
     protocols = figures.protocols_table(f"{PRETRAINED.relative_to(ROOT)}/eval-protocols.json")
-    fields = dict(headline=table(entries, page), protocols=protocols, pace=default_pace())
+    fields = dict(
+        headline=table(entries, page),
+        protocols=protocols,
+        pace=default_pace(),
+        targets=default_targets(),
+        screened=data_efficient.target_text(data_efficient.seeded_recipes()),
+        soonest=soonest_screened(),
+    )
     for study in plans.studies():
         fields[f"{study}_status"] = (
             ", ".join(

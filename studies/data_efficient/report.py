@@ -93,6 +93,12 @@ def target_text(groups: dict[str, list[str]], within: int = 100_000, seeds: int 
     return f"not met so far: {soonest}" + (f"; {pending} recipe(s) with seeds still running" if pending else "")
 
 
+def seeded_recipes() -> dict[str, list[str]]:
+    """`fast` and every started recipe of more than one seed, each with its seeds' runs."""
+    started = [n for n in runs(STUDY) if rundata.progress(n)[0] != "not started"]
+    return {"fast": FAST_SEEDS, **{r: refs for r, refs in recipes(started).items() if len(refs) > 1}}
+
+
 def build() -> list[Path]:
     plan, planned = settings(STUDY), runs(STUDY)
     started = [n for n in planned if rundata.progress(n)[0] != "not started"]
@@ -112,17 +118,16 @@ def build() -> list[Path]:
     done = all(rundata.progress(n)[0] == "done" for n in planned)
     first, name = min((rundata.first_steps_to(n, 18, kind), n) for n in planned for kind in nets(n, [n]))
     soonest = f"{first / 1000:.0f}k ({name})" if np.isfinite(first) else "none"
-    seeded = {recipe: refs for recipe, refs in recipes(started).items() if len(refs) > 1}
     headline = (
         f"**{'Screens done' if done else 'In progress (status below)'}: the soonest first evaluation >= 18 of any "
         f"one run (either net) is at {soonest}; the target, a first evaluation >= 18 within 100k agent steps as a "
-        f"median of 3 seeds, is {target_text({'fast': FAST_SEEDS, **seeded})}.**"
+        f"median of 3 seeds, is {target_text(seeded_recipes())}.**"
     )
     page = pages.write(
         STUDY,
         headline=headline,
         rows="\n".join(rows),
-        seeds=seeds_table({"fast": FAST_SEEDS, **seeded}),
+        seeds=seeds_table(seeded_recipes()),
         picture=picture,
         findings=pages.bullets(pages.sections(STUDY, "findings.md"), started, "- none yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none yet"),
