@@ -77,7 +77,7 @@ class Config:
     _env_steps schedules count every device's agent steps (D x num_envs per iteration). On a CPU,
     JAX_NUM_CPU_DEVICES=D simulates D devices."""
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 600_000
-    """Agent steps to train for, summed over all envs (the default's 600k: past where its Pong seeds first
+    """Agent steps to train for, summed over all envs (`ddqn` and `fast`: 600k, past where `ddqn`'s Pong seeds first
     evaluated >= 20, studies/pong_tuning/README.md)."""
     run_dir: str = ""
     """Where config, metrics, TensorBoard events and checkpoints go (default runs/<game>-<preset>-s<seed>)."""
