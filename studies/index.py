@@ -186,6 +186,16 @@ def default_pace() -> str:
     )
 
 
+def every_20_by_500k(seeds: list[str]) -> tuple[str, str, bool | None]:
+    """The target "every seed >= 20 by 500k" as a row: measured once every seed ran to 500k, else not yet."""
+    reached = [rundata.progress(n)[1] for n in seeds]
+    target = "every seed >= 20 by 500k"
+    if min(reached) < 500_000:
+        return target, f"not measured: the seeds ran to {', '.join(f'{s / 1000:.0f}k' for s in reached)}", None
+    at_20 = [n for n in seeds if rundata.first_steps_to(n, 20) <= 500_000]
+    return target, f"{len(at_20)} of {len(seeds)} seeds", len(at_20) == len(seeds)
+
+
 def default_targets() -> str:
     """`python train.py`'s preset against the data-efficient targets (studies/data_efficient/page.md): each
     target, what the preset's three seeds measured, and whether that meets it."""
@@ -197,7 +207,6 @@ def default_targets() -> str:
     seeds, rerun = plan["fast_seeds"], plan["median_rerun"]
     firsts = [rundata.first_steps_to(n, 18) for n in seeds]
     median_18 = sorted(firsts)[len(firsts) // 2]
-    reached = {n: rundata.progress(n)[1] for n in seeds}
     by_300k = {n: [e for e in rundata.evaluations(n) if e["env_step"] <= 300_000] for n in seeds}
     at_20 = [n for n in seeds if rundata.first_steps_to(n, 20) <= 300_000]
     best = ", ".join(f"{max(e['mean'] for e in by_300k[n]):.1f}" for n in seeds)
@@ -216,11 +225,7 @@ def default_targets() -> str:
             f"{len(at_20)} of 3 seeds by 300k (best evaluations {best})",
             len(at_20) >= 2,
         ),
-        (
-            "every seed >= 20 by 500k",
-            f"not measured: the seeds ran to {', '.join(f'{s / 1000:.0f}k' for s in reached.values())}",
-            None,
-        ),
+        every_20_by_500k(seeds),
         (
             f"no evaluation below {data_efficient.STABLE_FLOOR} after a seed's first >= 18",
             f"{len(held)} of 3 seeds; lowest after it: "

@@ -357,3 +357,17 @@ def test_the_sticky_pages_bars_read_every_evaluation_under_their_protocol(monkey
         "not reached; the best at eps 0.05, sticky p = 0.25 is 12.0 (b at 50k)"
     )
     assert sticky.bar_text(["a"], moonshot) == "no run is evaluated at eps 0.05, sticky p = 0.25 yet"
+
+
+def test_every_seed_at_20_by_500k_is_measured_only_once_every_seed_ran_there(monkeypatch):
+    from studies import index
+
+    reached = {"a": 500_000, "b": 500_000, "c": 300_000}
+    first_20 = {"a": 425_000, "b": float("inf"), "c": 250_000}
+    monkeypatch.setattr(rundata, "progress", lambda n: ("done", reached[n]))
+    monkeypatch.setattr(rundata, "first_steps_to", lambda n, bar: first_20[n])
+    assert index.every_20_by_500k(["a", "b", "c"])[1:] == ("not measured: the seeds ran to 500k, 500k, 300k", None)
+    reached["c"] = 500_000
+    assert index.every_20_by_500k(["a", "b", "c"])[1:] == ("2 of 3 seeds", False)
+    first_20["b"] = 500_000
+    assert index.every_20_by_500k(["a", "b", "c"])[1:] == ("3 of 3 seeds", True)
