@@ -169,12 +169,18 @@ def draw(path: Path) -> None:
     plt.close(fig)
 
 
+def fast_plan() -> dict:
+    """The extensions plan, which names `fast`'s runs: what the lines about `python train.py` read, so they stop
+    when train.py runs another preset instead of describing the wrong one."""
+    if DEFAULT_PRESET != "fast":
+        raise ValueError(f"the results index reads fast's runs, but train.py runs {DEFAULT_PRESET!r}: point it there")
+    return settings("extensions")
+
+
 def default_pace() -> str:
     """How long `python train.py` takes: its preset's same-CPU rerun of the median seed, minutes to its end, beside
     the `ddqn` seeds' minutes to 300k agent steps on that CPU model."""
-    if DEFAULT_PRESET != "fast":
-        raise ValueError(f"the pace line reads fast's runs, but train.py runs {DEFAULT_PRESET!r}: point it at its runs")
-    plan = settings("extensions")
+    plan = fast_plan()
     rerun = plan["median_rerun"]
     steps = rundata.progress(rerun)[1]
     spent = {n: rundata.minutes_to(n, s) for n, s in plan["ddqn_on_same_cpu"].items() if s == 300_000}
@@ -199,11 +205,7 @@ def every_20_by_500k(seeds: list[str]) -> tuple[str, str, bool | None]:
 def default_targets() -> str:
     """`python train.py`'s preset against the data-efficient targets (studies/data_efficient/page.md): each
     target, what the preset's three seeds measured, and whether that meets it."""
-    if DEFAULT_PRESET != "fast":
-        raise ValueError(
-            f"the targets table reads fast's runs, but train.py runs {DEFAULT_PRESET!r}: point it at its runs"
-        )
-    plan = settings("extensions")
+    plan = fast_plan()
     seeds, rerun = plan["fast_seeds"], plan["median_rerun"]
     firsts = [rundata.first_steps_to(n, 18) for n in seeds]
     median_18 = sorted(firsts)[len(firsts) // 2]
@@ -211,7 +213,12 @@ def default_targets() -> str:
     at_20 = [n for n in seeds if rundata.first_steps_to(n, 20) <= 300_000]
     best = ", ".join(f"{max(e['mean'] for e in by_300k[n]):.1f}" for n in seeds)
     lows = {n: data_efficient.lowest_after_first(n, 18) for n in seeds}
-    held = [n for n, low in lows.items() if low is not None and "(<" not in low]
+    held = [
+        n
+        for n in seeds
+        if (low := data_efficient.lowest_eval_after_first(n, 18)) is not None
+        and low["mean"] >= data_efficient.STABLE_FLOOR
+    ]
     hit = rundata.first_at(rundata.evaluations(rerun), 18)
     minutes = hit["wall_s"] / 60 if hit else float("inf")
     rows = [

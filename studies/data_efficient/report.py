@@ -27,14 +27,19 @@ def recipes(names: list[str]) -> dict[str, list[str]]:
     return grouped
 
 
-def lowest_after_first(ref: str, bar: float, kind: str = "eval") -> str | None:
-    """The lowest evaluation (of `kind`) after the run's first >= bar, with its step; None if none came after."""
+def lowest_eval_after_first(ref: str, bar: float, kind: str = "eval") -> dict | None:
+    """The lowest evaluation record (of `kind`) after the run's first >= bar; None if none came after."""
     evals = rundata.evaluations(ref, kind)
     hit = rundata.first_at(evals, bar)
     later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
-    if not later:
+    return min(later, key=lambda e: e["mean"]) if later else None
+
+
+def lowest_after_first(ref: str, bar: float, kind: str = "eval") -> str | None:
+    """The lowest evaluation (of `kind`) after the run's first >= bar, with its step; None if none came after."""
+    low = lowest_eval_after_first(ref, bar, kind)
+    if low is None:
         return None
-    low = min(later, key=lambda e: e["mean"])
     mark = "" if low["mean"] >= STABLE_FLOOR else f" (< {STABLE_FLOOR})"
     return f"{low['mean']:.1f} at {low['env_step'] / 1000:.0f}k{mark}"
 
