@@ -219,6 +219,11 @@ def default_json_out(ckpt: Path, prefix: str = "eval") -> Path | None:
     return run_dir / f"{prefix}-{ckpt.name}.json"
 
 
+def provenance(ckpt: Path, policy: PolicyNet) -> dict:
+    """What was evaluated: the checkpoint, the agent steps its learner had trained for, and the net that played."""
+    return dict(checkpoint=str(ckpt), env_steps=checkpoint.read_meta(ckpt)["env_steps"], policy=policy)
+
+
 def write_json(result: dict, json_out: str, ckpt: Path, prefix: str = "eval") -> Path | None:
     """`result` to `json_out` if given, else where `default_json_out` puts it; the path written, or None."""
     out = Path(json_out) if json_out else default_json_out(ckpt, prefix)
@@ -295,8 +300,7 @@ def main(argv: list[str] | None = None) -> dict:
         noop_max=args.noop_max,
         sticky_action_prob=args.sticky_action_prob,
     )
-    result["checkpoint"] = str(ckpt)
-    result["policy"] = policy
+    result.update(provenance(ckpt, policy))
     if args.video:
         result["video"] = record_video(c, params, args.video, eps=args.eps, seed=args.seed)
     out = write_json(result, args.json_out, ckpt)
@@ -329,7 +333,7 @@ def _protocols(args: EvalArgs, c: Config, params, ckpt: Path, policy: PolicyNet)
         )
         for eps, sticky in PROTOCOLS
     ]
-    result = dict(checkpoint=str(ckpt), policy=policy, seed=args.seed, protocols=rows, table=protocol_table(rows))
+    result = dict(provenance(ckpt, policy), seed=args.seed, protocols=rows, table=protocol_table(rows))
     out = write_json(result, args.json_out, ckpt, prefix="eval-protocols")
     print(f"{c.game}, {ckpt}, {policy} net: evaluation returns (not training returns), seed {args.seed}:")
     print(result["table"])

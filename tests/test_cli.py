@@ -157,7 +157,7 @@ def test_evaluate_cli_and_video(trained_run, tmp_path):
     ).stdout
     assert "+-" in out and "actions:" in out and "at eps 0.5, online net" in out
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert result["policy"] == "online"
+    assert result["policy"] == "online" and result["env_steps"] == 2000  # the latest checkpoint's agent steps
     assert result["episodes"] == 2 and len(result["returns"]) == 2
     assert abs(sum(result["action_distribution"].values()) - 1.0) < 1e-6
     assert result["min"] <= result["mean"] <= result["max"] and result["mean_length"] > 0

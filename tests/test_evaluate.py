@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import jax_ddqn.evaluate as evaluate_module
+from jax_ddqn import checkpoint
 from jax_ddqn.config import preset
 from jax_ddqn.envs import AtariEnvs
 from jax_ddqn.evaluate import discounted_returns, evaluate, q_trace
@@ -137,6 +138,9 @@ def test_protocols_evaluates_each_standard_protocol_on_the_same_seeds(monkeypatc
         )
 
     asked = []
+    agent = tmp_path / "agent"  # a checkpoint's meta.json, for the agent steps the JSON names
+    agent.mkdir()
+    (agent / "meta.json").write_text(json.dumps(dict(format_version=checkpoint.FORMAT_VERSION, env_steps=1234)))
 
     def fake_load_agent(path, policy=None):
         asked.append(policy)
@@ -145,9 +149,21 @@ def test_protocols_evaluates_each_standard_protocol_on_the_same_seeds(monkeypatc
     monkeypatch.setattr(evaluate_module, "load_agent", fake_load_agent)
     monkeypatch.setattr(evaluate_module, "evaluate", fake_evaluate)
     out = tmp_path / "protocols.json"
-    argv = ["agent", "--protocols", "--episodes", "30", "--seed", "7", "--policy", "averaged", "--json-out", str(out)]
+    argv = [
+        str(agent),
+        "--protocols",
+        "--episodes",
+        "30",
+        "--seed",
+        "7",
+        "--policy",
+        "averaged",
+        "--json-out",
+        str(out),
+    ]
     result = evaluate_module.main(argv)
     assert asked == ["averaged"] and result["policy"] == "averaged"  # the net asked for, named in the JSON
+    assert result["env_steps"] == 1234  # the learner evaluated, read from its checkpoint
     assert sorted(calls) == sorted([(0.01, 0.0, 7, 30), (0.05, 0.0, 7, 30), (0.01, 0.25, 7, 30), (0.05, 0.25, 7, 30)])
     rows = result["table"].splitlines()[2:]
     assert len(rows) == 4
