@@ -3,32 +3,53 @@ page's bars (plan.toml's target and moonshot) against every evaluation under the
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from jax_ddqn.plot import plot_runs
 from studies import pages, rundata
-from studies.plans import LAB, runs, settings
+from studies.plans import LAB, ROOT, RunPlan, runs, settings
 
 STUDY = "sticky"
 HERE = LAB / STUDY
 KINDS = ("eval", "eval2")
 
 
-def under(names: list[str], protocol: dict) -> list[tuple[dict, str]]:
-    """(evaluation, run) for every evaluation of `names`, either kind, under `protocol`'s eps and sticky actions."""
+def probes(planned: dict[str, RunPlan]) -> list[tuple[dict, str]]:
+    """(evaluation, who) for every protocol of each committed probe (probes/*.json: `python -m jax_ddqn.evaluate
+    CKPT --protocols --json-out ...` of a run's checkpoint), its agent steps read from the probe, `who` naming the
+    run whose directory (committed or live) holds the checkpoint, the net and the episodes."""
+    found = []
+    for path in sorted((HERE / "probes").glob("*.json")):
+        probe = json.loads(path.read_text())
+        ckpt = (ROOT / probe["checkpoint"]).resolve()
+        owner = [n for n, plan in planned.items() if plan.archive in ckpt.parents or plan.live in ckpt.parents]
+        if len(owner) != 1:
+            raise ValueError(f"{path}: its checkpoint {probe['checkpoint']} must lie in one planned run's directory")
+        if "env_steps" not in probe:
+            raise ValueError(f"{path} names no env_steps (evaluate.py older than its provenance): probe it again")
+        found += [
+            (dict(p, env_step=probe["env_steps"]), f"{owner[0]}'s {probe['policy']} net, {p['episodes']} episodes")
+            for p in probe["protocols"]
+        ]
+    return found
+
+
+def under(names: list[str], protocol: dict, probed: list[tuple[dict, str]]) -> list[tuple[dict, str]]:
+    """(evaluation, who) for every evaluation of `names`, either kind, and every probe under `protocol`'s eps and
+    sticky actions."""
+    evaluations = [(e, name) for name in names for kind in KINDS for e in rundata.evaluations(name, kind)]
     return [
-        (e, name)
-        for name in names
-        for kind in KINDS
-        for e in rundata.evaluations(name, kind)
+        (e, who)
+        for e, who in evaluations + probed
         if (e["eps"], e["sticky_action_prob"]) == (protocol["eps"], protocol["sticky_action_prob"])
     ]
 
 
-def bar_text(names: list[str], protocol: dict) -> str:
-    """Where the runs stand against one bar: the soonest evaluation at or above it, else the best under it."""
+def bar_text(names: list[str], protocol: dict, probed: list[tuple[dict, str]]) -> str:
+    """Where the runs and probes stand against one bar: the soonest evaluation at or above it, else the best."""
     where = f"eps {protocol['eps']:g}, sticky p = {protocol['sticky_action_prob']:g}"
-    hits = under(names, protocol)
+    hits = under(names, protocol, probed)
     if not hits:
         return f"no run is evaluated at {where} yet"
     reached = sorted((e["env_step"], name) for e, name in hits if e["mean"] >= protocol["bar"])
@@ -66,10 +87,10 @@ def eval_rows(name: str) -> list[str]:
 def build() -> list[Path]:
     plan, planned = settings(STUDY), runs(STUDY)
     started = [n for n in planned if rundata.progress(n)[0] != "not started"]
-    target, moonshot = plan["target"], plan["moonshot"]
+    target, moonshot, probed = plan["target"], plan["moonshot"], probes(planned)
     headline = (
         f"**Target, >= {target['bar']} within {target['within'] // 1000}k agent steps: "
-        f"{bar_text(started, target)}. Moonshot, >= {moonshot['bar']}: {bar_text(started, moonshot)}.**"
+        f"{bar_text(started, target, probed)}. Moonshot, >= {moonshot['bar']}: {bar_text(started, moonshot, probed)}.**"
     )
     plot_runs(
         [rundata.files(planned[n]) for n in started],

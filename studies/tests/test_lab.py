@@ -348,15 +348,41 @@ def test_the_sticky_pages_bars_read_every_evaluation_under_their_protocol(monkey
     }
     monkeypatch.setattr(rundata, "records", data.__getitem__)
     target = dict(bar=16, within=500_000, eps=0.01, sticky_action_prob=0.25)
-    assert sticky.bar_text(["a", "b"], target) == "first reached at 100k agent steps (a, eps 0.01, sticky p = 0.25)"
-    assert sticky.bar_text(["b"], target) == (
+    assert sticky.bar_text(["a", "b"], target, []) == (
+        "first reached at 100k agent steps (a, eps 0.01, sticky p = 0.25)"
+    )
+    assert sticky.bar_text(["b"], target, []) == (
         "first reached at 600k agent steps (b, eps 0.01, sticky p = 0.25), later than 500k"
     )
     moonshot = dict(bar=18, eps=0.05, sticky_action_prob=0.25)
-    assert sticky.bar_text(["a", "b"], moonshot) == (
+    assert sticky.bar_text(["a", "b"], moonshot, []) == (
         "not reached; the best at eps 0.05, sticky p = 0.25 is 12.0 (b at 50k)"
     )
-    assert sticky.bar_text(["a"], moonshot) == "no run is evaluated at eps 0.05, sticky p = 0.25 yet"
+    assert sticky.bar_text(["a"], moonshot, []) == "no run is evaluated at eps 0.05, sticky p = 0.25 yet"
+    # a probe of a checkpoint counts under its own protocol only, at its learner's agent steps
+    probed = [(e("probe", 375_000, 14.5, 0.05, 0.25), "b's online net, 30 episodes")]
+    probed += [(e("probe", 375_000, 99.0, 0.01, 0.0), "b's online net, 30 episodes")]
+    assert sticky.bar_text(["a"], moonshot, probed) == (
+        "not reached; the best at eps 0.05, sticky p = 0.25 is 14.5 (b's online net, 30 episodes at 375k)"
+    )
+
+
+def test_a_sticky_probe_is_read_with_the_run_that_holds_its_checkpoint(monkeypatch, tmp_path):
+    """Catches: a probe credited to the wrong run or to none; a probe without its learner's agent steps read as if
+    it had them (it could sit beside the wrong point of a curve)."""
+    planned = {name: plans.RunPlan("sticky", name, (), 500_000, 25_000) for name in ("x-s0", "x-s1")}
+    (tmp_path / "probes").mkdir()
+    monkeypatch.setattr(sticky, "HERE", tmp_path)
+    row = dict(eps=0.01, sticky_action_prob=0.25, episodes=30, mean=7.5)
+    probe = dict(checkpoint="studies/sticky/runs/x-s1/carry/best", env_steps=375_000, policy="online", protocols=[row])
+    (tmp_path / "probes" / "x-s1-375k.json").write_text(json.dumps(probe))
+    assert sticky.probes(planned) == [(dict(row, env_step=375_000), "x-s1's online net, 30 episodes")]
+    elsewhere = dict(probe, checkpoint="runs/elsewhere/best")
+    undated = {k: v for k, v in probe.items() if k != "env_steps"}
+    for bad, error in ((elsewhere, "must lie in one planned run's directory"), (undated, "names no env_steps")):
+        (tmp_path / "probes" / "x-s1-375k.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=error):
+            sticky.probes(planned)
 
 
 def test_every_seed_at_20_by_500k_is_measured_only_once_every_seed_ran_there(monkeypatch):
