@@ -98,12 +98,14 @@ def build() -> list[Path]:
         hlines=(18,),
         title="Pong trained with sticky actions (p = 0.25): each run's two evaluations (protocols on the page)",
     )
+    findings = pages.sections(STUDY, "findings.md")
     page = pages.write(
         STUDY,
         headline=headline,
+        limits=findings.get("limits", "not yet read"),
         rows="\n".join(row(n, planned[n]) for n in started),
         evals="\n".join(line for n in started for line in eval_rows(n)),
-        findings=pages.bullets(pages.sections(STUDY, "findings.md"), started, "- none yet"),
+        findings=pages.bullets(findings, started, "- none yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none"),
     )
     return [page, HERE / "sticky.png"]
