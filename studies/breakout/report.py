@@ -84,6 +84,7 @@ def build() -> list[Path]:
     page = pages.write(
         STUDY,
         headline=headline(started, bar),
+        limits=findings.get("limits", "not yet read"),
         rows="\n".join(row(n, planned[n], bar) for n in started),
         runs="\n\n".join(section(n, planned[n], findings, notes) for n in started),
     )
