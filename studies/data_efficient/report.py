@@ -35,9 +35,9 @@ def lowest_eval_after_first(ref: str, bar: float, kind: str = "eval") -> dict | 
     return min(later, key=lambda e: e["mean"]) if later else None
 
 
-def lowest_after_first(ref: str, bar: float, kind: str = "eval") -> str | None:
-    """The lowest evaluation (of `kind`) after the run's first >= bar, with its step; None if none came after."""
-    low = lowest_eval_after_first(ref, bar, kind)
+def low_text(low: dict | None) -> str | None:
+    """An evaluation record of lowest_eval_after_first as its mean and step, marked if below the floor; None for
+    None."""
     if low is None:
         return None
     mark = "" if low["mean"] >= STABLE_FLOOR else f" (< {STABLE_FLOOR})"
@@ -49,7 +49,7 @@ def seed_cell(ref: str, kind: str = "eval") -> str:
     state, reached = rundata.progress(ref)
     first = rundata.first_steps_to(ref, 18, kind)
     at = f"{first / 1000:.0f}k" if np.isfinite(first) else f"not by {reached / 1000:.0f}k"
-    low = lowest_after_first(ref, 18, kind)
+    low = low_text(lowest_eval_after_first(ref, 18, kind))
     return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low is None else f', then lowest {low}'}"
 
 
