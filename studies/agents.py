@@ -14,7 +14,7 @@ def build() -> list[Path]:
     written = []
     for template in sorted((ROOT / figures.AGENTS).glob("*/page.md")):
         where = str(template.relative_to(ROOT))
-        page = template.with_name(pages.PAGE)
+        page = pages.output(template.with_name(pages.PAGE))
         header = pages.GENERATED.format(sources=f"{where} and the agent's files (eval.json, eval-protocols.json)")
         page.write_text(header + figures.render(template.read_text(), where))
         written.append(page)

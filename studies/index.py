@@ -266,7 +266,7 @@ def soonest_screened() -> str:
 
 def build() -> list[Path]:
     entries = rows()
-    (LAB / "results.json").write_text(
+    pages.output(LAB / "results.json").write_text(
         json.dumps({"protocol": PROTOCOL, "same_cpu": SAME_CPU, "rows": entries}, indent=1) + "\n"
     )
     page = LAB / "results.md"
@@ -289,7 +289,7 @@ def build() -> list[Path]:
             or "none"
         )
     template = (LAB / "results-page.md").read_text()
-    page.write_text(
+    pages.output(page).write_text(
         pages.GENERATED.format(sources="studies/results-page.md, studies/index.py and the runs")
         + template.format(**fields)
     )
@@ -297,8 +297,8 @@ def build() -> list[Path]:
     text = readme.read_text()
     if not README_BLOCK.search(text):
         raise ValueError("README.md has no results:begin / results:end markers for the results table")
-    readme.write_text(
+    pages.output(readme).write_text(
         README_BLOCK.sub(lambda m: m.group(1) + table(entries, ROOT / "README.md") + "\n" + m.group(3), text)
     )
-    draw(LAB / "pong.png")
-    return [LAB / "results.json", page, readme, LAB / "pong.png"]
+    draw(pages.output(LAB / "pong.png"))
+    return [pages.output(p) for p in (LAB / "results.json", page, readme, LAB / "pong.png")]

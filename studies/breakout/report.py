@@ -76,7 +76,7 @@ def build() -> list[Path]:
     started = [n for n in planned if rundata.progress(n)[0] != "not started"]
     plot_runs(
         [rundata.files(planned[n]) for n in started],
-        HERE / "breakout-curve.png",
+        pages.output(HERE / "breakout-curve.png"),
         hlines=(bar,),
         title="Breakout: each run's evaluation (10 episodes, eps 0.01) and training scores",
     )
@@ -88,4 +88,4 @@ def build() -> list[Path]:
         rows="\n".join(row(n, planned[n], bar) for n in started),
         runs="\n\n".join(section(n, planned[n], findings, notes) for n in started),
     )
-    return [page, HERE / "breakout-curve.png"]
+    return [page, pages.output(HERE / "breakout-curve.png")]

@@ -115,11 +115,11 @@ def build() -> list[Path]:
     if started:
         plot_runs(
             [rundata.files(rundata.find(n)) for n in [baseline, *started]],
-            HERE / "screens.png",
+            pages.output(HERE / "screens.png"),
             hlines=tuple(plan["bars"]),
             title="Pong from the fast preset: data-efficiency screens (seed in each name)",
         )
-        picture, written = "![curves](screens.png)", [HERE / "screens.png"]
+        picture, written = "![curves](screens.png)", [pages.output(HERE / "screens.png")]
     done = all(rundata.progress(n)[0] == "done" for n in planned)
     first, name = min((rundata.first_steps_to(n, 18, kind), n) for n in planned for kind in nets(n, [n]))
     soonest = f"{first / 1000:.0f}k ({name})" if np.isfinite(first) else "none"

@@ -121,7 +121,7 @@ def draw(names: list[str], picture: str, title: str, baseline: str, ddqn_now: st
     reference = [(f"ddqn ({baseline})", [e["env_step"] for e in evals], [e["mean"] for e in evals])]
     plot_runs(
         [rundata.files(rundata.find(n)) for n in [ddqn_now, *names]],
-        HERE / picture,
+        pages.output(HERE / picture),
         hlines=(18, 20),
         references=reference,
         title=f"Pong from the ddqn preset: {title} (seed in each name)",
@@ -187,4 +187,4 @@ def build() -> list[Path]:
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none"),
         **same_cpu_fields,
     )
-    return [page, HERE / "extensions.png", HERE / "candidates.png"]
+    return [page, pages.output(HERE / "extensions.png"), pages.output(HERE / "candidates.png")]

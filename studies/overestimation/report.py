@@ -109,13 +109,13 @@ def build() -> list[Path]:
     data = {name: eval_table(name) for name, (state, _) in where.items() if state != "not started"}
     data = {name: d for name, d in data.items() if len(d["env_step"])}
     curves = per_algorithm(data, plan["algorithms"])
-    draw(curves, HERE / "overestimation.png")
+    draw(curves, pages.output(HERE / "overestimation.png"))
     summary = {
         name: {k: v.tolist() for k, v in d.items()}
         | {"machine": rundata.machine_and_commit(name), "state": where[name][0]}
         for name, d in data.items()
     }
-    (HERE / "overestimation-data.json").write_text(json.dumps(summary, indent=1) + "\n")
+    pages.output(HERE / "overestimation-data.json").write_text(json.dumps(summary, indent=1) + "\n")
     table = [
         "| algorithm | agent steps | seeds | mean predicted Q(s,a) | mean realised G | gap (mean) "
         "| gap (min-max over seeds) | eval score (mean) |",
@@ -154,4 +154,4 @@ def build() -> list[Path]:
         findings=findings.get("overestimation", "nothing yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), data, "- none yet"),
     )
-    return [page, HERE / "overestimation.png", HERE / "overestimation-data.json"]
+    return [page, pages.output(HERE / "overestimation.png"), pages.output(HERE / "overestimation-data.json")]

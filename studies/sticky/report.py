@@ -94,7 +94,7 @@ def build() -> list[Path]:
     )
     plot_runs(
         [rundata.files(planned[n]) for n in started],
-        HERE / "sticky.png",
+        pages.output(HERE / "sticky.png"),
         hlines=(18,),
         title="Pong trained with sticky actions (p = 0.25): each run's two evaluations (protocols on the page)",
     )
@@ -108,4 +108,4 @@ def build() -> list[Path]:
         findings=pages.bullets(findings, started, "- none yet"),
         notes=pages.bullets(pages.sections(STUDY, "notes.md"), started, "- none"),
     )
-    return [page, HERE / "sticky.png"]
+    return [page, pages.output(HERE / "sticky.png")]
