@@ -29,7 +29,7 @@ if __package__ in (None, ""):  # run as a script: `python studies/lab.py`
 from jax_ddqn import checkpoint
 from jax_ddqn.machine import describe, machine_info
 from studies import pages, rundata
-from studies.plans import ROOT, RunPlan, every_run, find, runs, studies
+from studies.plans import ROOT, PlanError, RunPlan, every_run, find, runs, studies
 
 CARRY = "carry"  # STUDY/runs/RUN/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
 
@@ -132,5 +132,15 @@ def main(argv: list[str] | None = None) -> None:
         print(rundata.returns_text(find(args.run).name, args.every, args.after))
 
 
+def cli(argv: list[str] | None = None) -> int:
+    """main(), a name the plans lack answered in one line, as train.py answers a bad flag."""
+    try:
+        main(argv)
+    except PlanError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(cli())

@@ -98,9 +98,18 @@ def every_run() -> dict[str, RunPlan]:
 
 
 def find(ref: str) -> RunPlan:
-    """A run by NAME or STUDY/NAME, with the names there are when it is neither."""
-    name = ref.split("/")[-1]
+    """A run by NAME or STUDY/NAME; when it is neither, an error in one line naming what there is: the study's
+    runs where the study exists, else the studies."""
+    study, _, name = ref.rpartition("/")
     known = every_run()
-    if name not in known or ("/" in ref and known[name].study != ref.split("/")[0]):
-        raise PlanError(f"no planned run {ref!r}; planned: {', '.join(sorted(known))}")
+    if study and study not in studies():
+        raise PlanError(f"no study {study!r}; the studies: {', '.join(studies())}")
+    if study and name not in runs(study):
+        elsewhere = f" ({name} is in {known[name].study})" if name in known else ""
+        raise PlanError(f"{study} plans no run {name!r}{elsewhere}; its runs: {', '.join(runs(study))}")
+    if name not in known:
+        raise PlanError(
+            f"no study plans a run {name!r}; the studies: {', '.join(studies())} "
+            "(`python studies/lab.py status STUDY` lists a study's runs)"
+        )
     return known[name]
