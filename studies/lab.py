@@ -9,15 +9,17 @@
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay), by `python train.py` with the plan's flags. runs/ is not in git and
 may not outlive a machine, so `archive` copies each run's config.json and metrics.jsonl to STUDY/runs/RUN/, which
-is committed and which every page reads when the live directory is gone; a run not yet done also keeps its carry
-there (the newest checkpoint and best/ without the replay, a few MB), from which `run` rebuilds the directory on
-another machine and resumes, its replay refilling from empty (say so in the run's notes).
+is committed and which every page reads when the live directory is gone; a partial run (neither done nor ended)
+also keeps one carry there, replaced at each archive (the newest checkpoint and best/ without the replay, a few
+MB), from which `run` rebuilds the directory on another machine and resumes, its replay refilling from empty (say
+so in the run's notes). A done or ended run's carry goes, but for a checkpoint a committed probe names.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import os
 import shutil
 import sys
@@ -52,14 +54,39 @@ def archive(run: RunPlan) -> str | None:
         shutil.copyfile(run.live / file, run.archive / file)
     state, reached = rundata.progress(run.name)
     carry = run.archive / CARRY
-    shutil.rmtree(carry, ignore_errors=True)
     newest = checkpoint.list_checkpoints(run.live)[-1:]
-    if state != "done" and newest:
-        checkpoint.save_learner_copy(newest[0], carry / "checkpoints")
-        if (run.live / checkpoint.BEST / "meta.json").is_file():
-            shutil.copytree(run.live / checkpoint.BEST, carry / checkpoint.BEST)
-    kept = f", carry {newest[0].name}" if carry.is_dir() else ""
+    if state != "partial":  # done, or ended by its plan: no carry, but for a checkpoint a committed probe reads
+        drop_carry(run)
+    else:  # one carry, replaced rather than added to, so the clone does not grow with every leg
+        shutil.rmtree(carry, ignore_errors=True)
+        if newest:
+            checkpoint.save_learner_copy(newest[0], carry / "checkpoints")
+            if (run.live / checkpoint.BEST / "meta.json").is_file():
+                shutil.copytree(run.live / checkpoint.BEST, carry / checkpoint.BEST)
+    kept = f", carry {newest[0].name}" if state == "partial" and carry.is_dir() else ""
     return f"{run.study}/{run.name}: {state} ({reached:,} agent steps) -> {run.archive.relative_to(ROOT)}{kept}"
+
+
+def read_by_probes() -> set[Path]:
+    """The checkpoints a committed probe (STUDY/probes/*.json: its `checkpoint`, or a snapshot probe's `source`)
+    names inside the lab: what a done or ended run keeps of its carry, so the probe can be checked or rerun."""
+    named = set()
+    for probe in sorted((ROOT / "studies").glob("*/probes/*.json")):
+        held = json.loads(probe.read_text())
+        named |= {ROOT / held[key] for key in ("checkpoint", "source") if key in held}
+    return {path for path in named if path.is_relative_to(ROOT / "studies")}
+
+
+def drop_carry(run: RunPlan) -> None:
+    """Remove a run's carry but for the checkpoints `read_by_probes` names (a done run's full checkpoints stay in
+    its live directory, runs/studies/STUDY/RUN, on the machine that trained it, and in the history)."""
+    carry, kept = run.archive / CARRY, read_by_probes()
+    for ckpt in [carry / checkpoint.BEST, *sorted((carry / "checkpoints").glob("step_*"))]:
+        if ckpt.is_dir() and ckpt not in kept:
+            shutil.rmtree(ckpt)
+    for folder in (carry / "checkpoints", carry):
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
 
 
 def restore_from_carry(run: RunPlan) -> bool:

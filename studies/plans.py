@@ -36,7 +36,7 @@ class RunPlan:
 
     @property
     def archive(self) -> Path:
-        """The committed copy: config.json, metrics.jsonl and, while the run is not done, its carry."""
+        """The committed copy: config.json, metrics.jsonl and, while the run is partial, its carry."""
         return LAB / self.study / "runs" / self.name
 
     @property
