@@ -25,6 +25,8 @@ POLICY_NETS: tuple[str, ...] = get_args(PolicyNet)
 NATIVE_HEIGHT = 210  # ALE screen rows
 NATIVE_WIDTH = 160  # ALE screen columns
 MIN_KEPT_ROWS = 50
+# The first evaluation seed of eval_seeds "shared" (the agent step is added): far from every run's own seeds.
+SHARED_EVAL_SEED = 1_000_000_000
 
 # Native rows (top, bottom) a game's default crop drops; a game not listed keeps the whole frame. Pong's score bar
 # and borders carry nothing the agent needs, but other games play up to the edges (Ms. Pac-Man's maze starts at row 0).
@@ -238,6 +240,11 @@ class Config:
     """Episodes per evaluation."""
     eval_eps: float = 0.01
     """Exploration rate during evaluation."""
+    eval_seeds: Literal["shared", "per_run"] = "shared"
+    """The games each evaluation plays. shared: those of its agent step, the same in every run (env seeds and
+    no-op draws from SHARED_EVAL_SEED + the agent step), so two runs' evaluations at one step play the same games
+    and a paired comparison of recipes (studies/compare.py) differs by the recipes, not the games; per_run: from
+    seed + 100,000 + the iteration, the rule before this field, which runs saved without it keep on resume."""
     eval_policy: PolicyNet = "online"
     """The net evaluated, whose best evaluation is kept in RUN_DIR/best and which `jax_ddqn.evaluate` plays: online
     (the net training learns) or averaged (the Polyak average policy_average_tau keeps)."""
@@ -662,6 +669,13 @@ RETIRED_FIELDS: dict[str, object] = {
 }
 
 
+# Fields added after runs were saved without them, each with the value those runs ran: a saved config that lacks
+# one loads with it, so a run resumes as it started (a new run gets the field's default).
+ADDED_FIELDS: dict[str, object] = {
+    "eval_seeds": "per_run",
+}
+
+
 def from_dict(d: dict) -> Config:
     """A saved config (config.json, a checkpoint's meta.json): keys that name no field are dropped, a retired
     field must hold the value the code now always uses, and a renamed preset loads as its present name."""
@@ -669,7 +683,7 @@ def from_dict(d: dict) -> Config:
         if name in d and d[name] != kept:
             raise ConfigError(f"invalid {name}={d[name]!r}: the option was removed; the code runs {name}={kept!r}")
     fields = {f.name for f in dataclasses.fields(Config)}
-    kept = {k: v for k, v in d.items() if k in fields}
+    kept = {**ADDED_FIELDS, **{k: v for k, v in d.items() if k in fields}}
     if "preset" in kept:
         kept["preset"] = present_name(kept["preset"])
     return Config(**kept)

@@ -33,6 +33,7 @@ from jax.sharding import Mesh
 from jax_ddqn import checkpoint, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import (
+    SHARED_EVAL_SEED,
     Config,
     ConfigError,
     default_run_dir,
@@ -447,7 +448,10 @@ def log_if_due(run: Run, steps: HostSteps | CompiledSteps, progress: Progress) -
 
 
 def eval_seed(run: Run) -> int:
-    """Both protocols' seed at this evaluation, so they start from the same no-op draws."""
+    """Both protocols' seed at this evaluation, so they start from the same no-op draws: with eval_seeds shared,
+    the agent step's, the same in every run; per_run, the run's own (config.eval_seeds)."""
+    if run.config.eval_seeds == "shared":
+        return SHARED_EVAL_SEED + run.counters.env_steps
     return run.config.seed + 100_000 + run.counters.iteration
 
 

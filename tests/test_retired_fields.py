@@ -10,7 +10,7 @@ import pytest
 
 from jax_ddqn import evaluate
 from jax_ddqn import run_dir as run_dir_module
-from jax_ddqn.config import RETIRED_FIELDS, Config, ConfigError, from_dict, preset, to_dict
+from jax_ddqn.config import ADDED_FIELDS, RETIRED_FIELDS, Config, ConfigError, from_dict, preset, to_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,3 +40,12 @@ def test_the_shipped_agent_written_with_compute_dtype_still_loads():
     assert meta["config"]["compute_dtype"] == "float32"  # what makes this test one about the retired field
     c, params, _ = evaluate.load_agent(ROOT / "pretrained/pong")
     assert c.game == "pong" and params
+
+
+def test_a_config_saved_before_a_field_was_added_loads_with_what_it_ran():
+    """A run saved before eval_seeds existed evaluated on its own seeds: it resumes doing so, while a new run (and
+    a saved config that names the field) gets what it asks for."""
+    assert ADDED_FIELDS == {"eval_seeds": "per_run"} and preset("tiny").eval_seeds == "shared"
+    saved = {k: v for k, v in to_dict(preset("tiny", seed=3)).items() if k not in ADDED_FIELDS}
+    assert from_dict(saved) == preset("tiny", seed=3, eval_seeds="per_run")
+    assert from_dict(dict(saved, eval_seeds="shared")) == preset("tiny", seed=3)

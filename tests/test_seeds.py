@@ -19,7 +19,7 @@ import pytest
 
 import train as train_cli
 from jax_ddqn import checkpoint
-from jax_ddqn.config import ConfigError, preset, seed_configs
+from jax_ddqn.config import SHARED_EVAL_SEED, ConfigError, preset, seed_configs
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import train
 from jax_ddqn.run_dir import RunDirError, load_run_config
@@ -114,6 +114,17 @@ def test_each_seed_evaluates_under_both_protocols(runs):
         # Each pair plays from one seed (the same no-op draws); only the first records value estimates.
         assert [r["seed"] for r in first] == [r["seed"] for r in second]
         assert all("q_taken_mean" in r for r in first) and not any("q_taken_mean" in r for r in second)
+
+
+def test_every_run_evaluates_on_the_games_of_the_agent_step(runs):
+    """eval_seeds shared: seed 0, seed 1 and a single run evaluate at a step on the same env seeds and no-op draws,
+    so the difference between two runs' evaluations there is the runs', not the games' (studies/compare.py)."""
+    multi, single = runs
+    seeds = [
+        [(r["env_step"], r["seed"]) for r in read_metrics(d) if r["kind"] == "eval"]
+        for d in (multi / "s0", multi / "s1", single)
+    ]
+    assert seeds[0] == seeds[1] == seeds[2] == [(FIRST, SHARED_EVAL_SEED + FIRST), (TOTAL, SHARED_EVAL_SEED + TOTAL)]
 
 
 def test_seed_configs_name_each_seeds_directory():

@@ -15,7 +15,7 @@ import pytest
 
 import train
 from jax_ddqn import checkpoint, replay
-from jax_ddqn.config import from_dict, to_dict
+from jax_ddqn.config import ADDED_FIELDS, from_dict, to_dict
 from jax_ddqn.learner import LearnerState
 from jax_ddqn.run_dir import RESUME_CHANGES
 from studies import figures, lab, pages, plans, rundata
@@ -59,9 +59,11 @@ def test_every_planned_run_with_committed_files_parses_to_the_config_it_ran():
         saved_file = run.archive / "config.json"
         if run.study == "pong_tuning" or not saved_file.exists():  # the tuning history's flags are of its day
             continue
-        saved = to_dict(from_dict(json.loads(saved_file.read_text())["config"]))
+        saved_fields = json.loads(saved_file.read_text())["config"]
+        saved = to_dict(from_dict(saved_fields))
         parsed = to_dict(train.parse([*run.train_flags(), "--run-dir", "/tmp/x"])[0])
-        assert {k: v for k, v in parsed.items() if k not in free and saved[k] != v} == {}, key
+        added = set(ADDED_FIELDS) - set(saved_fields)  # a field the run predates: it resumes with its old value
+        assert {k: v for k, v in parsed.items() if k not in free | added and saved[k] != v} == {}, key
         checked += 1
     assert checked >= 40
 
