@@ -5,6 +5,7 @@
     python studies/lab.py archive [STUDY]             # commit-sized copies of the runs into STUDY/runs/
     python studies/lab.py report [--committed]        # every STUDY/README.md, results.md/.json, README's table
     python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
+    python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 150k]  # paired seeds, interval, verdict
 
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay), by `python train.py` with the plan's flags. runs/ is not in git and
@@ -30,7 +31,8 @@ if __package__ in (None, ""):  # run as a script: `python studies/lab.py`
 
 from jax_ddqn import checkpoint
 from jax_ddqn.machine import describe, machine_info
-from studies import pages, rundata
+from studies import compare, figures, pages, rundata
+from studies.metrics import METRICS, MetricError
 from studies.plans import ROOT, PlanError, RunPlan, every_run, find, runs, studies
 
 CARRY = "carry"  # STUDY/runs/RUN/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
@@ -143,6 +145,12 @@ def main(argv: list[str] | None = None) -> None:
     returns.add_argument("run")
     returns.add_argument("--every", type=int, default=25_000, help="agent steps per average")
     returns.add_argument("--after", type=int, default=0, help="speed from windows after this agent step only")
+    compare_cmd = sub.add_parser("compare", help="two arms (STUDY/ARM: its runs ARM-s<seed>) on paired seeds")
+    compare_cmd.add_argument("a", help="STUDY/ARM, e.g. extensions/fast")
+    compare_cmd.add_argument("b", help="STUDY/ARM, e.g. data_efficient/warm2k-rr2")
+    compare_cmd.add_argument("--metric", default=compare.PRIMARY_METRIC, help=f"one of {', '.join(METRICS)}")
+    compare_cmd.add_argument("--budget", type=figures.steps, default=compare.BUDGET, help="agent steps: 150k, 300000")
+    compare_cmd.add_argument("--seeds", type=int, nargs="+", help="the pairs' seeds (default: both arms' list)")
     args = parser.parse_args(argv)
     chosen = [args.study] if getattr(args, "study", None) else studies()
     if args.what == "status":
@@ -155,6 +163,8 @@ def main(argv: list[str] | None = None) -> None:
     elif args.what == "report":
         rundata.READ_LIVE = not args.committed
         print("\n".join(f"wrote {p.relative_to(ROOT)}" for p in report()))
+    elif args.what == "compare":
+        print(compare.report(compare.paired(args.a, args.b, args.metric, args.budget, args.seeds)))
     else:
         print(rundata.returns_text(find(args.run).name, args.every, args.after))
 
@@ -163,7 +173,7 @@ def cli(argv: list[str] | None = None) -> int:
     """main(), a name the plans lack answered in one line, as train.py answers a bad flag."""
     try:
         main(argv)
-    except PlanError as err:
+    except (PlanError, MetricError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
