@@ -18,6 +18,13 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
     [[best noisy-s0]]             the best evaluation and where: 16.3 at 225k
+    [[rank warm2k-s2 100k]]       where that evaluation stands among every one at that step on its study's page (the
+                                  main protocol: each run's eval, and its eval2 where that plays the averaged net on
+                                  eval's games): "the highest of the 28 evaluations at 100k on the data_efficient
+                                  page (the next: ...)" or "the 9th highest of ... (the highest: ...)"; rank2 for
+                                  the eval2's
+    [[wonall pong 100k warm2k-rr2-s0]]  the lab's other runs of that game whose evaluation (either protocol) won
+                                  every game before that step, each at its first: "a-s0 at 50k, b-s1 at 75k", or "none"
     [[minutes fast-s0-25-1 150k]] training minutes at that step: 45.1
     [[ms noisy-s0 160k]]          median ms per agent step over learning windows after that step: 15.1, what
                                   `lab.py returns noisy-s0 --after 160000` prints
@@ -33,6 +40,11 @@ repository root, as pretrained/pong/eval-protocols.json above):
 
     [[agent pretrained/pong]]     its eval.json, the fresh evaluation it shipped with: 19.6 +- 0.9 (min 18, max 21)
     [[agentbest pretrained/pong]] the periodic evaluation of the checkpoint it ships, from its curve: 20.2 at 502k
+
+A study's bar, from its plan.toml (a table of `bar`, `eps`, `sticky_action_prob` and optionally `within`), so a
+page that names another study's bar states it as that study's page does:
+
+    [[bar sticky target]]         >= 16 within 500k agent steps at eps 0.01, sticky p = 0.25
 
 Not from a run: `cost` reads benchmarks/results/extensions-cost.json, the data of docs/extensions-cost.md.
 
@@ -56,7 +68,7 @@ import numpy as np
 
 from jax_ddqn.run_log import read_metrics
 from studies import rundata
-from studies.plans import ROOT, PlanError
+from studies.plans import ROOT, PlanError, every_run, settings
 
 PLACEHOLDER = re.compile(r"\[\[([^\[\]]+)\]\]")
 EXTENSIONS_COST = ROOT / "benchmarks" / "results" / "extensions-cost.json"  # benchmarks/extensions_cost.py writes it
@@ -177,6 +189,74 @@ def _first_minutes(run: str, bar: str) -> str:
     return f"{hit['wall_s'] / 60:.0f}"
 
 
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
+
+
+def _main_protocol_at(study: str, step: int) -> list[tuple[float, str, str]]:
+    """(mean, run, kind) of every evaluation at `step` of the study's runs under the main protocol: each run's
+    eval, and its eval2 where that plays the averaged net on eval's games (rundata.averaged_at_main_protocol)."""
+    kinds = lambda name: ("eval", "eval2") if rundata.averaged_at_main_protocol(name) else ("eval",)  # noqa: E731
+    return [
+        (e["mean"], name, kind)
+        for name, run in every_run().items()
+        if run.study == study
+        for kind in kinds(name)
+        for e in rundata.evaluations(name, kind)
+        if e["env_step"] == step
+    ]
+
+
+def _rank(run: str, at: str, kind: str = "eval") -> str:
+    """Where the run's evaluation at `at` stands among `_main_protocol_at` its study's page, best first."""
+    mine = _eval_at(run, at, kind)["mean"]
+    if kind == "eval2" and not rundata.averaged_at_main_protocol(run):
+        raise FigureError(f"{run}'s eval2 is not the averaged net on eval's games, so it ranks with no other")
+    pool = sorted(_main_protocol_at(rundata.find(run).study, steps(at)), key=lambda e: (-e[0], e[1], e[2]))
+    others = [(mean, name, k) for mean, name, k in pool if (name, k) != (run, kind)]
+    ahead = sum(mean > mine for mean, _, _ in others)
+    tied = any(mean == mine for mean, _, _ in others)
+
+    def who(entry: tuple[float, str, str]) -> str:
+        mean, name, k = entry
+        net = "'s averaged net" if k == "eval2" else "'s"
+        return f"{name}{net} {mean:.1f}"
+
+    place = ("the joint " if tied else "the ") + ("highest" if ahead == 0 else f"{_ordinal(ahead + 1)} highest")
+    beside = f"the next: {who(others[0])}" if ahead == 0 and others else f"the highest: {who(pool[0])}"
+    where = f"of the {len(pool)} evaluations at {_step_text(steps(at))} on the {rundata.find(run).study} page"
+    return f"{place} {where}" + (f" ({beside})" if others else "")
+
+
+def _won_all(game: str, before: str, besides: str | None = None) -> str:
+    """The lab's runs of `game` (other than `besides`) with an evaluation of either protocol before `before`
+    that won every game (its worst game's score above 0), each at its first such evaluation, soonest first."""
+    hits = []
+    for name in every_run():
+        if name == besides or rundata.progress(name)[0] == "not started":
+            continue
+        # The tuning history's summaries predate config.json's game: every one of them is Pong.
+        if rundata.saved_config(name).get("config", {}).get("game", "pong") != game:
+            continue
+        won = [
+            e["env_step"]
+            for kind in ("eval", "eval2")
+            for e in rundata.evaluations(name, kind)
+            if e["env_step"] < steps(before) and e.get("min", -1) > 0
+        ]
+        if won:
+            hits.append((min(won), name))
+    return ", ".join(f"{name} at {_step_text(s)}" for s, name in sorted(hits)) or "none"
+
+
+def _bar(study: str, name: str) -> str:
+    held = settings(study).get(name)
+    if not isinstance(held, dict) or not {"bar", "eps", "sticky_action_prob"} <= set(held):
+        raise FigureError(f"{study}/plan.toml has no bar {name!r} (a table of bar, eps, sticky_action_prob)")
+    within = f" within {_step_text(held['within'])} agent steps" if "within" in held else ""
+    return f">= {held['bar']:g}{within} at eps {held['eps']:g}, sticky p = {held['sticky_action_prob']:g}"
+
+
 def _buckets(run: str, every: str, start: str, end: str | None) -> list[float]:
     lo, hi = steps(start), np.inf if end is None else steps(end)
     means = [m for s, m, _ in rundata.training_returns(run, steps(every)) if lo <= s < hi]
@@ -268,6 +348,10 @@ FIGURES: dict[str, Callable[..., str]] = {
     "first": _first,
     "firstmin": _first_minutes,
     "best": lambda run: rundata.best_eval_text(rundata.evaluations(run)),
+    "rank": _rank,
+    "rank2": lambda run, at: _rank(run, at, "eval2"),
+    "wonall": _won_all,
+    "bar": _bar,
     "minutes": lambda run, at: f"{rundata.minutes_to(run, steps(at)):.1f}",
     "ms": _ms,
     "returns": _returns,
