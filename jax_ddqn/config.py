@@ -613,8 +613,10 @@ PRESETS: dict[str, dict] = {
     ),
 }
 PRESET_NAMES = tuple(PRESETS)
-# What `python train.py` runs without --preset: the recipe measured over three seeds that reaches a first evaluation
-# >= 18 soonest in minutes on one machine. Its figures against the data-efficient targets are on the results index
+# What `python train.py` runs without --preset: of the recipes measured over three seeds to 300k agent steps, the one
+# whose median first evaluation >= 18 came soonest in agent steps (no two recipes' minutes were measured side by
+# side on one machine: the results index gives each run's ms per agent step with its CPU model). Its figures against
+# the data-efficient targets are on the results index
 # (studies/results.md, "python train.py against the data-efficient targets"); the recipes screened to replace it are
 # on studies/data_efficient/README.md.
 DEFAULT_PRESET = "fast"

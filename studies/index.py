@@ -10,14 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from jax_ddqn.config import DEFAULT_PRESET
+from jax_ddqn.config import DEFAULT_PRESET, preset
 from studies import figures, pages, plans, rundata
 from studies.data_efficient import report as data_efficient
 from studies.plans import LAB, ROOT, settings
 
 PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
-SAME_CPU = "25/1"  # the CPU model (family/model) with the most runs of the presets: its minutes compare
 README_BLOCK = re.compile(r"(<!-- results:begin[^\n]*-->\n)(.*?)(<!-- results:end -->)", re.S)
+PACE_BLOCK = re.compile(r"(<!-- pace:begin[^\n]*-->\n)(.*?)(<!-- pace:end -->)", re.S)
 PRETRAINED = ROOT / "pretrained/pong"
 
 
@@ -27,8 +27,22 @@ def steps_text(entry: dict) -> str:
     return f"{entry.get('agent_steps_note', '')} {steps / 1000:.0f}k ({steps * 4 / 1e6:.1f}M)".strip()
 
 
-def on_same_cpu(name: str) -> bool:
-    return rundata.saved_config(name).get("machine", {}).get("cpu_family_model") == SAME_CPU
+def speed(names: list[str]) -> dict:
+    """The runs' median ms per agent step while learning, each with the CPU model it ran on (config.json), or
+    nothing where no CPU was recorded: VMs of one model differ, so the figures describe runs, not presets."""
+    found = [(n, rundata.learning_ms_per_step(n), rundata.saved_config(n).get("machine", {})) for n in names]
+    found = [(n, ms, m) for n, ms, m in found if ms is not None and m.get("cpu_family_model")]
+    return dict(
+        speed_runs=[n for n, _, _ in found],
+        ms_per_agent_step=[round(ms, 1) for _, ms, _ in found],
+        cpus=[f"{m['cpu_model']}, family/model {m['cpu_family_model']}" for _, _, m in found],
+    )
+
+
+def speed_text(entry: dict) -> str:
+    """The table's speed cell: "17.4 (fast-s0-25-1, AMD EPYC, family/model 25/1)", or that none was recorded."""
+    runs = zip(entry["ms_per_agent_step"], entry["speed_runs"], entry["cpus"])
+    return "; ".join(f"{ms:.1f} ({name}, {cpu})" for ms, name, cpu in runs) or "not recorded"
 
 
 def eval_at(name: str, step: float) -> dict:
@@ -41,15 +55,15 @@ def fast_row() -> dict:
     steps, minutes = rundata.seed_median_figures(seeds, 18)
     median_seed = next(n for n in seeds if rundata.first_steps_to(n, 18) == steps)
     score = eval_at(median_seed, steps)
-    rerun = plan["median_rerun"]
-    hit = rundata.first_at(rundata.evaluations(rerun), 18)
     return dict(
         game="Pong",
         preset="fast",
-        result=f"first eval >= 18: {score['mean']:.1f} +- {score['std']:.1f}, median of {len(seeds)} seeds",
+        result=(
+            f"first eval >= 18 of the median seed by agent steps ({median_seed}, of {len(seeds)}): "
+            f"{score['mean']:.1f} +- {score['std']:.1f}"
+        ),
         agent_steps=steps,
-        minutes_same_cpu=hit["wall_s"] / 60 if hit and on_same_cpu(rerun) else None,
-        minutes_note="the median seed",
+        **speed([plan["median_rerun"]]),  # the median seed again, on the CPU model that ran ddqn's seeds
         page="studies/extensions/README.md",
         runs=seeds,
     )
@@ -61,15 +75,13 @@ def ddqn_row() -> dict:
     firsts = sorted(rundata.first_steps_to(n, 18) for n in seeds)
     reached = [f for f in firsts if np.isfinite(f)]
     lower = firsts[len(firsts) // 2 - 1]
-    bounds = [rundata.minutes_to(n, s) for n, s in plan["ddqn_on_same_cpu"].items()]
     return dict(
         game="Pong",
         preset="ddqn",
         result=f"first eval >= 18 on {len(reached)} of {len(seeds)} seeds by 300k",
         agent_steps=lower,
         agent_steps_note="median at least",
-        minutes_same_cpu=None,
-        minutes_note=f"> {sorted(bounds)[len(bounds) // 2]:.0f} (none at 18)",
+        **speed([n for n, s in plan["ddqn_on_same_cpu"].items() if s == 300_000]),
         page="studies/extensions/README.md",
         runs=seeds,
     )
@@ -83,8 +95,7 @@ def pretrained_row() -> dict:
         preset="shipped agent",
         result=f"{result['mean']:.1f} +- {result['std']:.1f} on fresh seeds",
         agent_steps=step,
-        minutes_same_cpu=None,
-        minutes_note="- (another CPU)",
+        **speed([]),  # tuneJ's summary records no CPU model
         page="pretrained/pong/README.md",
         runs=["tuneJ"],
     )
@@ -100,8 +111,7 @@ def breakout_row() -> dict:
         preset="fast, replay 100k",
         result=f"best eval in {total / 1e6:.0f}M steps: {best['mean']:.1f} +- {best['std']:.1f}, one seed",
         agent_steps=best["env_step"],
-        minutes_same_cpu=best["wall_s"] / 60 if on_same_cpu(name) else None,
-        minutes_note="",
+        **speed([name]),
         page="studies/breakout/README.md",
         runs=[name],
     )
@@ -117,17 +127,14 @@ def table(entries: list[dict], page: Path) -> str:
     lines = [
         f"Protocol of every row: {PROTOCOL}.",
         "",
-        f"| game | preset | result | agent steps (frames) | minutes, AMD EPYC {SAME_CPU} |",
+        "| game | preset | result | agent steps (frames) | ms per agent step while learning (run, CPU) |",
         "| --- | --- | --- | --- | --- |",
     ]
     links = {}
     for e in entries:
-        minutes = f"{e['minutes_same_cpu']:.0f}" if e["minutes_same_cpu"] is not None else e["minutes_note"]
-        if e["minutes_same_cpu"] is not None and e["minutes_note"]:
-            minutes += f" ({e['minutes_note']})"
         ref = Path(e["page"]).parent.name
         links[ref] = os.path.relpath(ROOT / e["page"], page.parent)
-        lines.append(f"| {e['game']} | [{e['preset']}][{ref}] | {e['result']} | {steps_text(e)} | {minutes} |")
+        lines.append(f"| {e['game']} | [{e['preset']}][{ref}] | {e['result']} | {steps_text(e)} | {speed_text(e)} |")
     return "\n".join([*lines, "", *(f"[{ref}]: {link}" for ref, link in links.items())])
 
 
@@ -178,18 +185,31 @@ def fast_plan() -> dict:
 
 
 def default_pace() -> str:
-    """How long `python train.py` takes: its preset's same-CPU rerun of the median seed, minutes to its end, beside
-    the `ddqn` seeds' minutes to 300k agent steps on that CPU model."""
+    """How long `python train.py` takes, as measured: its preset's median seed rerun on one machine, its ms per
+    agent step while learning and its minutes (evaluations included), and the whole run at that pace."""
     plan = fast_plan()
     rerun = plan["median_rerun"]
-    steps = rundata.progress(rerun)[1]
-    spent = {n: rundata.minutes_to(n, s) for n, s in plan["ddqn_on_same_cpu"].items() if s == 300_000}
-    minutes = ", ".join(f"{m:.0f}" for m in spent.values())
+    steps, total = rundata.progress(rerun)[1], preset(DEFAULT_PRESET).total_env_steps
+    minutes = rundata.minutes_to(rerun, steps)
     return (
-        f"`python train.py` (the `fast` preset, 600k agent steps): its median seed ran its first "
-        f"{steps // 1000}k agent steps in {rundata.minutes_to(rerun, steps):.0f} minutes on the AMD EPYC {SAME_CPU}, "
-        f"evaluations included ({rerun}); the `ddqn` seeds ran 300k there in {minutes} minutes ({', '.join(spent)})."
+        f"`python train.py` runs the `{DEFAULT_PRESET}` preset for {total // 1000}k agent steps. Its median seed, "
+        f"rerun as {rerun} on an {rundata.machine(rerun)}, learned at {rundata.learning_ms_per_step(rerun):.1f} ms "
+        f"per agent step and ran its first {steps // 1000}k agent steps in {minutes:.0f} minutes, evaluations "
+        f"included: at that pace the {total // 1000}k take about {minutes * total / steps / 60:.1f} hours there."
     )
+
+
+def first_18_line() -> str:
+    """What a first evaluation >= 18 looks like in train.py's log (loop.log_eval's line): the median seed's."""
+    plan = fast_plan()
+    steps = rundata.seed_median_figures(plan["fast_seeds"], 18)[0]
+    name = next(n for n in plan["fast_seeds"] if rundata.first_steps_to(n, 18) == steps)
+    e = eval_at(name, steps)
+    line = (
+        f"[eval @ {e['env_step']}, {e.get('policy', 'online')} net, eps {e['eps']}, sticky {e['sticky_action_prob']}] "
+        f"{e['mean']:.2f} +- {e['std']:.2f} (min {e['min']:.0f}, max {e['max']:.0f})"
+    )
+    return f"{name}'s first evaluation >= 18, as `python train.py` prints it:\n\n```text\n{line}\n```"
 
 
 def every_20_by_500k(seeds: list[str]) -> tuple[str, str, bool | None]:
@@ -266,9 +286,7 @@ def soonest_screened() -> str:
 
 def build() -> list[Path]:
     entries = rows()
-    pages.output(LAB / "results.json").write_text(
-        json.dumps({"protocol": PROTOCOL, "same_cpu": SAME_CPU, "rows": entries}, indent=1) + "\n"
-    )
+    pages.output(LAB / "results.json").write_text(json.dumps({"protocol": PROTOCOL, "rows": entries}, indent=1) + "\n")
     page = LAB / "results.md"
     protocols = figures.protocols_table(f"{PRETRAINED.relative_to(ROOT)}/eval-protocols.json")
     fields = dict(
@@ -295,10 +313,11 @@ def build() -> list[Path]:
     )
     readme = ROOT / "README.md"
     text = readme.read_text()
-    if not README_BLOCK.search(text):
-        raise ValueError("README.md has no results:begin / results:end markers for the results table")
-    pages.output(readme).write_text(
-        README_BLOCK.sub(lambda m: m.group(1) + table(entries, ROOT / "README.md") + "\n" + m.group(3), text)
-    )
+    for block, what in ((README_BLOCK, "results"), (PACE_BLOCK, "pace")):
+        if not block.search(text):
+            raise ValueError(f"README.md has no {what}:begin / {what}:end markers")
+    text = README_BLOCK.sub(lambda m: m.group(1) + table(entries, ROOT / "README.md") + "\n" + m.group(3), text)
+    text = PACE_BLOCK.sub(lambda m: f"{m.group(1)}{default_pace()} {first_18_line()}\n{m.group(3)}", text)
+    pages.output(readme).write_text(text)
     draw(pages.output(LAB / "pong.png"))
     return [pages.output(p) for p in (LAB / "results.json", page, readme, LAB / "pong.png")]
