@@ -124,8 +124,19 @@ def recent_rate(marks: deque, t: float, env_steps: int, window_s: float = BAR_RA
     return (env_steps - steps0) / (t - t0) if t > t0 else math.nan
 
 
+def eta_text(learning_from: tuple[float, int] | None, t: float, env_steps: int, total: int) -> str:
+    """The bar's eta=: the agent steps left at the learning phase's rate so far, measured from its first mark
+    (perf_counter seconds, agent steps), evaluations included; "?" until there is one. tqdm's own ETA averaged in the
+    warm-up, which runs about 20 times faster (no updates), so just after it promised a fraction of the real time."""
+    if learning_from is None or t <= learning_from[0] or env_steps <= learning_from[1]:
+        return "?"
+    left = max(total - env_steps, 0) * (t - learning_from[0]) / (env_steps - learning_from[1])
+    return f"{int(left) // 3600}:{int(left) % 3600 // 60:02d}:{int(left) % 60:02d}"
+
+
 class Progress:
-    """The progress bar every run of a program shares: agent steps of all of them, one run's recent rate."""
+    """The progress bar every run of a program shares: agent steps of all of them, one run's recent rate, and an
+    ETA from the learning phase's rate."""
 
     def __init__(self, c: Config, runs: int, env_steps: int):
         from tqdm import tqdm
@@ -139,18 +150,26 @@ class Progress:
             disable=not c.progress,
             desc=c.game,
             smoothing=0.05,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]",  # eta= below
         )
-        self.runs, self.fields = runs, {}
-        self.rate_marks = deque([(time.perf_counter(), env_steps)])
+        self.runs, self.fields, self.eta = runs, {}, "?"
+        self.total, self.warmup = c.total_env_steps, c.warmup_env_steps
+        now = time.perf_counter()
+        self.rate_marks = deque([(now, env_steps)])
+        self.learning_from = (now, env_steps) if env_steps >= self.warmup else None  # a resume past warm-up
 
     def advanced(self, steps: int, env_steps: int) -> None:
         """Each run took `steps` agent steps, to `env_steps`."""
         self.bar.update(steps * self.runs)
-        self.show(sps=f"{recent_rate(self.rate_marks, time.perf_counter(), env_steps):.0f}")
+        now = time.perf_counter()
+        if self.learning_from is None and env_steps >= self.warmup:
+            self.learning_from = (now, env_steps)
+        self.eta = eta_text(self.learning_from, now, env_steps, self.total)
+        self.show(sps=f"{recent_rate(self.rate_marks, now, env_steps):.0f}")
 
     def show(self, **fields) -> None:
         self.fields.update(fields)
-        self.bar.set_postfix(self.fields, refresh=False)
+        self.bar.set_postfix({**self.fields, "eta": self.eta}, refresh=False)
 
     def write(self, line: str) -> None:
         self.bar.write(line)

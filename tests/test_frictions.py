@@ -56,7 +56,25 @@ def test_the_bars_sps_is_the_recent_rate_after_every_stepper_call(monkeypatch):
     clock[0] += 1000 / LEARNING_SPS
     progress.advanced(1000, env_steps + 1000)
     assert progress.fields == {"sps": "60", "ep": 3}
-    assert progress.bar.postfix == "sps=60, ep=3"
+    assert progress.bar.postfix == "sps=60, ep=3, eta=0:00:00"  # tiny's 2k agent steps are long past
+
+
+def test_the_bars_eta_is_the_learning_phases_not_the_warm_ups(monkeypatch):
+    # The default run's pace: 10k agent steps of warm-up at 1437 per second, then learning at 60, in chunks of 1000.
+    c = preset("fast", progress=False)
+    clock = [0.0]
+    monkeypatch.setattr(loop.time, "perf_counter", lambda: clock[0])
+    progress, env_steps = loop.Progress(c, runs=1, env_steps=0), 0
+    for sps in [WARMUP_SPS] * 10 + [LEARNING_SPS] * 3:
+        clock[0] += 1000 / sps
+        env_steps += 1000
+        progress.advanced(1000, env_steps)
+        if env_steps <= c.warmup_env_steps:
+            assert progress.eta == "?"  # no learning yet: nothing to tell the rest by
+    hours, minutes, seconds = map(int, progress.eta.split(":"))
+    left = (c.total_env_steps - env_steps) / LEARNING_SPS  # 2.7 hours; tqdm's average since the start said 0.3
+    assert hours * 3600 + minutes * 60 + seconds == pytest.approx(left, abs=1)
+    assert progress.bar.postfix.endswith(f"eta={progress.eta}")
 
 
 def test_plot_without_matplotlib_says_which_extra_brings_it(tmp_path, monkeypatch):
