@@ -19,51 +19,23 @@ import json
 import os
 import statistics
 import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-from seeds import learning_sps, overlap_sps, train_records_seen
+from record import record
+from seeds import flags, learning_sps, overlap_sps, train_records_seen
 
 from jax_ddqn.machine import describe
-from jax_ddqn.run_dir import run_info
 
 ROOT = Path(__file__).resolve().parents[1]
-LOG_EVERY = 1_000
 MODES = ("both cores", "pinned pair")
-
-
-def command(args, seed: int, run_dir: Path) -> list[str]:
-    return [
-        sys.executable,
-        "train.py",
-        "--preset",
-        args.preset,
-        "--seed",
-        str(seed),
-        "--warmup-env-steps",
-        str(args.warmup),
-        "--total-steps",
-        str(args.warmup + args.steps),
-        "--log-every-env-steps",
-        str(LOG_EVERY),
-        "--eval-every",
-        "0",
-        "--checkpoint-every",
-        "0",
-        "--no-checkpoint-buffer",
-        "--no-progress",
-        "--run-dir",
-        str(run_dir),
-    ]
 
 
 def leg(args, mode: str) -> dict:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         run_dirs = [Path(tmp) / f"s{s}" for s in range(1 if mode == "both cores" else 2)]
-        commands = [command(args, s, d) for s, d in enumerate(run_dirs)]
+        commands = [flags(args, s, 1, d) for s, d in enumerate(run_dirs)]
         if mode == "pinned pair":
             commands = [["taskset", "-c", str(core), *cmd] for core, cmd in enumerate(commands)]
         logs = [open(Path(tmp) / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
@@ -145,13 +117,7 @@ def main() -> None:
     args = ap.parse_args()
     if not args.from_json:
         legs = [leg(args, mode) for _ in range(args.rounds) for mode in MODES]
-        result = dict(
-            legs=legs,
-            args=dict(vars(args), out=str(args.out), page=str(args.page), argv=" ".join(sys.argv[1:])),
-            date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            **run_info(),
-        )
-        args.out.write_text(json.dumps(result, indent=1) + "\n")
+        args.out.write_text(json.dumps(record(args, legs=legs), indent=1) + "\n")
     args.page.write_text(page(json.loads(args.out.read_text())))
     print(f"wrote {args.page}")
 

@@ -29,10 +29,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from record import record
 
 from jax_ddqn.config import present_name, preset
 from jax_ddqn.machine import describe
-from jax_ddqn.run_dir import run_info
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -291,13 +291,7 @@ def main() -> None:
         print(f"wrote {args.page}")
         return
     legs = [leg(args, s, mode) for _ in range(args.rounds) for s in args.seeds for mode in ("one program", "processes")]
-    run = dict(
-        seeds=args.seeds,
-        legs=legs,
-        args=dict(vars(args), out=str(args.out), page=str(args.page), argv=" ".join(sys.argv[1:])),
-        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        **run_info(),
-    )
+    run = record(args, seeds=args.seeds, legs=legs)
     result = added_to(args.out, run) if args.add else {"runs": [run]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
