@@ -15,12 +15,14 @@ ConvImpl = Literal["im2col", "xla"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
 TargetRule = Literal["double", "max", "munchausen"]
+Head = Literal["scalar", "quantile"]
 PolicyNet = Literal["online", "averaged"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
 EPS_SCHEDULES: tuple[str, ...] = get_args(EpsSchedule)
 LOOPS: tuple[str, ...] = get_args(Loop)
 TARGET_RULES: tuple[str, ...] = get_args(TargetRule)
+HEADS: tuple[str, ...] = get_args(Head)
 POLICY_NETS: tuple[str, ...] = get_args(PolicyNet)
 NATIVE_HEIGHT = 210  # ALE screen rows
 NATIVE_WIDTH = 160  # ALE screen columns
@@ -170,6 +172,13 @@ class Config:
     """target=munchausen: weight of the scaled log-policy bonus (the paper's, Acme's and Dopamine's 0.9)."""
     munchausen_tau: float = 0.03
     """target=munchausen: entropy temperature of the target net's softmax policy, in Q units (the paper's 0.03)."""
+    head: Head = "scalar"
+    """scalar: one Q-value per action; quantile: num_quantiles quantiles of the return per action, learned with the
+    quantile Huber loss (QR-DQN, Dabney et al. 2018), Q their mean (acting, evaluation); target double or max."""
+    num_quantiles: int = 200
+    """head=quantile: quantiles per action, at the midpoints tau_i = (2i - 1) / 2N (Dopamine's QR-DQN: 200)."""
+    quantile_kappa: float = 1.0
+    """head=quantile: the quantile Huber loss's threshold kappa (Dabney et al.'s and Dopamine's 1)."""
     n_step: int = 1
     """Steps of reward summed before bootstrapping, computed at sample time from the flat buffer (1 = one-step)."""
     dueling: bool = False
@@ -298,6 +307,13 @@ def validate(c: Config) -> None:
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")
+    _require(c.head in HEADS, "head", c.head, f"must be one of {HEADS}")
+    _require(
+        c.head == "scalar" or c.target in ("double", "max"),
+        "target",
+        c.target,
+        "must be 'double' or 'max' with head='quantile' (Munchausen targets are built for the scalar head only)",
+    )
     for name in ("act_policy", "eval_policy", "second_eval_policy"):
         _require(getattr(c, name) in POLICY_NETS, name, getattr(c, name), f"must be one of {POLICY_NETS}")
     _require(c.num_seeds >= 1, "num_seeds", c.num_seeds, "must be >= 1")
@@ -350,6 +366,7 @@ def validate(c: Config) -> None:
         "log_every_env_steps",
         "max_episode_frames",
         "n_step",
+        "num_quantiles",
     ):
         _require(getattr(c, name) > 0, name, getattr(c, name), "must be > 0")
     for name in (
@@ -382,7 +399,7 @@ def validate(c: Config) -> None:
     _require(c.screen_size >= 36, "screen_size", c.screen_size, "must be >= 36 (the conv stack needs it)")
     _require(0.0 <= c.gamma <= 1.0, "gamma", c.gamma, "must be in [0, 1]")
     _require(0.0 < c.target_tau <= 1.0, "target_tau", c.target_tau, "must be in (0, 1]")
-    for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta"):
+    for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta", "quantile_kappa"):
         v = getattr(c, name)
         _require(math.isfinite(v) and v > 0, name, v, "must be a finite number > 0")
     _require(0.0 < c.lr_decay_factor <= 1.0, "lr_decay_factor", c.lr_decay_factor, "must be in (0, 1]")

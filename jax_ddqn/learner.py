@@ -1,4 +1,4 @@
-"""The learner: targets (double, max, Munchausen), loss, the pure update step, the fused sample-and-update step."""
+"""The learner: targets (double, max, Munchausen; QR-DQN's quantiles), losses, the pure update, sample-and-update."""
 
 from __future__ import annotations
 
@@ -79,6 +79,53 @@ def munchausen_targets(rewards, dones, actions, q_target_tm1, q_next_target, gam
     return _bootstrapped(jnp.asarray(rewards, jnp.float32) + alpha * bonus, dones, soft_value, gamma)
 
 
+def quantile_midpoints(num_quantiles: int) -> jax.Array:
+    """tau_i = (2i - 1) / 2N for i = 1..N, [N] float32: the quantile levels QR-DQN's N outputs learn (Dabney et al.
+    2018, Lemma 2: the midpoints of N equal bins minimise the 1-Wasserstein distance to the true distribution)."""
+    i = jnp.arange(1, num_quantiles + 1, dtype=jnp.float32)
+    return (2 * i - 1) / (2 * num_quantiles)
+
+
+def double_quantile_targets(rewards, dones, theta_next_online, theta_next_target, gamma):
+    """y_j = r + gamma * (1 - done) * theta_target(s', a*)_j with a* = argmax_a mean_i theta_online(s', a, i).
+
+    Double DQN's rule carried over to QR-DQN: the online net selects by its Q (the mean of its quantiles), the
+    target net's N quantiles at that action are the target distribution's samples. rewards [B], dones [B] (bool or
+    float), theta_next_online [B, A, N], theta_next_target [B, A, N] -> [B, N] float32; gamma a scalar or [B].
+    """
+    chex.assert_rank([rewards, dones, theta_next_online, theta_next_target], [1, 1, 3, 3])
+    chex.assert_equal_shape([theta_next_online, theta_next_target])
+    chex.assert_equal_shape_prefix([rewards, dones, theta_next_online], 1)
+    best_next = jnp.argmax(jnp.mean(theta_next_online, axis=-1), axis=-1)  # [B]: online net selects
+    theta_eval = jnp.take_along_axis(theta_next_target, best_next[:, None, None], axis=1)[:, 0]  # [B, N]
+    column = lambda x: jnp.asarray(x, jnp.float32)[..., None]  # noqa: E731  ([B] or a scalar, against [B, N])
+    return _bootstrapped(column(rewards), column(dones), theta_eval, column(gamma))
+
+
+def max_quantile_targets(rewards, dones, theta_next_target, gamma):
+    """QR-DQN as Dopamine builds it: the target net both selects (by its mean) and gives the quantiles.
+
+    rewards [B], dones [B], theta_next_target [B, A, N] -> [B, N] float32; gamma a scalar or [B].
+    """
+    return double_quantile_targets(rewards, dones, theta_next_target, theta_next_target, gamma)
+
+
+def quantile_huber_loss(theta, target, kappa):
+    """Per item sum_i mean_j |tau_i - 1{u_ij < 0}| huber_kappa(u_ij) / kappa, with u_ij = target_j - theta_i.
+
+    QR-DQN's loss (Dabney et al. 2018, eq. 10): theta [B, N], the predicted quantiles of the action taken, at the
+    midpoints tau; target [B, M], the target distribution's samples (the caller stops their gradient) -> [B]
+    float32. Summed over the predicted quantiles i and averaged over the target samples j, Dopamine's reduction;
+    divided by kappa as the paper and Dopamine's IQN write it (its JAX QR-DQN does not: the same at kappa 1).
+    """
+    chex.assert_rank([theta, target], 2)
+    chex.assert_equal_shape_prefix([theta, target], 1)
+    tau = quantile_midpoints(theta.shape[-1])  # [N]
+    u = target[:, None, :] - theta[:, :, None]  # [B, N, M]: every target sample against every quantile
+    weight = jnp.abs(tau[None, :, None] - (u < 0).astype(jnp.float32))  # [B, N, M]: tau above, 1 - tau below
+    return jnp.sum(jnp.mean(weight * huber(u, kappa) / kappa, axis=-1), axis=-1)
+
+
 def _bootstrapped(rewards, dones, next_value, gamma):
     """r + gamma * (1 - done) * next_value [B], the tail the target rules share."""
     not_done = 1.0 - jnp.asarray(dones, jnp.float32)
@@ -147,6 +194,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         noisy=c.noisy,
         noisy_sigma0=c.noisy_sigma0,
         layer_norm=c.layer_norm,
+        num_quantiles=c.num_quantiles if c.head == "quantile" else 0,
     )
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
@@ -181,7 +229,37 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         keep_all = lambda p, t, o, *_: (p, t, o)  # noqa: E731
         return jax.lax.cond(due, reset, keep_all, params, target_params, opt_state, rng, update_count)
 
+    def weighted_loss(per_item, td, q_taken, target, batch: replay.Batch, is_weight):
+        """The masked mean of `per_item` [B] over the global batch, PER-weighted, and the logged means."""
+        weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)  # the global batch's mean
+        aux = dict(
+            td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken), target=jnp.sum(weight * target)
+        )
+        if is_weight is not None:  # PER's importance weights scale the loss only, not the logged means above
+            weight = weight * is_weight
+        return jnp.sum(weight * per_item), aux
+
+    def quantile_loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
+        """loss_fn for the quantile head: the quantile Huber loss of theta(s, a) against the target quantiles."""
+        k_tm1, k_t, k_target = jax.random.split(noise_key, 3) if c.noisy else (None, None, None)
+        theta_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A, N]
+        theta_t_target = network.apply(target_params, batch.obs_t, k_target)  # [B, A, N]
+        if c.target == "max":
+            target = max_quantile_targets(batch.reward_t, batch.done_t, theta_t_target, batch.discount_t)
+        else:
+            theta_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)  # [B, A, N]: online selects
+            target = double_quantile_targets(batch.reward_t, batch.done_t, theta_t, theta_t_target, batch.discount_t)
+        target = jax.lax.stop_gradient(target)  # [B, N]
+        theta_taken = jnp.take_along_axis(theta_tm1, batch.action_tm1[:, None, None], axis=1)[:, 0]  # [B, N]
+        per_item = quantile_huber_loss(theta_taken, target, c.quantile_kappa)  # [B]
+        q_taken, q_target = jnp.mean(theta_taken, axis=-1), jnp.mean(target, axis=-1)  # [B]: the means, logged
+        loss, aux = weighted_loss(per_item, q_target - q_taken, q_taken, q_target, batch, is_weight)
+        # PER's priority reads |td|: here each item's quantile loss, as Dopamine's QR-DQN prioritises.
+        return loss, (aux, per_item)
+
     def loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
+        if c.head == "quantile":
+            return quantile_loss_fn(params, target_params, batch, noise_key, is_weight)
         # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
         k_tm1, k_t, k_target = jax.random.split(noise_key, 3) if c.noisy else (None, None, None)
         q_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A]
@@ -213,13 +291,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         target = jax.lax.stop_gradient(target)
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
-        weight = batch.mask / jnp.maximum(psum(batch.mask.sum()), 1.0)  # the global batch's mean
-        aux = dict(
-            td_abs=jnp.sum(weight * jnp.abs(td)), q_taken=jnp.sum(weight * q_taken), target=jnp.sum(weight * target)
-        )
-        if is_weight is not None:  # PER's importance weights scale the loss only, not the logged means above
-            weight = weight * is_weight
-        loss = jnp.sum(weight * huber(td, c.huber_delta))
+        loss, aux = weighted_loss(huber(td, c.huber_delta), td, q_taken, target, batch, is_weight)
         return loss, (aux, td)
 
     def weighted_update(state: LearnerState, batch: replay.Batch, is_weight: jax.Array | None):
@@ -248,11 +320,16 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         state, metrics, _ = weighted_update(state, batch, is_weight)
         return state, metrics
 
+    def q_values(params, obs, noise_key=None):
+        """[B, A]: the scalar head's outputs, or the mean of the quantile head's N quantiles per action."""
+        out = network.apply(params, obs, noise_key)
+        return jnp.mean(out, axis=-1) if c.head == "quantile" else out
+
     def act(params, obs, key, eps):
         noise_key = None
         if c.noisy:  # fresh weight noise at every acting step, shared by the lanes
             key, noise_key = jax.random.split(key)
-        q = network.apply(params, obs, noise_key)
+        q = q_values(params, obs, noise_key)
         greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
         k_explore, k_action = jax.random.split(key)
         explore = jax.random.uniform(k_explore, greedy.shape) < eps
@@ -359,7 +436,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         return state, buffer._replace(priority=priority, max_priority=max_priority), jax.tree.map(jnp.mean, metrics)
 
     return Learner(
-        init=init, q_values=network.apply, update=update, act=act, sample_and_update=sample_and_update, learn=learn
+        init=init, q_values=q_values, update=update, act=act, sample_and_update=sample_and_update, learn=learn
     )
 
 
