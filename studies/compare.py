@@ -59,9 +59,9 @@ class Verdict:
     pairs: int  # the pairs looked at when it decided, or every pair there is
     interval: tuple[float, float]  # that look's t interval of the mean difference
 
-    def text(self, a: str, b: str, rule: Rule = RULE) -> str:
-        lo, hi = self.interval
-        look = f"{self.pairs} pairs, {1 - rule.look_alpha:.2%} t interval {lo:+.3g} to {hi:+.3g}"
+    def text(self, a: str, b: str, m: Metric, rule: Rule = RULE) -> str:
+        lo, hi = (metrics.text(m, x, signed=True) for x in self.interval)
+        look = f"{self.pairs} pairs, {1 - rule.look_alpha:.2%} t interval {lo} to {hi}"
         if self.decided in ("A", "B"):
             return f"{a if self.decided == 'A' else b} better ({look})"
         if self.decided == "none":
@@ -228,17 +228,20 @@ def report(c: Comparison, rule: Rule = RULE) -> str:
     runs_a, runs_b = arm_runs(c.a), arm_runs(c.b)
     sign = 1 if c.metric.higher_is_better else -1
     for s, x, y, d in zip(c.seeds, c.values_a, c.values_b, c.diffs):
-        lines.append(f"  {s:>4}  {x:>10.4g}  {y:>10.4g}  {sign * d:>+10.4g}  {runs_a[s]}, {runs_b[s]}")
+        cells = (metrics.text(c.metric, x), metrics.text(c.metric, y), metrics.text(c.metric, sign * d, True))
+        lines.append(f"  {s:>4}  {cells[0]:>10}  {cells[1]:>10}  {cells[2]:>10}  {runs_a[s]}, {runs_b[s]}")
     lo, hi = bootstrap_mean(c.diffs)
     lines.append(
-        f"  mean difference in A's favour {c.diffs.mean():+.4g}, 95% bootstrap interval {lo:+.4g} to {hi:+.4g} "
+        f"  mean difference in A's favour {metrics.text(c.metric, c.diffs.mean(), True)}, 95% bootstrap interval "
+        f"{metrics.text(c.metric, lo, True)} to {metrics.text(c.metric, hi, True)} "
         f"(over pairs, {BOOTSTRAP_REPS:,} resamples)"
     )
     for name, values in (("A", c.values_a), ("B", c.values_b)):
         iqm, (lo, hi) = iqm_interval(values)
-        lines.append(f"  IQM {name} {iqm:.4g}, 95% stratified bootstrap interval {lo:.4g} to {hi:.4g}")
+        shown = (metrics.text(c.metric, x) for x in (iqm, lo, hi))
+        lines.append("  IQM {} {}, 95% stratified bootstrap interval {} to {}".format(name, *shown))
     better_a, better_b = (c.values_a, c.values_b) if c.metric.higher_is_better else (-c.values_a, -c.values_b)
     p, (lo, hi) = improvement(better_a, better_b)
     lines.append(f"  probability of improvement P(A > B) {p:.2f}, 95% interval {lo:.2f} to {hi:.2f}")
-    lines.append(f"  verdict: {decide(c.diffs, rule).text(c.a, c.b, rule)}")
+    lines.append(f"  verdict: {decide(c.diffs, rule).text(c.a, c.b, c.metric, rule)}")
     return "\n".join(lines)

@@ -123,13 +123,12 @@ def start(run: RunPlan) -> None:
 
 def report() -> list[Path]:
     """Every study's page (STUDY/report.py), the shipped agents' pages (studies/agents.py), then the results
-    index and the README's table built from them."""
+    index and the README's table built from them, and the lab page's noise and comparisons (studies/noise.py)."""
     written = []
     for study in studies():
         written += importlib.import_module(f"studies.{study}.report").build()
-    return (
-        written + importlib.import_module("studies.agents").build() + importlib.import_module("studies.index").build()
-    )
+    written += importlib.import_module("studies.agents").build() + importlib.import_module("studies.index").build()
+    return written + importlib.import_module("studies.noise").build()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -142,3 +142,9 @@ def level(m: Metric, value: float, run: str) -> float:
     """How far `value` is from where a relative effect starts: above the game's floor for scores, from 0 for
     steps."""
     return value - floor(run) if m.relative_to_floor else value
+
+
+def text(m: Metric, value: float, signed: bool = False) -> str:
+    """A metric's value for a table: agent steps in thousands, scores to 3 significant figures."""
+    sign = "+" if signed else ""
+    return f"{value / 1000:{sign}.0f}k" if not m.relative_to_floor else f"{value:{sign}.3g}"

@@ -72,7 +72,8 @@ def test_the_rule_decides_at_the_first_look_that_excludes_zero():
     assert compare.decide([-x for x in clear]).decided == "B"
     open_ = compare.decide([1.0, -1.0, 0.5, -0.5])
     assert (open_.decided, open_.pairs) == ("", 4)
-    assert "not resolved with 4 pairs" in open_.text("a", "b") and "add a pair" in open_.text("a", "b")
+    said = open_.text("a", "b", metrics.METRICS["eval_auc"])
+    assert "not resolved with 4 pairs" in said and "add a pair" in said
     ten = compare.decide([1.0, -1.0] * 6)
     assert (ten.decided, ten.pairs) == ("none", 10)
     with pytest.raises(MetricError, match="2 pair\\(s\\): the rule needs at least 3"):
@@ -108,7 +109,7 @@ def test_each_metric_is_what_the_committed_records_give(committed):
 
 
 def test_a_paired_comparison_pairs_by_seed_and_signs_for_the_better(committed):
-    c = compare.paired("data_efficient/warm2k-rr2", "extensions/fast", "steps_to_18", 150_000)
+    c = compare.paired("data_efficient/warm2k-rr2", "extensions/fast", "steps_to_18", 150_000, [0, 1, 2])
     assert c.seeds == (0, 1, 2)
     fewer = np.array([metrics.steps_to_bar(f"fast-s{k}", 150_000) for k in range(3)]) - c.values_a
     np.testing.assert_array_equal(c.diffs, fewer)  # lower is better: positive = A took fewer steps
@@ -142,3 +143,10 @@ def test_compare_command_prints_a_verdict_and_a_bad_arm_in_one_line():
     bad = subprocess.run([*lab, "extensions/nosuch", "extensions/fast"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
     assert "no runs nosuch-s<seed> in extensions; its arms:" in bad.stderr
+
+
+def test_compare_defaults_to_the_metric_the_noise_table_finds_cheapest(committed):
+    """The lab page's table names the metric and budget that decide a 25% effect in the fewest machine-hours;
+    `compare` uses them unless told, and a change to the data that moves the cheapest fails here."""
+    best = noise.primary()
+    assert (best.metric.name, best.budget) == (compare.PRIMARY_METRIC, compare.BUDGET)
