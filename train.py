@@ -16,7 +16,7 @@ import sys
 
 import tyro
 
-from jax_ddqn import parallel
+from jax_ddqn import multihost
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import DEFAULT_PRESET, PRESET_NAMES, Config, ConfigError, cli_default
 from jax_ddqn.envs import UnknownGameError, check_game
@@ -43,14 +43,14 @@ def parse(argv: list[str]) -> tuple[Config, bool]:
 
 
 def start_processes(argv: list[str]) -> list[str]:
-    """Joins this process to a run of several (`parallel.initialize`) when the flags ask; the other flags, returned,
+    """Joins this process to a run of several (`multihost.initialize`) when the flags ask; the other flags, returned,
     are the run's. First of all, so that JAX starts its backend only once every process is known."""
     pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)  # so no run flag is taken for one of these
     pre.add_argument("--coordinator", default=None)
     pre.add_argument("--num-processes", type=int, default=None)
     pre.add_argument("--process-id", type=int, default=None)
     known, rest = pre.parse_known_args(argv)
-    parallel.initialize(known.coordinator, known.num_processes, known.process_id)
+    multihost.initialize(known.coordinator, known.num_processes, known.process_id)
     return rest
 
 

@@ -2,7 +2,7 @@
 
 Layout: RUN_DIR/checkpoints/step_<env_steps>/{learner.msgpack, meta.json[, replay.npz]}, and
 RUN_DIR/best/ (same files, no replay) for the best evaluation so far. A run of several processes writes one such
-checkpoint per process, each in its own directory (`parallel.process_dir`) with the replay shards of its devices.
+checkpoint per process, each in its own directory (`multihost.process_dir`) with the replay shards of its devices.
 Each is written into a temporary sibling directory, fsynced, then renamed into place,
 so a kill at any moment leaves every earlier checkpoint whole. `latest` is found by
 listing complete directories, never by a pointer file that could lag behind.

@@ -7,10 +7,10 @@ guard, logging, evaluation and the checkpoint when each is due, until the step b
 stop or a learner goes non-finite (`Stop`); then finish each. One process trains in a run directory at a time
 (jax_ddqn/run_lock.py; the directory itself: jax_ddqn/run_dir.py).
 
-Several processes (`parallel.initialize`) run `train` side by side over one mesh of all their devices, taking every
+Several processes (`multihost.initialize`) run `train` side by side over one mesh of all their devices, taking every
 decision alike (their learner metrics are the same, and a stop signal to one is agreed by all); process 0 logs the
 run, evaluates (the others wait at a barrier) and keeps best/; each process checkpoints its own replay shards
-(`parallel.process_dir`).
+(`multihost.process_dir`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from jax_ddqn import checkpoint, parallel, replay
+from jax_ddqn import checkpoint, multihost, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import (
     SHARED_EVAL_SEED,
@@ -216,11 +216,11 @@ def train(c: Config, *, resume: bool = False) -> dict:
         runs, steps = set_up(c, resume)
         progress = Progress(c, len(runs), runs[0].counters.env_steps)
         reasons: list[Stop | None] = [None] * len(runs)
-        with _StopFlag() as stop, parallel.exit_if_peer_lost(default_run_dir(c), lambda: newest_checkpoint(runs[0])):
+        with _StopFlag() as stop, multihost.exit_if_peer_lost(default_run_dir(c), lambda: newest_checkpoint(runs[0])):
             while not any(reasons) and runs[0].counters.env_steps < c.total_env_steps:
                 advance(runs, steps, progress)
                 reasons = [keep_up(run, steps, progress) for run in runs]
-                signalled = parallel.signal_on_any(stop.signal)
+                signalled = multihost.signal_on_any(stop.signal)
                 reasons = [why or (signalled and Stop(signalled)) for why in reasons]
         progress.close()
     # Every run that is fine is finished (checkpointed) before a non-finite one raises.
@@ -275,7 +275,7 @@ def set_up(c: Config, resume: bool) -> tuple[list[Run], HostSteps | CompiledStep
 def device_mesh(c: Config) -> Mesh | None:
     """The mesh a num_devices > 1 run shards over (None for one device); asking for more devices than JAX sees is
     a ConfigError, raised before the run directory is touched. Several processes need a mesh of all their devices."""
-    if c.num_devices == 1 and not parallel.several_processes():
+    if c.num_devices == 1 and not multihost.several_processes():
         return None
     try:
         return parallel.data_mesh(c.num_devices)
@@ -344,7 +344,7 @@ def next_on_grid(at: int, every: int) -> float:
 def start_run(c: Config, opened: Opened, n_actions: int, state: RunState) -> Run:
     """The `Run` over an opened run directory and its first state; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
-    log = RunLogger(opened.run_dir, tensorboard=parallel.is_lead())  # the others' records are the same
+    log = RunLogger(opened.run_dir, tensorboard=multihost.is_lead())  # the others' records are the same
     at = opened.counters.env_steps
     log.write(
         "start",
@@ -486,7 +486,7 @@ def evaluate_if_due(run: Run, progress: Progress) -> None:
     if counters.env_steps < run.due.eval:
         return
     run.due.eval += c.eval_every_env_steps
-    if parallel.is_lead():
+    if multihost.is_lead():
         result = evaluate(
             c,
             played(run, c.eval_policy),
@@ -511,7 +511,7 @@ def evaluate_if_due(run: Run, progress: Progress) -> None:
                 seed=eval_seed(run),
             )
             log_eval(run, progress, "eval2", dict(second, policy=c.second_eval_policy))
-    parallel.wait_for_all(f"eval at {counters.env_steps}")
+    multihost.wait_for_all(f"eval at {counters.env_steps}")
 
 
 def log_eval(run: Run, progress: Progress, kind: str, result: dict) -> None:

@@ -1,6 +1,6 @@
 """The run directory: what it holds (config.json with the versions, commit and machine), whether a new run may
 write there, the config a resume continues with, and the lines a run prints first. One process at a time trains in a
-run directory (jax_ddqn/run_lock.py); of several processes, each keeps its own (`parallel.process_dir`)."""
+run directory (jax_ddqn/run_lock.py); of several processes, each keeps its own (`multihost.process_dir`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jax_ddqn import checkpoint, parallel
+from jax_ddqn import checkpoint, multihost
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import Config, default_run_dir, from_dict, preset, to_dict
 from jax_ddqn.machine import machine_info
@@ -42,8 +42,8 @@ def run_info() -> dict:
 
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
     """Create the run directory, or check that it holds this same run; writes config.json with `info` (run_info()).
-    Of several processes, each its own (`parallel.process_dir`), which it returns."""
-    run_dir = parallel.process_dir(default_run_dir(c))
+    Of several processes, each its own (`multihost.process_dir`), which it returns."""
+    run_dir = multihost.process_dir(default_run_dir(c))
     config_path = run_dir / "config.json"
     if config_path.exists() and not resume and not c.overwrite:
         old = json.loads(config_path.read_text())["config"]
@@ -68,7 +68,7 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
 
 def load_run_config(run_dir: str | Path) -> Config:
     """The config a run directory was started with (for --resume): this process's copy of it."""
-    path = parallel.process_dir(run_dir) / "config.json"
+    path = multihost.process_dir(run_dir) / "config.json"
     if not path.exists():
         raise RunDirError(f"cannot resume {run_dir}: it has no config.json (is it a run directory?)")
     saved = json.loads(path.read_text())["config"]
@@ -122,11 +122,11 @@ def resumable_checkpoints(run_dir: Path) -> list[Path]:
 
     A process killed while the others checkpoint leaves them one step ahead, so each keeps two (checkpoint.KEEP)
     and all resume from the step they share. Collective with several processes: all call."""
-    if not parallel.several_processes():
+    if not multihost.several_processes():
         return checkpoint.list_checkpoints(run_dir)
     ckpts = checkpoint.list_checkpoints(run_dir)[-checkpoint.KEEP :]
     steps = [checkpoint.read_meta(p)["env_steps"] for p in ckpts]
-    rows = parallel.all_processes(np.array([-1] * (checkpoint.KEEP - len(steps)) + steps, np.int32)).tolist()
+    rows = multihost.all_processes(np.array([-1] * (checkpoint.KEEP - len(steps)) + steps, np.int32)).tolist()
     shared = set.intersection(*map(set, rows)) - {-1}
     if not shared and max(map(max, rows)) >= 0:
         raise CheckpointError(

@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from jax_ddqn import checkpoint, parallel
-from jax_ddqn.parallel import PEER_LOST_EXIT
+from jax_ddqn import checkpoint, multihost
+from jax_ddqn.multihost import PEER_LOST_EXIT
 from jax_ddqn.run_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -216,7 +216,7 @@ FAULTY_TRAIN = f"""
 import sys, time
 sys.path.insert(0, {str(ROOT)!r})
 import train
-from jax_ddqn import loop, parallel
+from jax_ddqn import loop, multihost
 
 real_evaluate, real_count = loop.evaluate, loop.count
 
@@ -228,7 +228,7 @@ def slow_evaluate(*args, **kwargs):  # only process 0 evaluates
 
 def faulty_count(run, *args):
     real_count(run, *args)
-    if parallel.process_index() == 1 and run.counters.env_steps >= {FAULT_AT}:
+    if multihost.process_index() == 1 and run.counters.env_steps >= {FAULT_AT}:
         raise RuntimeError("planted fault on process 1")
 
 
@@ -250,7 +250,7 @@ def faults(tmp_path_factory) -> dict:
 def test_an_evaluation_longer_than_the_collectives_timeout_does_not_stop_the_other_process(faults):
     """Process 1 waits out process 0's 35 s evaluation and trains on to FAULT_AT, where the planted fault is raised.
 
-    It now waits at a coordination-service barrier with a timeout of its own (`parallel.wait_for_all`), not inside
+    It now waits at a coordination-service barrier with a timeout of its own (`multihost.wait_for_all`), not inside
     the next device collective, whose timeout is gloo's. Not a discriminating test on this JAX (0.10.2): the code
     before the barrier, run against this test, also waited out a 45 s and a 150 s evaluation inside its next
     collective (2026-12-21), so the 30 s collective timeout the issue reports did not show here. It holds the
@@ -309,4 +309,4 @@ def test_bad_process_flags_are_refused_before_jax_starts(flags, message, capsys,
 )
 def test_only_a_failed_collective_or_barrier_counts_as_a_lost_peer(error, lost):
     """What the survivors of the runs above raised, and errors of a process's own (caught: any exception a peer)."""
-    assert parallel.lost_peer(error) is lost
+    assert multihost.lost_peer(error) is lost
