@@ -35,6 +35,7 @@ PER = "tests/test_prioritized_replay.py::"
 RST = "tests/test_resets.py::"
 HOR = "tests/test_horizon.py::"
 AVG = "tests/test_policy_average.py::"
+QNT = "tests/test_quantile.py::"
 
 
 class Mutation(NamedTuple):
@@ -56,8 +57,8 @@ MUTATIONS = [
     Mutation(
         "q_t (the online selection) computed from obs_tm1",
         "jax_ddqn/learner.py",
-        "network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)",
-        "network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t)",
+        "q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)",
+        "q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t)",
         (REF + "test_update_matches_the_reference_over_several_steps",),
     ),
     Mutation(
@@ -70,8 +71,8 @@ MUTATIONS = [
     Mutation(
         "MSE instead of Huber",
         "jax_ddqn/learner.py",
-        "loss = jnp.sum(weight * huber(td, c.huber_delta))",
-        "loss = jnp.sum(weight * 0.5 * td**2)",
+        "weighted_loss(huber(td, c.huber_delta), td,",
+        "weighted_loss(0.5 * td**2, td,",
         (REF + "test_update_matches_the_reference_over_several_steps",),
     ),
     Mutation(
@@ -225,8 +226,8 @@ MUTATIONS = [
     Mutation(
         "target=max still computes the double-Q target",
         "jax_ddqn/learner.py",
-        'if c.target == "max":',
-        'if c.target == "never":',
+        'if c.target == "max":\n            target = max_q_targets(',
+        'if c.target == "never":\n            target = max_q_targets(',
         (EXT + "test_learner_target_follows_the_rule_and_the_batch_discount",),
     ),
     Mutation(
@@ -624,6 +625,65 @@ MUTATIONS = [
         'arrays["priority"] = SumTree(arrays.pop("priority_nodes"))',
         'arrays.pop("priority_nodes")\n        arrays["priority"] = template.priority',
         (PER + "test_prioritized_buffer_survives_a_checkpoint_and_an_old_uniform_one_still_loads",),
+    ),
+    # The quantile head's functions have their planted versions in tests/test_quantile.py itself; these are the
+    # learner's and network's wiring of them.
+    Mutation(
+        "quantile: online and target nets swapped in the double target",
+        "jax_ddqn/learner.py",
+        "double_quantile_targets(batch.reward_t, batch.done_t, theta_t, theta_t_target, batch.discount_t)",
+        "double_quantile_targets(batch.reward_t, batch.done_t, theta_t_target, theta_t, batch.discount_t)",
+        (QNT + "test_an_update_matches_the_loop_reference_under_jit[double]",),
+    ),
+    Mutation(
+        "quantile: target=max still computes the double target",
+        "jax_ddqn/learner.py",
+        'if c.target == "max":\n            target = max_quantile_targets(',
+        'if c.target == "never":\n            target = max_quantile_targets(',
+        (QNT + "test_an_update_matches_the_loop_reference_under_jit[max]",),
+    ),
+    Mutation(
+        "quantile: bootstraps with the config's gamma, not the batch's gamma^k",
+        "jax_ddqn/learner.py",
+        "max_quantile_targets(batch.reward_t, batch.done_t, theta_t_target, batch.discount_t)",
+        "max_quantile_targets(batch.reward_t, batch.done_t, theta_t_target, c.gamma)",
+        (QNT + "test_an_update_matches_the_loop_reference_under_jit[max]",),
+    ),
+    Mutation(
+        "quantile: huber_delta read for kappa",
+        "jax_ddqn/learner.py",
+        "quantile_huber_loss(theta_taken, target, c.quantile_kappa)",
+        "quantile_huber_loss(theta_taken, target, c.huber_delta)",
+        (QNT + "test_an_update_matches_the_loop_reference_under_jit[double]",),
+    ),
+    Mutation(
+        "quantile: the first action's quantiles gathered, not the action taken's",
+        "jax_ddqn/learner.py",
+        "jnp.take_along_axis(theta_tm1, batch.action_tm1[:, None, None], axis=1)[:, 0]",
+        "theta_tm1[:, 0]",
+        (QNT + "test_an_update_matches_the_loop_reference_under_jit[double]",),
+    ),
+    Mutation(
+        "quantile: PER priority from the mean TD, not the item's quantile loss",
+        "jax_ddqn/learner.py",
+        "return loss, (aux, per_item)",
+        "return loss, (aux, q_target - q_taken)",
+        (QNT + "test_prioritized_replay_takes_its_priorities_from_each_items_quantile_loss",),
+    ),
+    Mutation(
+        "quantile: Q-values from the first quantile, not the mean",
+        "jax_ddqn/learner.py",
+        'jnp.mean(out, axis=-1) if c.head == "quantile" else out',
+        'out[..., 0] if c.head == "quantile" else out',
+        (QNT + "test_q_values_and_acting_read_the_mean_over_quantiles",),
+    ),
+    Mutation(
+        "quantile: dueling's advantage centred over the quantiles, not the actions",
+        "jax_ddqn/networks.py",
+        "return per_quantile(value.reshape(-1, 1, n), self._per_quantile(advantage))",
+        "advantage = self._per_quantile(advantage)\n"
+        "        return value.reshape(-1, 1, n) + advantage - jnp.mean(advantage, axis=-1, keepdims=True)",
+        (QNT + "test_dueling_quantiles_are_value_plus_mean_centred_advantage_per_quantile",),
     ),
 ]
 

@@ -349,8 +349,8 @@ def test_the_quantile_head_emits_n_quantiles_per_action(dueling, noisy):
 
 
 def test_dueling_quantiles_are_value_plus_mean_centred_advantage_per_quantile():
-    """theta(s, a, i) = V(s, i) + A(s, a, i) - mean_a A(s, a, i). Catches: the mean taken over the quantiles; the
-    advantage left uncentred; V broadcast over the quantiles instead of over the actions."""
+    """theta(s, a, i) = V(s, i) + A(s, a, i) - mean_a A(s, a, i), and so V is the mean over the actions. Catches:
+    the advantage centred over the quantiles instead of the actions (benchmarks/mutation_check.py)."""
     c = preset("tiny")
     net = make_network(c.architecture, N_ACTIONS, dueling=True, num_quantiles=5)
     obs = obs_batch(c, 2)
@@ -423,8 +423,8 @@ def test_an_update_matches_the_loop_reference_under_jit(target):
     """The loss is the masked mean of each item's quantile Huber loss against the rule's target distribution,
     bootstrapped with the batch's gamma^k; the logged q_taken and target are the means of the quantiles; gradients
     reach only the online net. Catches: online and target nets swapped in the double target; the target rule
-    ignored; the config's gamma in place of the batch's discount; huber_delta read for kappa; the first quantile
-    gathered instead of the action taken's."""
+    ignored; the config's gamma in place of the batch's discount; huber_delta read for kappa; the first action's
+    quantiles gathered instead of the action taken's (benchmarks/mutation_check.py, the quantile rows)."""
     c = quantile_config(target=target)
     learner = make_learner(c, N_ACTIONS)
     state = two_nets(learner)
@@ -448,7 +448,7 @@ def test_an_update_matches_the_loop_reference_under_jit(target):
 
 def test_q_values_and_acting_read_the_mean_over_quantiles():
     """evaluate, act and the CLI's value traces see [B, A] Q-values: the mean of each action's quantiles.
-    Catches: q_values taking one quantile (the first, or the median) instead of the mean."""
+    Catches: q_values reading one quantile (the first) instead of the mean (benchmarks/mutation_check.py)."""
     c = quantile_config()
     learner = make_learner(c, N_ACTIONS)
     params = learner.init(jax.random.PRNGKey(0)).params
@@ -465,7 +465,7 @@ def test_q_values_and_acting_read_the_mean_over_quantiles():
 def test_prioritized_replay_takes_its_priorities_from_each_items_quantile_loss():
     """One learn call with PER and 3-step windows: the loss is the IS-weighted mean of the per-item quantile loss,
     and the drawn leaves then hold (loss_i + eps)^alpha, as Dopamine prioritises QR-DQN (sqrt(loss) there, alpha
-    1/2). Catches: priorities from the mean TD |mean y - mean theta|; the IS weights left out of the loss."""
+    1/2). Catches: priorities from the mean TD |mean y - mean theta| (benchmarks/mutation_check.py)."""
     c = per_config(head="quantile", num_quantiles=6, quantile_kappa=0.5, n_step=3)
     learner = make_learner(c, 6)
     state = learner.init(jax.random.PRNGKey(3))
