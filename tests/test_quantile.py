@@ -342,8 +342,8 @@ def obs_batch(c, seed, batch=6):
 def test_the_quantile_head_emits_n_quantiles_per_action(dueling, noisy):
     c = preset("tiny")
     net = make_network(c.architecture, N_ACTIONS, dueling=dueling, noisy=noisy, num_quantiles=7)
-    params = net.init(jax.random.PRNGKey(0), obs_batch(c, 0))
-    theta = net.apply(params, obs_batch(c, 1), jax.random.PRNGKey(1) if noisy else None)
+    params = jax.jit(net.init)(jax.random.PRNGKey(0), obs_batch(c, 0))
+    theta = jax.jit(net.apply)(params, obs_batch(c, 1), jax.random.PRNGKey(1) if noisy else None)
     assert theta.shape == (6, N_ACTIONS, 7) and theta.dtype == jnp.float32
     assert np.unique(np.asarray(theta).round(6)).size > N_ACTIONS * 7 // 2  # the quantiles are not one value
 
@@ -454,7 +454,7 @@ def test_q_values_and_acting_read_the_mean_over_quantiles():
     params = learner.init(jax.random.PRNGKey(0)).params
     obs = obs_batch(c, 4, batch=32)
     net = make_network(c.architecture, N_ACTIONS, num_quantiles=c.num_quantiles)
-    theta = np.asarray(net.apply(params, obs), np.float64)
+    theta = np.asarray(jax.jit(net.apply)(params, obs), np.float64)
     q = np.asarray(jax.jit(learner.q_values)(params, obs))
     assert q.shape == (32, N_ACTIONS)
     np.testing.assert_allclose(q, theta.mean(-1), rtol=1e-5, atol=1e-6)
