@@ -37,11 +37,17 @@ def check_game(game: str) -> str:
 
 
 class Finished(NamedTuple):
-    """Episodes that ended on this step (raw game score, length in agent steps, lane)."""
+    """Per lane, the episode an env step ended: [N] each, [T, N] over T steps; numpy or jax arrays. The one record
+    of an ended episode, from the env step through a compiled chunk to the loop's log and evaluation."""
 
-    returns: np.ndarray
-    lengths: np.ndarray
-    lanes: np.ndarray
+    ended: np.ndarray  # bool: an episode ended on this step
+    returns: np.ndarray  # its raw game score (meaningful where ended)
+    lengths: np.ndarray  # its agent steps
+
+    @property
+    def lanes(self) -> np.ndarray:
+        """The lanes whose episode ended (one step's [N] host arrays)."""
+        return np.flatnonzero(self.ended)
 
 
 class LaneState(NamedTuple):
@@ -70,9 +76,8 @@ def initial_lanes(xp, obs, lives) -> LaneState:
 
 def advance_lanes(
     xp, c: Config, training: bool, lanes: LaneState, actions, obs, reward, terminated, truncated, lives
-) -> tuple[LaneState, StepRow, np.ndarray, np.ndarray, np.ndarray]:
-    """One ALE step's outputs -> (lanes after it, the replay row for the obs acted from, ended [N],
-    return [N] and length [N] of the episodes that ended: meaningful where ended).
+) -> tuple[LaneState, StepRow, Finished]:
+    """One ALE step's outputs -> (lanes after it, the replay row for the obs acted from, the episodes it ended).
 
     Array-library agnostic (`xp` is numpy or jax.numpy), so the host loop and the compiled loop share
     one definition of what a transition is.
@@ -101,7 +106,7 @@ def advance_lanes(
         xp.where(ended, 0.0, episode_return).astype(xp.float32),
         xp.where(ended, 0, episode_length).astype(xp.int32),
     )
-    return after, row, ended, episode_return, episode_length
+    return after, row, Finished(ended, episode_return, episode_length)
 
 
 def crop_plan(c: Config) -> tuple[int, int]:
@@ -186,7 +191,7 @@ class AtariEnvs:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, StepRow, Finished]:
         """Act in every lane; returns the new obs, the replay row for the obs acted from, and ended episodes."""
         obs, reward, terminated, truncated, info = self.env.step(actions.astype(np.int32))
-        self.lanes, row, ended, returns, lengths = advance_lanes(
+        self.lanes, row, finished = advance_lanes(
             np,
             self.config,
             self.training,
@@ -198,8 +203,7 @@ class AtariEnvs:
             truncated,
             info["lives"],
         )
-        (lanes,) = np.nonzero(ended)
-        return self.lanes.obs, row, Finished(returns[lanes], lengths[lanes], lanes)
+        return self.lanes.obs, row, finished
 
     def close(self) -> None:
         self.env.close()

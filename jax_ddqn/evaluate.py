@@ -75,8 +75,8 @@ def evaluate(
         if value_estimates:
             rewards.append(np.asarray(row.reward))
         first_time = np.isnan(returns[finished.lanes])
-        returns[finished.lanes[first_time]] = finished.returns[first_time]
-        lengths[finished.lanes[first_time]] = finished.lengths[first_time]
+        new = finished.lanes[first_time]
+        returns[new], lengths[new] = finished.returns[new], finished.lengths[new]
         step += 1
     envs.close()
     total = max(action_counts.sum(), 1)

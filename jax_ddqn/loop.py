@@ -42,7 +42,7 @@ from jax_ddqn.config import (
     to_dict,
     updates_per_iteration,
 )
-from jax_ddqn.envs import make_vector_env
+from jax_ddqn.envs import Finished, make_vector_env
 from jax_ddqn.evaluate import evaluate
 from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
 from jax_ddqn.run_dir import RunDirError, prepare_run_dir, resumable_checkpoints, run_info, start_lines
@@ -50,7 +50,6 @@ from jax_ddqn.run_lock import holding_run_dirs
 from jax_ddqn.run_log import RunLogger, truncate_metrics
 from jax_ddqn.stepping import (
     CompiledSteps,
-    Episode,
     HostSteps,
     RunStart,
     RunState,
@@ -382,29 +381,33 @@ def advance(runs: list[Run], steps: HostSteps | CompiledSteps, progress: Progres
     stepped = steps.advance(
         [run.state for run in runs], counters.iteration, counters.env_steps, counters.episodes_learning
     )
-    for run, state, episodes in zip(runs, stepped.states, stepped.episodes):
-        run.state, run.epsilon = state, stepped.epsilon
-        count(run, stepped.iterations, episodes)
+    for run, state, finished in zip(runs, stepped.states, stepped.finished):
+        run.state, run.epsilon = state, float(stepped.epsilons[stepped.iterations - 1])
+        count(run, stepped.iterations, finished, stepped.epsilons)
     progress.advanced(stepped.iterations * env_steps_per_iteration(runs[0].config), runs[0].counters.env_steps)
 
 
-def count(run: Run, iterations: int, episodes: list[Episode]) -> None:
-    """One stepper call's iterations and ended episodes, into the run's counters and metrics.jsonl."""
+def count(run: Run, iterations: int, finished: Finished, epsilons: np.ndarray) -> None:
+    """One stepper call's iterations and the episodes its lanes ended (`finished` [T, L], `epsilons` [T] the
+    steps' exploration rates), into the run's counters and metrics.jsonl, step by step, lane by lane."""
     c, counters = run.config, run.counters
+    per_iteration, before = env_steps_per_iteration(c), counters.env_steps
     counters.iteration += iterations
-    counters.env_steps += iterations * env_steps_per_iteration(c)
-    for episode in episodes:
+    counters.env_steps += iterations * per_iteration
+    for t, lane in zip(*np.nonzero(finished.ended)):
+        env_step = before + (int(t) + 1) * per_iteration  # the count after the step that ended it
+        score = float(finished.returns[t, lane])
         counters.episodes += 1
-        counters.episodes_learning += episode.env_step > c.warmup_env_steps
-        counters.recent_returns = (counters.recent_returns + [episode.score])[-100:]
+        counters.episodes_learning += env_step > c.warmup_env_steps
+        counters.recent_returns = (counters.recent_returns + [score])[-100:]
         run.log.write(
             "episode",
-            episode.env_step,
-            score=episode.score,
-            length=episode.length,
+            env_step,
+            score=score,
+            length=int(finished.lengths[t, lane]),
             episode=counters.episodes,
             rolling100=float(np.mean(counters.recent_returns)),
-            epsilon=episode.epsilon,
+            epsilon=float(epsilons[t]),
         )
 
 

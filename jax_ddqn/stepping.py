@@ -31,7 +31,7 @@ from jax.sharding import Mesh
 
 from jax_ddqn import parallel, replay
 from jax_ddqn.config import Config, env_steps_per_iteration, updates_per_iteration
-from jax_ddqn.envs import LaneState, advance_lanes, crop_frames, initial_lanes
+from jax_ddqn.envs import Finished, LaneState, advance_lanes, crop_frames, initial_lanes
 from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
 
 
@@ -110,32 +110,24 @@ class RunStart(NamedTuple):
     env_seed: int
 
 
-class StepOut(NamedTuple):
-    """Per lane, what one env step ended: [N] each, [T, N] over a chunk."""
-
-    ended: jax.Array  # bool
-    returns: jax.Array  # raw score of the episode that ended (meaningful where ended)
-    lengths: jax.Array  # its agent steps
-
-
 class StepOps(NamedTuple):
     """What `rl_step` calls, bound to the host (jitted pieces, Python branches) or to a chunk (traced, lax.cond)."""
 
     acting_params: Callable  # (LearnerState) -> the params acting uses (config act_policy)
     act_and_add: Callable  # (params, replay, obs, prev_row, act_key, iteration, eps, add_prev) -> (actions, replay)
     learn_if: Callable  # (due, learner, replay, metrics) -> (learner, replay, metrics)
-    env_step: Callable  # (env, lanes, actions) -> (env, lanes, row, StepOut)
+    env_step: Callable  # (env, lanes, actions) -> (env, lanes, row, Finished)
 
 
-def rl_step(ops: StepOps, env, state: RunState, x: StepPlan) -> tuple[object, RunState, StepOut]:
+def rl_step(ops: StepOps, env, state: RunState, x: StepPlan) -> tuple[object, RunState, Finished]:
     """One env step of every lane (the module doc's three steps); `x` is this step's plan entry."""
     actions, buffer = ops.act_and_add(
         ops.acting_params(state.learner), state.replay, state.lanes.obs, state.prev_row, state.act_key, x.iteration,
         x.epsilon, x.add_prev,
     )  # fmt: skip
     learner, buffer, metrics = ops.learn_if(x.learn, state.learner, buffer, state.metrics)
-    env, lanes, row, out = ops.env_step(env, state.lanes, actions)
-    return env, RunState(learner, buffer, lanes, row, metrics, state.act_key), out
+    env, lanes, row, finished = ops.env_step(env, state.lanes, actions)
+    return env, RunState(learner, buffer, lanes, row, metrics, state.act_key), finished
 
 
 def act_and_add(
@@ -164,8 +156,7 @@ def host_ops(c: Config, learner: Learner) -> StepOps:
         actions = np.asarray(actions)  # waits for the actions only: the updates dispatched run on meanwhile
         obs, reward, terminated, truncated, info = env.step(actions.astype(np.int32))
         obs = np.ascontiguousarray(crop_frames(c, obs))
-        lanes, row, *out = advance_lanes(np, c, True, lanes, actions, obs, reward, terminated, truncated, info["lives"])
-        return env, lanes, row, StepOut(*out)
+        return env, *advance_lanes(np, c, True, lanes, actions, obs, reward, terminated, truncated, info["lives"])
 
     acting = partial(policy_params, policy=c.act_policy)
     return StepOps(acting, lambda *args: fused(*args[:7], bool(args[7])), learn_if, env_step)
@@ -180,15 +171,14 @@ def chunk_ops(c: Config, learner: Learner, xla_step: Callable) -> StepOps:
     def env_step(handle, lanes, actions):
         handle, (obs, reward, terminated, truncated, info) = xla_step(handle, actions)
         outputs = (crop_frames(c, obs), reward, terminated, truncated, info["lives"])
-        lanes, row, *out = advance_lanes(jnp, c, True, lanes, actions, *outputs)
-        return handle, lanes, row, StepOut(*out)
+        return handle, *advance_lanes(jnp, c, True, lanes, actions, *outputs)
 
     acting = partial(policy_params, policy=c.act_policy)
     return StepOps(acting, partial(act_and_add, learner, c.frame_stack, jax.lax.cond), learn_if, env_step)
 
 
 def make_chunk(ops: StepOps) -> Callable:
-    """(handle, RunState, StepPlan [T]) -> (handle, RunState, StepOut [T, N]): T `rl_step`s of one run in a scan;
+    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `rl_step`s of one run in a scan;
     a step past the plan's end (inactive) does nothing."""
 
     def idle(handle, state, x):
@@ -196,7 +186,7 @@ def make_chunk(ops: StepOps) -> Callable:
         return (
             handle,
             state,
-            StepOut(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
+            Finished(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
         )
 
     def chunk(handle, state: RunState, plan: StepPlan):
@@ -245,7 +235,7 @@ def over_seeds(chunk: Callable, num_seeds: int) -> Callable:
     """A run's chunk as one over a list of runs: one run as itself, S seeds vmapped over a stacked leading axis
     (stacked and unstacked inside the jitted call, so each run keeps ordinary arrays of its own, at the cost of
     copying the replays in and out once per chunk). The plan is shared: every seed is at the same step, so
-    `learn` stays a real branch, not a select of both. -> (handle, [RunState], StepOut [R, ...])."""
+    `learn` stays a real branch, not a select of both. -> (handle, [RunState], Finished [R, ...])."""
     if num_seeds == 1:
 
         def one(handle, states, plan):
@@ -303,33 +293,13 @@ def lane_seeds(env_seeds: list[int], num_envs: int) -> np.ndarray:
     return np.concatenate([np.arange(s, s + num_envs) for s in env_seeds]).astype(np.int32)
 
 
-class Episode(NamedTuple):
-    env_step: int  # the loop's env-step count after the step that ended it
-    epsilon: float
-    score: float  # raw game score
-    length: int  # agent steps
-
-
-def episodes_of(c: Config, out: StepOut, plan: StepPlan, env_steps: int) -> list[Episode]:
-    """The episodes one run's lanes ended in a call, from its StepOut [T, L] (host arrays) and the call's plan."""
-    return [
-        Episode(
-            env_steps + (int(t) + 1) * env_steps_per_iteration(c),
-            float(plan.epsilon[t]),
-            float(out.returns[t, lane]),
-            int(out.lengths[t, lane]),
-        )
-        for t, lane in zip(*np.nonzero(out.ended))
-    ]
-
-
 class Stepped(NamedTuple):
-    """What one stepper call did, the same in every mode: one entry per run in `states` and `episodes`."""
+    """What one stepper call did, the same in every mode: one entry per run in `states` and `finished`."""
 
     states: list[RunState]
-    episodes: list[list[Episode]]
-    iterations: int
-    epsilon: float  # of the last step taken
+    finished: list[Finished]  # [T, L] host arrays: what the run's L lanes ended at each of the call's T steps
+    epsilons: np.ndarray  # [T] each step's exploration rate
+    iterations: int  # steps taken: the first `iterations` of the T
 
 
 class HostSteps:
@@ -350,8 +320,8 @@ class HostSteps:
         plan, rows = plan_steps(c, iteration, env_steps, 1, self.rows_in_buffer, self.first, episodes_learning)
         self.env, state, out = rl_step(self.ops, self.env, states[0], jax.tree.map(lambda x: x[0], plan))
         self.rows_in_buffer, self.first = int(rows[0]), False
-        out = jax.tree.map(lambda x: np.asarray(x)[None], out)
-        return Stepped([state], [episodes_of(c, out, plan, env_steps)], 1, float(plan.epsilon[0]))
+        finished = jax.tree.map(lambda x: np.asarray(x)[None], out)
+        return Stepped([state], [finished], plan.epsilon, 1)
 
     def close(self) -> None:
         self.env.close()
@@ -361,7 +331,7 @@ class CompiledSteps:
     """`chunk` `rl_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
 
     `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`); `handle` the env's
-    (SHARDED [D, 8] over a mesh, one env per device). Each run's StepOut comes back [R, D, T, N] and is read as
+    (SHARDED [D, 8] over a mesh, one env per device). Each run's Finished comes back [R, D, T, N] and is read as
     [R, T, D * N]: a mesh's run has every device's lanes, device by device."""
 
     def __init__(self, c: Config, envs: list[AtariVectorEnv], run_chunk: Callable, handle, rows_in_buffer: int):
@@ -383,8 +353,8 @@ class CompiledSteps:
         runs, t = len(states), self.chunk  # every process's lanes, [R, D, T, N] -> [R, T, D * N]
         out = jax.tree.map(lambda x: parallel.to_host(x).reshape(runs, -1, t, c.num_envs).swapaxes(1, 2), out)
         out = jax.tree.map(lambda x: x.reshape(runs, t, -1), out)
-        episodes = [episodes_of(c, jax.tree.map(lambda x, k=k: x[k], out), plan, env_steps) for k in range(runs)]
-        return Stepped(states, episodes, done, float(plan.epsilon[done - 1]))
+        finished = [jax.tree.map(lambda x, k=k: x[k], out) for k in range(runs)]
+        return Stepped(states, finished, plan.epsilon, done)
 
     def close(self) -> None:
         """Closes the envs once (the runs of a num_seeds program share this stepper)."""
