@@ -329,7 +329,8 @@ def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None
     if mesh is not None:
         state = parallel.replicate(state, mesh)
     rows = int(np.max(parallel.local_part(buffer.size)))  # every shard holds the same rows: all devices add each step
-    return Opened(run_dir, info, counters, RunStart(state, buffer, act_key, env_seed), rows, note)
+    start = RunStart(learner=state, replay=buffer, act_key=act_key, env_seed=env_seed)
+    return Opened(run_dir=run_dir, info=info, counters=counters, start=start, rows_in_buffer=rows, note=note)
 
 
 def next_on_grid(at: int, every: int) -> float:
@@ -361,17 +362,17 @@ def start_run(c: Config, opened: Opened, n_actions: int, state: RunState) -> Run
         next_on_grid(at, c.checkpoint_every_env_steps),
     )
     return Run(
-        c,
-        opened.run_dir,
-        opened.info,
-        n_actions,
-        opened.counters,
-        state,
-        log,
-        due,
-        now - opened.counters.wall_s,
-        (now, at),
-        opened.start.learner,
+        config=c,
+        run_dir=opened.run_dir,
+        info=opened.info,
+        n_actions=n_actions,
+        counters=opened.counters,
+        state=state,
+        log=log,
+        due=due,
+        t_start=now - opened.counters.wall_s,
+        window=(now, at),
+        last_finite=opened.start.learner,
     )
 
 
