@@ -20,6 +20,8 @@ sys.path.insert(0, str(BENCHMARKS))
 PAGES = {
     "docs/benchmarks.md": ("throughput", ["--from-json"], "--markdown"),
     "docs/seeds.md": ("seeds", ["--from-json"], "--page"),
+    "docs/pinned-pairs.md": ("pinned_pairs", ["--from-json"], "--page"),
+    "docs/eval-cost.md": ("eval_cost", ["--from-json"], "--page"),
     "docs/extensions-cost.md": ("extensions_cost", ["--from-json"], "PAGE"),
     "docs/step-budget.md": ("step_budget", ["--from-json"], "--markdown"),
     "docs/sum-tree.md": ("sum_tree", ["--from-json"], "PAGE"),
