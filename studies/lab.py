@@ -5,6 +5,7 @@
     python studies/lab.py archive [STUDY]             # commit-sized copies of the runs into STUDY/runs/
     python studies/lab.py report [--committed]        # every STUDY/README.md, results.md/.json, README's table
     python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
+    python studies/lab.py pair STUDY/RUN STUDY/RUN    # two runs side by side, each pinned to one core, niced
     python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 150k]  # paired seeds, interval, verdict
 
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
@@ -23,6 +24,7 @@ import importlib
 import json
 import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -121,6 +123,45 @@ def start(run: RunPlan) -> None:
     os.execv(cmd[0], cmd)
 
 
+def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
+    """Start two runs, the arms of a pair, side by side in the background, each `run` pinned to one core (`taskset
+    -c 0` and `-c 1`) and niced, its output appended to runs/RUN.log: a pinned pair did more agent steps per second
+    than one run at a time on both cores (docs/pinned-pairs.md), and a pair so run shares its machine's ISA class
+    and speed. -> their PIDs, each of which takes SIGTERM as `run`'s does (nice, taskset and `run` exec into
+    train.py)."""
+    if a.name == b.name:
+        raise PlanError(f"pair needs two runs; {a.name} was named twice")
+    if len(os.sched_getaffinity(0)) < 2:
+        raise PlanError(f"pair pins its runs to cores 0 and 1; this process may use {len(os.sched_getaffinity(0))}")
+    if shutil.which("taskset") is None:
+        raise PlanError("pair pins each run with taskset (util-linux), which this machine lacks")
+    for run in (a, b):
+        state, reached = rundata.progress(run.name)
+        if state in ("done", "stopped"):
+            raise PlanError(f"{run.name} is {state} at {reached:,} agent steps; pair starts runs that can go on")
+    pids = []
+    for core, run in enumerate((a, b)):
+        log = ROOT / "runs" / f"{run.name}.log"
+        log.parent.mkdir(exist_ok=True)
+        cmd = [
+            "nice",
+            "-n",
+            "10",
+            "taskset",
+            "-c",
+            str(core),
+            sys.executable,
+            __file__,
+            "run",
+            f"{run.study}/{run.name}",
+        ]
+        with open(log, "a") as out:
+            pids.append(
+                subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True).pid
+            )
+    return pids
+
+
 def report() -> list[Path]:
     """Every study's page (STUDY/report.py), the shipped agents' pages (studies/agents.py), then the results
     index and the README's table built from them, and the lab page's noise and comparisons (studies/noise.py)."""
@@ -144,6 +185,9 @@ def main(argv: list[str] | None = None) -> None:
     returns.add_argument("run")
     returns.add_argument("--every", type=int, default=25_000, help="agent steps per average")
     returns.add_argument("--after", type=int, default=0, help="speed from windows after this agent step only")
+    pair = sub.add_parser("pair", help="start two runs side by side, each pinned to one core")
+    pair.add_argument("a", help="STUDY/RUN")
+    pair.add_argument("b", help="STUDY/RUN")
     compare_cmd = sub.add_parser("compare", help="two arms (STUDY/ARM: its runs ARM-s<seed>) on paired seeds")
     compare_cmd.add_argument("a", help="STUDY/ARM, e.g. extensions/fast")
     compare_cmd.add_argument("b", help="STUDY/ARM, e.g. data_efficient/warm2k-rr2")
@@ -162,6 +206,10 @@ def main(argv: list[str] | None = None) -> None:
     elif args.what == "report":
         rundata.READ_LIVE = not args.committed
         print("\n".join(f"wrote {p.relative_to(ROOT)}" for p in report()))
+    elif args.what == "pair":
+        a, b = find(args.a), find(args.b)
+        for run, pid in zip((a, b), start_pair(a, b)):
+            print(f"{run.study}/{run.name}: PID {pid} on core {(a, b).index(run)}, log runs/{run.name}.log")
     elif args.what == "compare":
         print(compare.report(compare.paired(args.a, args.b, args.metric, args.budget, args.seeds)))
     else:

@@ -16,6 +16,7 @@ seeds can only lower it.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import tomllib
 from functools import cache
@@ -23,6 +24,7 @@ from functools import cache
 import numpy as np
 from scipy import stats
 
+from jax_ddqn.machine import describe
 from studies import compare, metrics, pages, rundata
 from studies.metrics import Metric, MetricError
 from studies.plans import LAB, ROOT, every_run, settings
@@ -35,6 +37,7 @@ ALPHA = 0.05
 BLOCK = re.compile(r"(<!-- noise:begin[^\n]*-->\n)(.*?)(<!-- noise:end -->)", re.S)
 PAGE = LAB / "README.md"
 COMPARISONS = LAB / "comparisons.toml"
+EVAL_COST = ROOT / "benchmarks/results/eval-cost.json"  # benchmarks/eval_cost.py: seconds per evaluation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,6 +154,19 @@ def games_share(budget: int) -> tuple[float, float]:
     return float(sampling / s.sd**2), float(np.median(se))
 
 
+def eval_cost_text() -> str:
+    """What benchmarks/eval_cost.py measured: the strong agent's seconds per evaluation at the fewest and most
+    episodes it timed."""
+    result = json.loads(EVAL_COST.read_text())
+    legs = [leg for leg in result["legs"] if leg["net"] == "agent"]
+    fewest, most = min(leg["episodes"] for leg in legs), max(leg["episodes"] for leg in legs)
+    seconds = {e: np.median([leg["seconds"] for leg in legs if leg["episodes"] == e]) for e in (fewest, most)}
+    return (
+        f"{most} episodes took {seconds[most] / seconds[fewest]:.1f}x the wall-clock of {fewest} for "
+        f"{result['args']['agent']} on {describe(result['machine'])}"
+    )
+
+
 def cost_hours(s: Spread, pairs: float, ms: float, share: float) -> float:
     """Hours of one machine for `pairs` pairs (two runs each) to the budget: learning at `ms` per agent step,
     plus the evaluations' share of the wall-clock where the metric reads evaluations."""
@@ -216,7 +232,8 @@ def noise_table() -> str:
         f"Of the variance of eval_auc at {BUDGETS[0] // 1000}k that the table plans with, the evaluations' own "
         f"games explain {share:.0%}: one evaluation of `fast` (10 episodes) has a median standard error of "
         f"{se:.1f} points, but a run's eval_auc averages its evaluations, so more episodes "
-        "per evaluation would narrow it little; the seeds' own spread is what costs pairs.",
+        "per evaluation would narrow it little; the seeds' own spread is what costs pairs. And they cost about in "
+        f"proportion: {eval_cost_text()} ([docs/eval-cost.md](../docs/eval-cost.md)).",
         f"Hours: two runs a pair at {ms:.1f} ms per agent step, `fast`'s learning pace ({machine}; the results "
         f"index's figure), plus, for a metric that reads evaluations, the {eval_share():.0%} of `fast`'s runs' "
         "wall-clock that went to evaluating (10 episodes every 25k).",
