@@ -18,12 +18,11 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import tempfile
 from pathlib import Path
 
 from record import record
-from seeds import flags, learning_sps, overlap_sps, train_records_seen
+from seeds import flags, learning_sps, overlap_sps, run_together
 
 from jax_ddqn.machine import describe
 
@@ -38,16 +37,7 @@ def leg(args, mode: str) -> dict:
         commands = [flags(args, s, 1, d) for s, d in enumerate(run_dirs)]
         if mode == "pinned pair":
             commands = [["taskset", "-c", str(core), *cmd] for core, cmd in enumerate(commands)]
-        logs = [open(Path(tmp) / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
-        procs = [
-            subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)
-        ]
-        seen = train_records_seen(procs, run_dirs)
-        for proc, log in zip(procs, logs):
-            log.seek(0)
-            if proc.returncode:
-                raise RuntimeError(f"{mode} failed:\n{log.read()[-2000:]}")
-            log.close()
+        seen = run_together(commands, run_dirs, Path(tmp), mode)
         medians = [learning_sps(d, args.warmup) for d in run_dirs]
     if mode == "both cores":
         sps, overlap_s = medians[0], None

@@ -89,6 +89,20 @@ def train_records_seen(procs: list[subprocess.Popen], run_dirs: list[Path]) -> l
         time.sleep(0.5)
 
 
+def run_together(commands: list[list[str]], run_dirs: list[Path], tmp: Path, what: str) -> list[list[tuple]]:
+    """Start the commands at once (from the repository root, stderr to files in `tmp`), wait for all, and return
+    `train_records_seen`'s records; a command that fails raises with the end of its stderr, named `what`."""
+    logs = [open(tmp / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)]
+    seen = train_records_seen(procs, run_dirs)
+    for proc, log in zip(procs, logs):
+        log.seek(0)
+        if proc.returncode:
+            raise RuntimeError(f"{what} failed:\n{log.read()[-2000:]}")
+        log.close()
+    return seen
+
+
 def overlap_sps(seen: list[list[tuple[int, float]]], warmup: int) -> tuple[float | None, float]:
     """Agent steps/s summed over the runs within the window in which all of them were learning (from each one's
     first learning record, past its compilation, to the first of their last records), and that window's length.
@@ -123,16 +137,7 @@ def leg(args, num_seeds: int, mode: str) -> dict:
         else:
             run_dirs = [Path(tmp) / f"s{s}" for s in range(num_seeds)]
             commands = [flags(args, s, 1, d) for s, d in enumerate(run_dirs)]
-        logs = [open(Path(tmp) / f"stderr-{i}.log", "w+") for i in range(len(commands))]  # noqa: SIM115
-        procs = [
-            subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log) for cmd, log in zip(commands, logs)
-        ]
-        seen = train_records_seen(procs, run_dirs)
-        for proc, log in zip(procs, logs):
-            log.seek(0)
-            if proc.returncode:
-                raise RuntimeError(f"{mode} S={num_seeds} failed:\n{log.read()[-2000:]}")
-            log.close()
+        seen = run_together(commands, run_dirs, Path(tmp), f"{mode} S={num_seeds}")
         medians = (
             [learning_sps(run_dirs[0], args.warmup) * num_seeds]
             if mode == "one program"
