@@ -145,9 +145,8 @@ def sampling_variance(run: str, budget: int) -> float:
 def games_share(budget: int) -> tuple[float, float]:
     """(share of eval_auc's spread across BASE's seeds that the games' sampling explains, the median standard
     error of one of BASE's evaluations up to the budget)."""
-    runs = list(compare.arm_runs(BASE).values())
     s = spread("eval_auc", budget)
-    sampling = np.mean([sampling_variance(run, budget) for run in runs if run in s.runs])
+    sampling = np.mean([sampling_variance(run, budget) for run in s.runs])
     se = [
         np.std(e["returns"], ddof=1) / np.sqrt(len(e["returns"])) for r in s.runs for e in metrics.schedule(r, budget)
     ]
@@ -190,9 +189,10 @@ def rows() -> list[tuple[Spread, dict, float]]:
     return out
 
 
-def primary() -> Spread:
-    """The metric and budget that decide a 25% effect in the fewest machine-hours (one-look pairs needed)."""
-    return min(rows(), key=lambda row: row[2])[0]
+def primary(table: list[tuple[Spread, dict, float]] | None = None) -> Spread:
+    """The metric and budget that decide a 25% effect in the fewest machine-hours (one-look pairs needed), of
+    `table` (rows()) where the caller has it already."""
+    return min(table or rows(), key=lambda row: row[2])[0]
 
 
 def noise_table() -> str:
@@ -203,7 +203,8 @@ def noise_table() -> str:
         "finds it within 10 pairs (mean pairs used) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for s, rates, hours in rows():
+    table = rows()
+    for s, rates, hours in table:
         mean, sd, pooled, effect = (
             metrics.text(s.metric, x) for x in (s.base.mean(), s.base.std(ddof=1), s.pooled_sd, s.effect)
         )
@@ -212,7 +213,7 @@ def noise_table() -> str:
             f"({len(s.arms)}) | {effect} | {s.cv:.2f} | {s.pairs_needed} | "
             f"{hours:.0f} | {rates['a']:.0%} ({rates['pairs']:.1f}) |"
         )
-    best = primary()
+    best = primary(table)
     null = compare.decided_rates(0.0, 1.0)
     share, se = games_share(BUDGETS[0])
     notes = [
