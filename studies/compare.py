@@ -137,6 +137,7 @@ class Comparison:
     seeds: tuple[int, ...]
     values_a: np.ndarray  # [pairs], in seed order
     values_b: np.ndarray
+    runs: tuple[tuple[str, str], ...]  # (A's run, B's run) of each pair, in seed order
 
     @property
     def diffs(self) -> np.ndarray:
@@ -165,7 +166,8 @@ def paired(a: str, b: str, metric_name: str, budget: int, seeds: list[int] | Non
     if len(games) > 1:
         raise MetricError(f"the arms play different games: {', '.join(sorted(games))}")
     values = [np.array([m.of(runs[s], budget) for s in seeds]) for runs in (runs_a, runs_b)]
-    return Comparison(a, b, m, budget, tuple(seeds), *values)
+    pairs = tuple((runs_a[s], runs_b[s]) for s in seeds)
+    return Comparison(a, b, m, budget, tuple(seeds), *values, pairs)
 
 
 def _seeds(runs: dict[int, str]) -> str:
@@ -225,11 +227,10 @@ def report(c: Comparison, rule: Rule = RULE) -> str:
         f"agent steps; {len(c.seeds)} pairs",
         f"  {'seed':>4}  {'A':>10}  {'B':>10}  {'A - B':>10}  runs",
     ]
-    runs_a, runs_b = arm_runs(c.a), arm_runs(c.b)
     sign = 1 if c.metric.higher_is_better else -1
-    for s, x, y, d in zip(c.seeds, c.values_a, c.values_b, c.diffs):
+    for s, x, y, d, (run_a, run_b) in zip(c.seeds, c.values_a, c.values_b, c.diffs, c.runs):
         cells = (metrics.text(c.metric, x), metrics.text(c.metric, y), metrics.text(c.metric, sign * d, True))
-        lines.append(f"  {s:>4}  {cells[0]:>10}  {cells[1]:>10}  {cells[2]:>10}  {runs_a[s]}, {runs_b[s]}")
+        lines.append(f"  {s:>4}  {cells[0]:>10}  {cells[1]:>10}  {cells[2]:>10}  {run_a}, {run_b}")
     lo, hi = bootstrap_mean(c.diffs)
     lines.append(
         f"  mean difference in A's favour {metrics.text(c.metric, c.diffs.mean(), True)}, 95% bootstrap interval "
