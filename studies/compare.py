@@ -219,6 +219,26 @@ def _interval(scores: np.ndarray, func) -> tuple[float, float]:
     return float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
 
+TABLE_HEAD = (
+    "| A | B | metric, budget | pairs (seeds) | mean difference in A's favour, 95% bootstrap interval | "
+    "P(A > B), 95% interval | verdict (the rule) |\n| --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def table_row(c: Comparison) -> str:
+    """The comparison as a row under TABLE_HEAD: pairs, mean difference, P(A > B) and the rule's verdict."""
+    lo, hi = bootstrap_mean(c.diffs)
+    better = (c.values_a, c.values_b) if c.metric.higher_is_better else (-c.values_a, -c.values_b)
+    p, (plo, phi) = improvement(*better)
+    verdict = decide(c.diffs).text(f"`{c.a}`", f"`{c.b}`", c.metric)
+    return (
+        f"| `{c.a}` | `{c.b}` | {c.metric.name}, {c.budget // 1000}k | {len(c.seeds)} "
+        f"({', '.join(map(str, c.seeds))}) | {metrics.text(c.metric, c.diffs.mean(), True)} "
+        f"({metrics.text(c.metric, lo, True)} to {metrics.text(c.metric, hi, True)}) | "
+        f"{p:.2f} ({plo:.2f} to {phi:.2f}) | {verdict} |"
+    )
+
+
 def report(c: Comparison, rule: Rule = RULE) -> str:
     """What `lab.py compare` prints."""
     better = "higher" if c.metric.higher_is_better else "lower"

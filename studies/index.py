@@ -14,6 +14,7 @@ from jax_ddqn.config import DEFAULT_PRESET, preset
 from studies import figures, pages, plans, rundata
 from studies.data_efficient import report as data_efficient
 from studies.plans import LAB, ROOT, settings
+from studies.stable import report as stable
 
 PROTOCOL = "evaluation returns, 10 episodes, eps 0.01, no sticky actions, up to 30 no-op starts, full games"
 README_BLOCK = re.compile(r"(<!-- results:begin[^\n]*-->\n)(.*?)(<!-- results:end -->)", re.S)
@@ -296,6 +297,7 @@ def build() -> list[Path]:
         targets=default_targets(),
         screened=data_efficient.target_text(data_efficient.seeded_recipes()),
         soonest=soonest_screened(),
+        stable_targets=stable.targets_table(""),
     )
     for study in plans.studies():
         fields[f"{study}_status"] = (

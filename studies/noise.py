@@ -248,24 +248,11 @@ def planned_comparisons() -> tuple[dict, ...]:
 
 
 def verdict_table() -> str:
-    lines = [
-        "| A | B | metric, budget | pairs (seeds) | mean difference in A's favour, 95% bootstrap interval | "
-        "P(A > B), 95% interval | verdict (the rule) |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+    rows = [
+        compare.table_row(compare.paired(spec["a"], spec["b"], spec["metric"], spec["budget"], spec.get("seeds")))
+        for spec in planned_comparisons()
     ]
-    for spec in planned_comparisons():
-        c = compare.paired(spec["a"], spec["b"], spec["metric"], spec["budget"], spec.get("seeds"))
-        lo, hi = compare.bootstrap_mean(c.diffs)
-        better = (c.values_a, c.values_b) if c.metric.higher_is_better else (-c.values_a, -c.values_b)
-        p, (plo, phi) = compare.improvement(*better)
-        verdict = compare.decide(c.diffs).text(f"`{c.a}`", f"`{c.b}`", c.metric)
-        lines.append(
-            f"| `{c.a}` | `{c.b}` | {c.metric.name}, {c.budget // 1000}k | {len(c.seeds)} "
-            f"({', '.join(map(str, c.seeds))}) | {metrics.text(c.metric, c.diffs.mean(), True)} "
-            f"({metrics.text(c.metric, lo, True)} to {metrics.text(c.metric, hi, True)}) | "
-            f"{p:.2f} ({plo:.2f} to {phi:.2f}) | {verdict} |"
-        )
-    return "\n".join(lines)
+    return "\n".join([compare.TABLE_HEAD, *rows])
 
 
 def block() -> str:

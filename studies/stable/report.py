@@ -1,0 +1,172 @@
+"""The stability page (#59): each candidate's seeds against `fast`'s, the issue's targets as a table computed from
+the runs (the results index shows the same table), the paired comparisons the plan fixes, every evaluation and the
+curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jax_ddqn.plot import plot_runs
+from studies import compare, pages, rundata
+from studies.compare import RULE
+from studies.data_efficient.report import STABLE_FLOOR, low_text, lowest_eval_after_first
+from studies.metrics import BAR
+from studies.plans import LAB, find, settings
+
+STUDY = "stable"
+HERE = LAB / STUDY
+SEEDS_NEEDED = 5  # the stability target's seeds, each run to the plan's total_steps
+
+
+def arm_refs(arm: str) -> list[str]:
+    """The started runs of STUDY/ARM in seed order."""
+    return [name for _, name in sorted(compare.arm_runs(arm).items())]
+
+
+def fell(ref: str) -> bool:
+    """Whether an evaluation after the run's first >= 18 is below the floor: a fall, whatever comes later."""
+    low = lowest_eval_after_first(ref, BAR)
+    return low is not None and low["mean"] < STABLE_FLOOR
+
+
+def seed_text(ref: str) -> str:
+    """One seed's first >= 18, the lowest evaluation after it and how far it ran."""
+    state, reached = rundata.progress(ref)
+    first = rundata.first_steps_to(ref, BAR)
+    at = f"18 at {first / 1000:.0f}k" if np.isfinite(first) else "no 18"
+    low = low_text(lowest_eval_after_first(ref, BAR)) or "none after"
+    ran = f"{reached / 1000:.0f}k" + ("" if state == "done" else f", {state}")
+    return f"{ref.rpartition('-')[2]}: {at}, lowest after {low} ({ran})"
+
+
+def stability(refs: list[str], total: int) -> tuple[str, bool | None]:
+    """The stability target over `refs`: met once SEEDS_NEEDED seeds ran to `total` without a fall after 18,
+    missed as soon as one seed falls (or a seed ran to `total` without an 18), pending otherwise."""
+    text = "; ".join(map(seed_text, refs)) or "no seed started"
+    ran = [r for r in refs if rundata.progress(r)[1] >= total]
+    if any(fell(r) for r in refs) or any(not np.isfinite(rundata.first_steps_to(r, BAR)) for r in ran):
+        return text, False
+    return text, True if len(ran) >= SEEDS_NEEDED else None
+
+
+def every_20(refs: list[str], total: int) -> tuple[str, bool | None]:
+    """Every seed >= 20 by `total`: missed once a seed ran to `total` without one."""
+    ran = [r for r in refs if rundata.progress(r)[1] >= total]
+    at_20 = [r for r in refs if rundata.first_steps_to(r, 20) <= total]
+    text = f"{len(at_20)} of {len(refs)} seeds so far; {len(ran)} ran to {total / 1000:.0f}k"
+    if len([r for r in ran if r not in at_20]):
+        return text, False
+    return text, True if len(ran) >= SEEDS_NEEDED and len(at_20) == len(refs) else None
+
+
+def median_18(refs: list[str]) -> tuple[str, bool | None]:
+    """The median seed's first >= 18 in agent steps, against 100k, once SEEDS_NEEDED seeds are in."""
+    if not refs:
+        return "no seed started", None
+    figures, text = rundata.seed_median_figures(refs, BAR), rundata.seed_median(refs, BAR)
+    if figures is None or len(refs) < SEEDS_NEEDED:
+        return text, None
+    return text, bool(figures[0] <= 100_000)
+
+
+def judged(a: str, b: str, metric: str, budget: int) -> str:
+    """The plan's comparison as a row of compare.TABLE_HEAD: on the seeds both arms ran to the budget, or, with
+    fewer than the rule's first look, the pairs so far."""
+    runs_a, runs_b = compare.arm_runs(a), compare.arm_runs(b)
+    both = [(s, runs_a[s], runs_b[s]) for s in sorted(runs_a) if s in runs_b]
+    seeds = [s for s, *pair in both if min(rundata.progress(r)[1] for r in pair) >= budget]
+    if len(seeds) >= RULE.min_pairs:
+        return compare.table_row(compare.paired(a, b, metric, budget, seeds))
+    shown = f"{len(seeds)} ({', '.join(map(str, seeds))})" if seeds else "0"
+    return (
+        f"| `{a}` | `{b}` | {metric}, {budget // 1000}k | {shown} | - | - | not judged: the rule looks from "
+        f"{RULE.min_pairs} pairs at {budget // 1000}k |"
+    )
+
+
+def ms_per_step(refs: list[str]) -> str:
+    """Each run's median ms per agent step while learning, with its CPU's family/model."""
+    cpu = {r: rundata.saved_config(r)["machine"]["cpu_family_model"] for r in refs}
+    cells = [f"{r} {rundata.ms_text(rundata.learning_ms_per_step(r))} ({cpu[r]})" for r in refs]
+    return "; ".join(cells) or "-"
+
+
+def targets_table(lab: str) -> str:
+    """The issue's targets, each with what the candidates and `fast` measured and whether that meets it: yes, no,
+    or - while seeds are still running; `lab` is the lab folder's path from the page the table goes on."""
+    plan = settings(STUDY)
+    total, base = plan["total_steps"], plan["baseline"]
+    fast = arm_refs(base)
+    verdict = {True: "yes", False: "**no**", None: "-"}
+    lines = [
+        "| target | candidate | its seeds | `fast`'s seeds | met by the candidate |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for candidate in plan["candidates"]:
+        refs = arm_refs(f"{STUDY}/{candidate}")
+        rows = [
+            (
+                f"stable: on each of {SEEDS_NEEDED} seeds to {total / 1000:.0f}k, no evaluation below "
+                f"{STABLE_FLOOR} after the first >= 18",
+                *stability(refs, total),
+                stability(fast, total)[0],
+            ),
+            ("faster: median seed's first evaluation >= 18 within 100k", *median_18(refs), median_18(fast)[0]),
+            (f"every seed >= 20 by {total / 1000:.0f}k", *every_20(refs, total), every_20(fast, total)[0]),
+        ]
+        lines += [f"| {t} | `{candidate}` | {text} | {fast_t} | {verdict[met]} |" for t, text, met, fast_t in rows]
+        lines.append(
+            f"| minutes: no slower per agent step (ms, median while learning; compare on one CPU model) | "
+            f"`{candidate}` | {ms_per_step(refs)} | {ms_per_step(fast)} | - |"
+        )
+    lines.append(
+        f"| robust: trained with sticky actions, >= 16 within 500k at eps 0.01 with them | - | trained once a "
+        f"candidate wins here ([sticky study]({lab}sticky/README.md)) | - | - |"
+    )
+    return "\n".join(lines)
+
+
+def comparisons_table() -> str:
+    plan = settings(STUDY)
+    rows = [
+        judged(f"{STUDY}/{candidate}", plan["baseline"], c["metric"], c["budget"])
+        for candidate in plan["candidates"]
+        for c in plan["comparisons"]
+    ]
+    return "\n".join([compare.TABLE_HEAD, *rows])
+
+
+def evaluations_table(refs: list[str]) -> str:
+    """Every evaluation mean of `refs`, a row per agent step, a column per run."""
+    at = {r: {e["env_step"]: e["mean"] for e in rundata.evaluations(r)} for r in refs}
+    steps = sorted({s for means in at.values() for s in means})
+    lines = [f"| agent steps | {' | '.join(refs)} |", f"| --- |{' --- |' * len(refs)}"]
+    for s in steps:
+        cells = (f"{at[r][s]:.1f}" if s in at[r] else "" for r in refs)
+        lines.append(f"| {s / 1000:.0f}k | {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
+def build() -> list[Path]:
+    plan = settings(STUDY)
+    refs = [r for candidate in plan["candidates"] for r in arm_refs(f"{STUDY}/{candidate}")]
+    fast = arm_refs(plan["baseline"])
+    figure = pages.output(HERE / "stable.png")
+    plot_runs(
+        [rundata.files(find(r)) for r in refs + fast],
+        figure,
+        hlines=(STABLE_FLOOR, BAR),
+        title="Pong: each seed's evaluations (10 episodes, eps 0.01) and training scores",
+    )
+    findings, notes = pages.sections(STUDY, "findings.md"), pages.sections(STUDY, "notes.md")
+    page = pages.write(
+        STUDY,
+        targets=targets_table("../"),
+        comparisons=comparisons_table(),
+        evaluations=evaluations_table(refs + fast),
+        findings=pages.bullets(findings, plan["candidates"], "none yet"),
+        notes=pages.bullets(notes, refs, "none yet"),
+    )
+    return [page, figure]
