@@ -190,7 +190,7 @@ MUTATIONS = [
     ),
     Mutation(
         "resume restarts the update count",
-        "jax_ddqn/loop.py",
+        "jax_ddqn/run_dir.py",
         "state = checkpoint.restore_learner(ckpts[-1], state)",
         "state = checkpoint.restore_learner(ckpts[-1], state)._replace(update_count=state.update_count)",
         ("tests/test_compiled_loop.py::test_compiled_loop_matches_host_loop_across_a_resume[every-2nd-step]",),

@@ -33,8 +33,8 @@ from jax_ddqn.envs import make_vector_env
 from jax_ddqn.learner import make_learner
 from jax_ddqn.machine import describe
 from jax_ddqn.networks import ARCHITECTURE_LAYERS
-from jax_ddqn.run_dir import run_info
-from jax_ddqn.stepping import HostSteps, RunStart, compiled_steps, zero_metrics
+from jax_ddqn.run_dir import Counters, RunStart, run_info
+from jax_ddqn.stepping import HostSteps, compiled_steps, zero_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,6 +78,21 @@ def repeated(call, n: int):
     return run
 
 
+def fresh_start(c, learner_state) -> RunStart:
+    """A fresh run's start with no run directory: the steppers read only its learner, replay, key and seed."""
+    return RunStart(
+        run_dir=Path(),
+        info={},
+        counters=Counters(),
+        learner=learner_state,
+        replay=replay.for_config(c),
+        rows_in_buffer=0,
+        act_key=jax.random.PRNGKey(1),
+        env_seed=0,
+        note="benchmark",
+    )
+
+
 def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
     """Steps/s of the raw vector env, our two env halves, the XLA-scan ceiling and the policy forward alone, all
     interleaved round by round, `chunk` env steps per call."""
@@ -91,7 +106,7 @@ def bench_env(num_envs: int, steps: int, chunk: int = 64) -> dict:
     learner_state = learner.init(jax.random.PRNGKey(0))
     params, act = learner_state.params, jax.jit(learner.act)
     host = HostSteps(dataclasses.replace(c, total_env_steps=10**9), make_vector_env(c, num_envs), learner, 0)
-    start = RunStart(learner_state, replay.for_config(c), jax.random.PRNGKey(1), 0)
+    start = fresh_start(c, learner_state)
     state = {"runs": [host.start(start, zero_metrics(c, int(raw.single_action_space.n), learner_state))], "i": 0}
 
     def host_step():  # the agent step count stays at 0, inside warm-up, so no update runs
@@ -134,7 +149,7 @@ def compiled_env_program(c, num_envs: int, chunk: int = 64):
     c = dataclasses.replace(c, num_envs=num_envs, loop="compiled", total_env_steps=10**9)
     learner = make_learner(c, 6)
     learner_state = learner.init(jax.random.PRNGKey(0))
-    start = RunStart(learner_state, replay.for_config(c), jax.random.PRNGKey(1), 0)
+    start = fresh_start(c, learner_state)
     metrics = zero_metrics(c, 6, learner_state)
     stepper, states = compiled_steps(c, [make_vector_env(c, num_envs)], learner, [start], metrics, None, 0)
     stepper.chunk = chunk

@@ -5,7 +5,7 @@
 per pass advance the stepper once for all of them and count the episodes that ended, then for each run the NaN
 guard, logging, evaluation and the checkpoint when each is due, until the step budget is spent, a signal asks to
 stop or a learner goes non-finite (`Stop`); then finish each. One process trains in a run directory at a time
-(jax_ddqn/run_lock.py; the directory itself: jax_ddqn/run_dir.py).
+(jax_ddqn/run_lock.py; the directory itself and what a run starts from: jax_ddqn/run_dir.py).
 
 Several processes (`multihost.initialize`) run `train` side by side over one mesh of all their devices, taking every
 decision alike (their learner metrics are the same, and a stop signal to one is agreed by all); process 0 logs the
@@ -22,15 +22,13 @@ import signal
 import sys
 import time
 from collections import deque
-from functools import partial
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from jax_ddqn import checkpoint, multihost, parallel, replay
+from jax_ddqn import checkpoint, multihost, parallel
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import (
     SHARED_EVAL_SEED,
@@ -44,18 +42,11 @@ from jax_ddqn.config import (
 )
 from jax_ddqn.envs import Finished, make_vector_env
 from jax_ddqn.evaluate import evaluate
-from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
-from jax_ddqn.run_dir import RunDirError, prepare_run_dir, resumable_checkpoints, run_info, start_lines
+from jax_ddqn.learner import LearnerState, make_learner, policy_params
+from jax_ddqn.run_dir import Counters, RunDirError, RunStart, open_run, prepare_run_dir, run_info, start_lines
 from jax_ddqn.run_lock import holding_run_dirs
-from jax_ddqn.run_log import RunLogger, truncate_metrics
-from jax_ddqn.stepping import (
-    CompiledSteps,
-    HostSteps,
-    RunStart,
-    RunState,
-    compiled_steps,
-    zero_metrics,
-)
+from jax_ddqn.run_log import RunLogger
+from jax_ddqn.stepping import CompiledSteps, HostSteps, RunState, compiled_steps, zero_metrics
 
 # The progress bar's sps= spans at least this long (once the run has): long enough to even out the host loop's
 # per-step jitter, short enough to follow warm-up's end within seconds.
@@ -64,20 +55,6 @@ BAR_RATE_WINDOW_S = 10.0
 
 class NonFiniteError(RuntimeError):
     pass
-
-
-@dataclasses.dataclass
-class Counters:
-    """Host-side loop state that a checkpoint carries besides the learner."""
-
-    env_steps: int = 0
-    iteration: int = 0
-    episodes: int = 0
-    episodes_learning: int = 0  # episodes finished after warm-up (per-episode epsilon decay)
-    recent_returns: list = dataclasses.field(default_factory=list)  # last 100 raw scores
-    last_eval_mean: float | None = None
-    best_eval_mean: float | None = None  # RUN_DIR/best holds the learner that scored it
-    wall_s: float = 0.0  # training wall-clock so far, summed over resumed segments
 
 
 class Stop(enum.Enum):
@@ -248,23 +225,23 @@ def set_up(c: Config, resume: bool) -> tuple[list[Run], HostSteps | CompiledStep
     envs = [make_vector_env(c, c.num_envs * c.num_seeds) for _ in ([0] if mesh is None else mesh.local_devices)]
     n_actions = int(envs[0].single_action_space.n)
     learner = make_learner(c, n_actions, data_axis=None if mesh is None else parallel.DATA_AXIS)
-    opened = [open_run(one, resume, learner, mesh) for one in configs]
-    if len({o.counters.iteration for o in opened}) > 1:
+    starts = [open_run(one, resume, learner, mesh) for one in configs]
+    if len({s.counters.iteration for s in starts}) > 1:
         raise RunDirError(
             f"cannot resume {default_run_dir(c)}: its seeds' latest checkpoints are at different steps "
-            f"({', '.join(f'{o.run_dir.name}: {o.counters.env_steps}' for o in opened)}); each "
+            f"({', '.join(f'{s.run_dir.name}: {s.counters.env_steps}' for s in starts)}); each "
             f"seed's directory resumes on its own with --resume {default_run_dir(c)}/s<seed>"
         )
-    starts, rows = [o.start for o in opened], opened[0].rows_in_buffer
+    rows = starts[0].rows_in_buffer
     metrics = zero_metrics(c, n_actions, starts[0].learner)
     if c.loop == "host":
         steps = HostSteps(c, envs[0], learner, rows)
         states = [steps.start(starts[0], metrics)]
     else:
         steps, states = compiled_steps(c, envs, learner, starts, metrics, mesh, rows)
-    runs = [start_run(one, o, n_actions, state) for one, o, state in zip(configs, opened, states)]
+    runs = [start_run(one, start, n_actions, state) for one, start, state in zip(configs, starts, states)]
     top = Path(default_run_dir(c))  # what the commands printed take on every process (run.run_dir on process 0)
-    lines = start_lines(c, top, n_actions, opened[0].note, agent_dir=runs[0].run_dir)
+    lines = start_lines(c, top, n_actions, starts[0].note, agent_dir=runs[0].run_dir)
     if c.num_seeds > 1:
         lines[0] += f"; seeds {c.seed}-{c.seed + c.num_seeds - 1} in one program, seed k's run in {top}/s<k>/"
     print("\n".join(f"[jax-ddqn] {line}" for line in lines), flush=True)
@@ -285,54 +262,6 @@ def device_mesh(c: Config) -> Mesh | None:
         ) from e
 
 
-class Opened(NamedTuple):
-    """A run directory opened for training: what `set_up` builds the stepper and the `Run` from."""
-
-    run_dir: Path
-    info: dict
-    counters: Counters
-    start: RunStart  # its learner and replay, fresh or restored
-    rows_in_buffer: int
-    note: str
-
-
-def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None) -> Opened:
-    """The run directory, and the learner, replay and counters: fresh, or as its latest checkpoint left them.
-
-    With a `mesh`, the learner state comes back replicated over it and the replay as one shard per device: a
-    checkpoint holds the learner once and the shards stacked [D, ...]."""
-    info = run_info()
-    run_dir = prepare_run_dir(c, resume, info)
-    init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
-    ckpts = resumable_checkpoints(run_dir) if resume else []
-    meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
-    counters = Counters(**meta["counters"]) if meta is not None else Counters()
-    state = learner.init(init_key)
-    if mesh is None:
-        buffer, put = replay.for_config(c), jax.numpy.asarray
-    else:
-        buffer, put = parallel.init_replay(c, mesh), partial(parallel.from_local, mesh=mesh)
-    note = "fresh run"
-    if meta is not None:
-        state = checkpoint.restore_learner(ckpts[-1], state)
-        if meta["has_replay"]:
-            buffer = checkpoint.restore_replay(ckpts[-1], buffer, put=put)
-            note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
-        else:
-            note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
-        truncate_metrics(run_dir, counters.env_steps)
-    elif resume:
-        note = "resume asked, but no checkpoint yet: starting fresh"
-        truncate_metrics(run_dir, 0)
-    # Envs restart on resume; a seed offset by the iteration keeps their no-op starts fresh.
-    env_seed = c.seed + 7919 * counters.iteration
-    if mesh is not None:
-        state = parallel.replicate(state, mesh)
-    rows = int(np.max(parallel.local_part(buffer.size)))  # every shard holds the same rows: all devices add each step
-    start = RunStart(learner=state, replay=buffer, act_key=act_key, env_seed=env_seed)
-    return Opened(run_dir=run_dir, info=info, counters=counters, start=start, rows_in_buffer=rows, note=note)
-
-
 def next_on_grid(at: int, every: int) -> float:
     """The first multiple of `every` after env step `at` (never, for 0). Evaluations and checkpoints keep a fresh
     run's grid however often a run is stopped: resumed from a SIGTERM checkpoint at 236k, it evaluates at 250k, not
@@ -341,15 +270,15 @@ def next_on_grid(at: int, every: int) -> float:
     return (at // every + 1) * every if every else math.inf
 
 
-def start_run(c: Config, opened: Opened, n_actions: int, state: RunState) -> Run:
-    """The `Run` over an opened run directory and its first state; its metrics.jsonl gets the start record."""
+def start_run(c: Config, start: RunStart, n_actions: int, state: RunState) -> Run:
+    """The `Run` from its start and its first state; its metrics.jsonl gets the start record."""
     num_updates, learn_every = updates_per_iteration(c)
-    log = RunLogger(opened.run_dir, tensorboard=multihost.is_lead())  # the others' records are the same
-    at = opened.counters.env_steps
+    log = RunLogger(start.run_dir, tensorboard=multihost.is_lead())  # the others' records are the same
+    at = start.counters.env_steps
     log.write(
         "start",
         at,
-        note=opened.note,
+        note=start.note,
         n_actions=n_actions,
         loop=c.loop,
         updates_per_call=num_updates,
@@ -363,16 +292,16 @@ def start_run(c: Config, opened: Opened, n_actions: int, state: RunState) -> Run
     )
     return Run(
         config=c,
-        run_dir=opened.run_dir,
-        info=opened.info,
+        run_dir=start.run_dir,
+        info=start.info,
         n_actions=n_actions,
-        counters=opened.counters,
+        counters=start.counters,
         state=state,
         log=log,
         due=due,
-        t_start=now - opened.counters.wall_s,
+        t_start=now - start.counters.wall_s,
         window=(now, at),
-        last_finite=opened.start.learner,
+        last_finite=start.learner,
     )
 
 

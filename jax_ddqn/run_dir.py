@@ -1,6 +1,7 @@
 """The run directory: what it holds (config.json with the versions, commit and machine), whether a new run may
-write there, the config a resume continues with, and the lines a run prints first. One process at a time trains in a
-run directory (jax_ddqn/run_lock.py); of several processes, each keeps its own (`multihost.process_dir`)."""
+write there, the config and the state a resume continues with (`open_run`), and the lines a run prints first. One
+process at a time trains in a run directory (jax_ddqn/run_lock.py); of several processes, each keeps its own
+(`multihost.process_dir`)."""
 
 from __future__ import annotations
 
@@ -8,16 +9,22 @@ import dataclasses
 import json
 import shutil
 import subprocess
+from functools import partial
 from importlib import metadata
 from pathlib import Path
+from typing import NamedTuple
 
+import jax
 import numpy as np
+from jax.sharding import Mesh
 
-from jax_ddqn import checkpoint, multihost
+from jax_ddqn import checkpoint, multihost, parallel, replay
 from jax_ddqn.checkpoint import CheckpointError
 from jax_ddqn.config import Config, default_run_dir, from_dict, preset, to_dict
+from jax_ddqn.learner import Learner, LearnerState
 from jax_ddqn.machine import machine_info
 from jax_ddqn.run_lock import lock_run_dir
+from jax_ddqn.run_log import truncate_metrics
 
 # Fields that may differ between a run directory's config and a resumed or extended run.
 # What --resume may change: how far to go, the display, and which loop steps the same algorithm.
@@ -134,3 +141,76 @@ def resumable_checkpoints(run_dir: Path) -> list[Path]:
             f"{rows}, a row per process, -1 for none)"
         )
     return [p for p, step in zip(ckpts, steps) if shared and step <= max(shared)]
+
+
+@dataclasses.dataclass
+class Counters:
+    """Host-side loop state that a checkpoint carries besides the learner."""
+
+    env_steps: int = 0
+    iteration: int = 0
+    episodes: int = 0
+    episodes_learning: int = 0  # episodes finished after warm-up (per-episode epsilon decay)
+    recent_returns: list = dataclasses.field(default_factory=list)  # last 100 raw scores
+    last_eval_mean: float | None = None
+    best_eval_mean: float | None = None  # RUN_DIR/best holds the learner that scored it
+    wall_s: float = 0.0  # training wall-clock so far, summed over resumed segments
+
+
+class RunStart(NamedTuple):
+    """What a run starts from, fresh or as its latest checkpoint left it: its directory and counters, its learner
+    and replay, and the acting key and env seed its first state is made with."""
+
+    run_dir: Path
+    info: dict  # run_info(): versions, commit and machine, saved with every checkpoint
+    counters: Counters
+    learner: LearnerState
+    replay: replay.ReplayState
+    rows_in_buffer: int  # rows per lane the replay holds
+    act_key: jax.Array
+    env_seed: int
+    note: str  # how it started ("fresh run", "resumed at ..."), for the start record and the first line
+
+
+def open_run(c: Config, resume: bool, learner: Learner, mesh: Mesh | None = None) -> RunStart:
+    """The run directory, and the learner, replay and counters: fresh, or as its latest checkpoint left them.
+
+    With a `mesh`, the learner state comes back replicated over it and the replay as one shard per device: a
+    checkpoint holds the learner once and the shards stacked [D, ...]."""
+    info = run_info()
+    run_dir = prepare_run_dir(c, resume, info)
+    init_key, act_key = jax.random.split(jax.random.PRNGKey(c.seed))
+    ckpts = resumable_checkpoints(run_dir) if resume else []
+    meta = checkpoint.read_meta(ckpts[-1]) if ckpts else None
+    counters = Counters(**meta["counters"]) if meta is not None else Counters()
+    state = learner.init(init_key)
+    if mesh is None:
+        buffer, put = replay.for_config(c), jax.numpy.asarray
+    else:
+        buffer, put = parallel.init_replay(c, mesh), partial(parallel.from_local, mesh=mesh)
+    note = "fresh run"
+    if meta is not None:
+        state = checkpoint.restore_learner(ckpts[-1], state)
+        if meta["has_replay"]:
+            buffer = checkpoint.restore_replay(ckpts[-1], buffer, put=put)
+            note = f"resumed at {counters.env_steps} env steps with the replay buffer restored"
+        else:
+            note = f"resumed at {counters.env_steps} env steps; replay buffer refilling from empty"
+        truncate_metrics(run_dir, counters.env_steps)
+    elif resume:
+        note = "resume asked, but no checkpoint yet: starting fresh"
+        truncate_metrics(run_dir, 0)
+    if mesh is not None:
+        state = parallel.replicate(state, mesh)
+    rows = int(np.max(parallel.local_part(buffer.size)))  # every shard holds the same rows: all devices add each step
+    return RunStart(
+        run_dir=run_dir,
+        info=info,
+        counters=counters,
+        learner=state,
+        replay=buffer,
+        rows_in_buffer=rows,
+        act_key=act_key,
+        env_seed=c.seed + 7919 * counters.iteration,  # envs restart on resume; offset, their no-op starts are fresh
+        note=note,
+    )

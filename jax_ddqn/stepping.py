@@ -33,6 +33,7 @@ from jax_ddqn import parallel, replay
 from jax_ddqn.config import Config, env_steps_per_iteration, updates_per_iteration
 from jax_ddqn.envs import Finished, LaneState, advance_lanes, crop_frames, initial_lanes
 from jax_ddqn.learner import Learner, LearnerState, make_learner, policy_params
+from jax_ddqn.run_dir import RunStart
 
 
 def epsilon(c: Config, env_steps: int, episodes_learning: int) -> float:
@@ -99,15 +100,6 @@ class RunState(NamedTuple):
     prev_row: replay.StepRow  # the newest obs's row, written into replay by the next step
     metrics: dict  # the latest learner metrics (zeros before the first update)
     act_key: jax.Array
-
-
-class RunStart(NamedTuple):
-    """What a run's first state is made from: its learner and replay (fresh or restored), acting key and env seed."""
-
-    learner: LearnerState
-    replay: replay.ReplayState
-    act_key: jax.Array
-    env_seed: int
 
 
 class StepOps(NamedTuple):
