@@ -35,10 +35,11 @@ def seed_text(ref: str) -> str:
     """One seed's first >= 18, the lowest evaluation after it and how far it ran."""
     state, reached = rundata.progress(ref)
     first = rundata.first_steps_to(ref, BAR)
-    at = f"18 at {first / 1000:.0f}k" if np.isfinite(first) else "no 18"
-    low = low_text(lowest_eval_after_first(ref, BAR)) or "none after"
     ran = f"{reached / 1000:.0f}k" + ("" if state == "done" else f", {state}")
-    return f"{ref.rpartition('-')[2]}: {at}, lowest after {low} ({ran})"
+    if not np.isfinite(first):
+        return f"{ref.rpartition('-')[2]}: no 18 ({ran})"
+    low = low_text(lowest_eval_after_first(ref, BAR)) or "none after it"
+    return f"{ref.rpartition('-')[2]}: 18 at {first / 1000:.0f}k, lowest after {low} ({ran})"
 
 
 def stability(refs: list[str], total: int) -> tuple[str, bool | None]:
@@ -94,36 +95,38 @@ def ms_per_step(refs: list[str]) -> str:
 
 
 def targets_table(lab: str) -> str:
-    """The issue's targets, each with what the candidates and `fast` measured and whether that meets it: yes, no,
-    or - while seeds are still running; `lab` is the lab folder's path from the page the table goes on."""
+    """The issue's targets, a row per target and arm (`fast`, then each candidate with a seed started), each with
+    what its seeds measured and whether that meets it: yes, no, or - while seeds are still running; `lab` is the
+    lab folder's path from the page the table goes on."""
     plan = settings(STUDY)
-    total, base = plan["total_steps"], plan["baseline"]
-    fast = arm_refs(base)
+    total = plan["total_steps"]
+    arms = {plan["baseline"]: arm_refs(plan["baseline"])}
+    arms |= {f"{STUDY}/{c}": arm_refs(f"{STUDY}/{c}") for c in plan["candidates"]}
+    started = {arm: refs for arm, refs in arms.items() if refs}
+    targets = {
+        f"stable: on each of {SEEDS_NEEDED} seeds to {total / 1000:.0f}k, no evaluation below {STABLE_FLOOR} after "
+        "the first >= 18": lambda refs: stability(refs, total),
+        "faster: the median seed's first evaluation >= 18 within 100k": median_18,
+        f"every seed >= 20 by {total / 1000:.0f}k": lambda refs: every_20(refs, total),
+    }
     verdict = {True: "yes", False: "**no**", None: "-"}
-    lines = [
-        "| target | candidate | its seeds | `fast`'s seeds | met by the candidate |",
-        "| --- | --- | --- | --- | --- |",
-    ]
-    for candidate in plan["candidates"]:
-        refs = arm_refs(f"{STUDY}/{candidate}")
-        rows = [
-            (
-                f"stable: on each of {SEEDS_NEEDED} seeds to {total / 1000:.0f}k, no evaluation below "
-                f"{STABLE_FLOOR} after the first >= 18",
-                *stability(refs, total),
-                stability(fast, total)[0],
-            ),
-            ("faster: median seed's first evaluation >= 18 within 100k", *median_18(refs), median_18(fast)[0]),
-            (f"every seed >= 20 by {total / 1000:.0f}k", *every_20(refs, total), every_20(fast, total)[0]),
+    lines = ["| target | arm | its seeds | met |", "| --- | --- | --- | --- |"]
+    for target, measure in targets.items():
+        lines += [
+            f"| {target} | `{arm}` | {text} | {verdict[met]} |"
+            for arm, (text, met) in zip(started, map(measure, started.values()))
         ]
-        lines += [f"| {t} | `{candidate}` | {text} | {fast_t} | {verdict[met]} |" for t, text, met, fast_t in rows]
-        lines.append(
-            f"| minutes: no slower per agent step (ms, median while learning; compare on one CPU model) | "
-            f"`{candidate}` | {ms_per_step(refs)} | {ms_per_step(fast)} | - |"
-        )
+    lines.append(
+        "| minutes: no slower per agent step than `fast`, or sooner to 18 in minutes | every arm | measured side by "
+        "side on one machine only (`python benchmarks/extensions_cost.py`); the runs' own ms per agent step ran "
+        "under different loads (the page's evaluations section) | - |"
+    )
+    unstarted = [f"`{STUDY}/{c}`" for c in plan["candidates"] if f"{STUDY}/{c}" not in started]
+    if unstarted:
+        lines.append(f"| every target | {', '.join(unstarted)} | no seed started | - |")
     lines.append(
         f"| robust: trained with sticky actions, >= 16 within 500k at eps 0.01 with them | - | trained once a "
-        f"candidate wins here ([sticky study]({lab}sticky/README.md)) | - | - |"
+        f"candidate wins here ([sticky study]({lab}sticky/README.md)) | - |"
     )
     return "\n".join(lines)
 
@@ -166,6 +169,7 @@ def build() -> list[Path]:
         targets=targets_table("../"),
         comparisons=comparisons_table(),
         evaluations=evaluations_table(refs + fast),
+        ms=ms_per_step(refs + fast),
         findings=pages.bullets(findings, plan["candidates"], "none yet"),
         notes=pages.bullets(notes, refs, "none yet"),
     )
