@@ -162,6 +162,11 @@ class Config:
     """Period of the tau target update, in updates (1 = soft update each step)."""
     target_hard_copy_every_updates: int = 0
     """Extra hard copy every this many updates (0 = never; the report's code uses both)."""
+    adam_restart_on_sync: bool = False
+    """At each hard copy of the online net into the target (every target_update_every_updates with target_tau 1,
+    or every target_hard_copy_every_updates), restart Adam: its moments zero and its count 0, so the next step is
+    bias-corrected afresh (Asadi et al. 2023, "Resetting the Optimizer in Deep RL"): each sync starts a new
+    regression problem, and moments from the old one point the wrong way."""
 
     # --- extensions (the report's future work; all off by default) ----------------
     target: TargetRule = "double"
@@ -430,6 +435,21 @@ def validate(c: Config) -> None:
         f"must be 0 with lr_decay_factor={c.lr_decay_factor} (a reset restarts the optimizer and its learning-rate "
         "schedule; keep the rate constant with resets)",
     )
+    if c.adam_restart_on_sync:
+        _require(
+            c.target_tau == 1.0 or c.target_hard_copy_every_updates > 0,
+            "adam_restart_on_sync",
+            c.adam_restart_on_sync,
+            f"needs a hard copy to restart at: target_tau=1 or target_hard_copy_every_updates > 0 (target_tau is "
+            f"{c.target_tau}, target_hard_copy_every_updates 0)",
+        )
+        _require(
+            c.lr_decay_factor == 1.0,
+            "adam_restart_on_sync",
+            c.adam_restart_on_sync,
+            f"needs lr_decay_factor=1 (it is {c.lr_decay_factor}): a restart rebuilds the optimizer state and with "
+            "it the learning-rate schedule's count",
+        )
     if c.anneal_horizon_updates:
         _require(
             c.anneal_n_step_from >= c.n_step,

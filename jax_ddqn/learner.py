@@ -152,6 +152,22 @@ def make_optimizer(c: Config) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(lr_schedule(c), eps=c.adam_eps))
 
 
+def hard_copy_due(update_count: jax.Array, c: Config) -> jax.Array:
+    """[] bool: whether the update numbered `update_count` ends with the online net copied whole into the target
+    (a tau-1 update, or the extra hard copy): where adam_restart_on_sync restarts Adam."""
+    due = jnp.zeros((), bool)
+    if c.target_tau == 1.0:
+        due = update_count % c.target_update_every_updates == 0
+    if c.target_hard_copy_every_updates:
+        due = due | (update_count % c.target_hard_copy_every_updates == 0)
+    return due
+
+
+def restart_if_due(due: jax.Array, opt_state: optax.OptState, fresh: optax.OptState) -> optax.OptState:
+    """`fresh` (the optimizer's init: moments zero, counts 0) where `due`, else `opt_state`, leaf by leaf."""
+    return jax.tree.map(lambda new, old: jnp.where(due, new, old), fresh, opt_state)
+
+
 def update_target(online, target, update_count: jax.Array, c: Config):
     """Polyak step every `target_update_every_updates`, plus an optional periodic hard copy."""
     polyak = optax.incremental_update(online, target, c.target_tau)
@@ -308,6 +324,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         params = optax.apply_updates(state.params, updates)
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
+        if c.adam_restart_on_sync:
+            opt_state = restart_if_due(hard_copy_due(update_count, c), opt_state, optimizer.init(params))
         if c.reset_every_updates:
             params, target_params, opt_state = reset_if_due(params, target_params, opt_state, update_count, rng)
         averaged = state.averaged_params
