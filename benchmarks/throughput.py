@@ -30,11 +30,12 @@ from seeds import table as seeds_table
 from jax_ddqn import replay
 from jax_ddqn.config import present_name, preset
 from jax_ddqn.envs import make_vector_env
+from jax_ddqn.host_loop import HostSteps
 from jax_ddqn.learner import make_learner
 from jax_ddqn.machine import describe
 from jax_ddqn.networks import ARCHITECTURE_LAYERS
 from jax_ddqn.run_dir import Counters, RunStart, run_info
-from jax_ddqn.stepping import HostSteps, compiled_steps, zero_metrics
+from jax_ddqn.stepping import compiled_steps, zero_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -42,11 +42,12 @@ from jax_ddqn.config import (
 )
 from jax_ddqn.envs import Finished, make_vector_env
 from jax_ddqn.evaluate import evaluate
+from jax_ddqn.host_loop import HostSteps
 from jax_ddqn.learner import LearnerState, make_learner, policy_params
 from jax_ddqn.run_dir import Counters, RunDirError, RunStart, open_run, prepare_run_dir, run_info, start_lines
 from jax_ddqn.run_lock import holding_run_dirs
 from jax_ddqn.run_log import RunLogger
-from jax_ddqn.stepping import CompiledSteps, HostSteps, RunState, compiled_steps, zero_metrics
+from jax_ddqn.stepping import CompiledSteps, RunState, compiled_steps, zero_metrics
 
 # The progress bar's sps= spans at least this long (once the run has): long enough to even out the host loop's
 # per-step jitter, short enough to follow warm-up's end within seconds.

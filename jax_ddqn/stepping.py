@@ -1,17 +1,17 @@
-"""How the training loop moves: the RL step (act, replay add, learn, env step), written once, in two shapes.
+"""How the training loop moves: the RL step (act, replay add, learn, env step), and the compiled loop's chunk of it.
 
-`rl_step` is one env step of every lane over one run's `RunState`, in this order:
+One env step of every lane over one run's `RunState` is, in this order:
   1. act on the newest obs with the newest params (config act_policy's net), and write the previous step's row
      into replay;
   2. when due, learn (K updates sampled inside jit);
   3. step the envs, and turn their outputs into the lanes' bookkeeping and the next row.
 
-`HostSteps` (`--loop host`) takes one `rl_step` per call, the envs stepped by ale-py's AtariVectorEnv from Python:
-steps 1 and 2 are dispatched asynchronously and step 3 waits only for the actions, so the envs run while XLA runs
-the updates. `CompiledSteps` (`--loop compiled`) runs a chunk of `rl_step`s inside one jitted `lax.scan`, stepping
-ALE through its XLA FFI call (`AtariVectorEnv.xla()`): no host round trip per step, and no overlap of env and
-learner either. The chunk is one run's (`make_chunk`); many seeds are `over_seeds` of it (vmap over a leading seed
-axis, one env of S x N lanes), many devices `over_devices` (shard_map). Both steppers take and return the same
+`--loop host` takes that step once per call from Python (jax_ddqn/host_loop.py). `--loop compiled` runs a chunk of
+`chunk_step`s inside one jitted `lax.scan`, stepping ALE through its XLA FFI call (`AtariVectorEnv.xla()`): no host
+round trip per step, and no overlap of env and learner either. The two share the pieces (`act`, `replay.add`,
+`learner.learn`, `envs.advance_lanes`), each with its own branches, and tests/test_compiled_loop.py keeps them
+equal. The chunk is one run's (`make_chunk`); many seeds are `over_seeds` of it (vmap over a leading seed axis,
+one env of S x N lanes), many devices `over_devices` (shard_map). Both loops' steppers take and return the same
 `Stepped`: one list entry per run, whatever the mode.
 """
 
@@ -102,76 +102,31 @@ class RunState(NamedTuple):
     act_key: jax.Array
 
 
-class StepOps(NamedTuple):
-    """What `rl_step` calls, bound to the host (jitted pieces, Python branches) or to a chunk (traced, lax.cond)."""
-
-    acting_params: Callable  # (LearnerState) -> the params acting uses (config act_policy)
-    act_and_add: Callable  # (params, replay, obs, prev_row, act_key, iteration, eps, add_prev) -> (actions, replay)
-    learn_if: Callable  # (due, learner, replay, metrics) -> (learner, replay, metrics)
-    env_step: Callable  # (env, lanes, actions) -> (env, lanes, row, Finished)
+def act(learner: Learner, params, obs, key: jax.Array, iteration, eps):
+    """Both loops' acting: epsilon-greedy on `obs`, with the run's acting key folded with the iteration."""
+    return learner.act(params, obs, jax.random.fold_in(key, iteration), eps)
 
 
-def rl_step(ops: StepOps, env, state: RunState, x: StepPlan) -> tuple[object, RunState, Finished]:
-    """One env step of every lane (the module doc's three steps); `x` is this step's plan entry."""
-    actions, buffer = ops.act_and_add(
-        ops.acting_params(state.learner), state.replay, state.lanes.obs, state.prev_row, state.act_key, x.iteration,
-        x.epsilon, x.add_prev,
-    )  # fmt: skip
-    learner, buffer, metrics = ops.learn_if(x.learn, state.learner, buffer, state.metrics)
-    env, lanes, row, finished = ops.env_step(env, state.lanes, actions)
-    return env, RunState(learner, buffer, lanes, row, metrics, state.act_key), finished
+def chunk_step(c: Config, learner: Learner, env_step: Callable, handle, state: RunState, x: StepPlan):
+    """-> (handle, RunState, Finished): one env step of every lane inside a chunk (the module doc's three steps),
+    its branches `lax.cond`s; `x` is this step's plan entry and `env_step` steps the env `handle` names."""
+    params = policy_params(state.learner, c.act_policy)
+    actions = act(learner, params, state.lanes.obs, state.act_key, x.iteration, x.epsilon)
+    add = partial(replay.add, frame_stack=c.frame_stack)
+    buffer = jax.lax.cond(x.add_prev, add, lambda b, _: b, state.replay, state.prev_row)
+    learner_state, buffer, metrics = jax.lax.cond(
+        x.learn, learner.learn, lambda s, b: (s, b, state.metrics), state.learner, buffer
+    )
+    handle, (obs, reward, terminated, truncated, info) = env_step(handle, actions)
+    outputs = (crop_frames(c, obs), reward, terminated, truncated, info["lives"])
+    lanes, row, finished = advance_lanes(jnp, c, True, state.lanes, actions, *outputs)
+    return handle, RunState(learner_state, buffer, lanes, row, metrics, state.act_key), finished
 
 
-def act_and_add(
-    learner: Learner, frame_stack: int, branch: Callable, params, buffer, obs, row, key, iteration, eps, add
-):
-    """Acting and the replay add as one dispatch on the host loop, whose per-call overhead is a large share of an
-    env step (raw AtariVectorEnv's time per step is on docs/benchmarks.md, the env-layer rows)."""
-    actions = learner.act(params, obs, jax.random.fold_in(key, iteration), eps)
-    return actions, branch(add, partial(replay.add, frame_stack=frame_stack), lambda b, _: b, buffer, row)
-
-
-def host_branch(pred, if_true: Callable, if_false: Callable, *args):
-    return if_true(*args) if pred else if_false(*args)
-
-
-def host_ops(c: Config, learner: Learner) -> StepOps:
-    """`rl_step`'s pieces for the host loop: jitted device halves (replay donated), numpy lane bookkeeping."""
-    fused = jax.jit(partial(act_and_add, learner, c.frame_stack, host_branch), static_argnums=7, donate_argnums=1)
-    # Donated: learn returns the buffer (its sum tree updated under PER), and an undonated jit copies it.
-    learn = jax.jit(learner.learn, donate_argnums=1)
-
-    def learn_if(due, state, buffer, metrics):
-        return learn(state, buffer) if due else (state, buffer, metrics)
-
-    def env_step(env: AtariVectorEnv, lanes, actions):
-        actions = np.asarray(actions)  # waits for the actions only: the updates dispatched run on meanwhile
-        obs, reward, terminated, truncated, info = env.step(actions.astype(np.int32))
-        obs = np.ascontiguousarray(crop_frames(c, obs))
-        return env, *advance_lanes(np, c, True, lanes, actions, obs, reward, terminated, truncated, info["lives"])
-
-    acting = partial(policy_params, policy=c.act_policy)
-    return StepOps(acting, lambda *args: fused(*args[:7], bool(args[7])), learn_if, env_step)
-
-
-def chunk_ops(c: Config, learner: Learner, xla_step: Callable) -> StepOps:
-    """`rl_step`'s pieces inside a compiled chunk; `xla_step` steps the env its handle names."""
-
-    def learn_if(due, state, buffer, metrics):
-        return jax.lax.cond(due, learner.learn, lambda s, b: (s, b, metrics), state, buffer)
-
-    def env_step(handle, lanes, actions):
-        handle, (obs, reward, terminated, truncated, info) = xla_step(handle, actions)
-        outputs = (crop_frames(c, obs), reward, terminated, truncated, info["lives"])
-        return handle, *advance_lanes(jnp, c, True, lanes, actions, *outputs)
-
-    acting = partial(policy_params, policy=c.act_policy)
-    return StepOps(acting, partial(act_and_add, learner, c.frame_stack, jax.lax.cond), learn_if, env_step)
-
-
-def make_chunk(ops: StepOps) -> Callable:
-    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `rl_step`s of one run in a scan;
-    a step past the plan's end (inactive) does nothing."""
+def make_chunk(c: Config, learner: Learner, env_step: Callable) -> Callable:
+    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `chunk_step`s of one run in a
+    scan; a step past the plan's end (inactive) does nothing."""
+    step = partial(chunk_step, c, learner, env_step)
 
     def idle(handle, state, x):
         lanes = state.lanes.episode_length.shape
@@ -183,7 +138,7 @@ def make_chunk(ops: StepOps) -> Callable:
 
     def chunk(handle, state: RunState, plan: StepPlan):
         def body(carry, x):
-            *carry, out = jax.lax.cond(x.active, partial(rl_step, ops), idle, *carry, x)
+            *carry, out = jax.lax.cond(x.active, step, idle, *carry, x)
             return tuple(carry), out
 
         (handle, state), out = jax.lax.scan(body, (handle, state), plan)
@@ -294,33 +249,8 @@ class Stepped(NamedTuple):
     iterations: int  # steps taken: the first `iterations` of the T
 
 
-class HostSteps:
-    """One `rl_step` per `advance` call, the envs stepped from Python (one run: `--loop host` takes no seeds)."""
-
-    def __init__(self, c: Config, env: AtariVectorEnv, learner: Learner, rows_in_buffer: int):
-        self.config, self.env, self.ops = c, env, host_ops(c, learner)
-        self.rows_in_buffer = rows_in_buffer  # host mirror of buffer.size: the hot loop never waits on it
-        self.first = True
-
-    def start(self, start: RunStart, metrics: dict) -> RunState:
-        obs, info = self.env.reset(seed=start.env_seed)
-        lanes = initial_lanes(np, np.ascontiguousarray(crop_frames(self.config, obs)), info["lives"])
-        return RunState(start.learner, start.replay, lanes, zero_row(lanes), metrics, start.act_key)
-
-    def advance(self, states: list[RunState], iteration: int, env_steps: int, episodes_learning: int) -> Stepped:
-        c = self.config
-        plan, rows = plan_steps(c, iteration, env_steps, 1, self.rows_in_buffer, self.first, episodes_learning)
-        self.env, state, out = rl_step(self.ops, self.env, states[0], jax.tree.map(lambda x: x[0], plan))
-        self.rows_in_buffer, self.first = int(rows[0]), False
-        finished = jax.tree.map(lambda x: np.asarray(x)[None], out)
-        return Stepped([state], [finished], plan.epsilon, 1)
-
-    def close(self) -> None:
-        self.env.close()
-
-
 class CompiledSteps:
-    """`chunk` `rl_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
+    """`chunk` `chunk_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
 
     `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`); `handle` the env's
     (SHARDED [D, 8] over a mesh, one env per device). Each run's Finished comes back [R, D, T, N] and is read as
@@ -363,7 +293,7 @@ def compiled_steps(
     D x num_envs lanes would seed them; seed k's as its single run's, `lane_seeds`)."""
     (_, xla_reset, xla_step), *_ = handles = [env.xla() for env in envs]
     env_step = xla_step if c.num_seeds == 1 else seeds_env_step(xla_step, c.num_seeds)
-    chunk = make_chunk(chunk_ops(c, learner, env_step))
+    chunk = make_chunk(c, learner, env_step)
     if mesh is not None:
         chunk = over_devices(chunk, mesh)
     chunk = over_seeds(chunk, c.num_seeds)

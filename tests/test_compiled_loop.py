@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import jax_ddqn.loop as loop_module
-from jax_ddqn import checkpoint, replay, stepping
+from jax_ddqn import checkpoint, host_loop, replay, stepping
 from jax_ddqn.config import ConfigError, preset
 from jax_ddqn.learner import make_learner
 from jax_ddqn.loop import train
@@ -90,7 +90,7 @@ def _run(tmp_path, loop: str, overrides: dict, first: int, total: int, stop: str
 
     monkeypatch.setattr(loop_module, "checkpoint_if_due", checkpoint_if_due)
     first_states = []
-    real_advance = {cls: cls.advance for cls in (stepping.HostSteps, stepping.CompiledSteps)}
+    real_advance = {cls: cls.advance for cls in (host_loop.HostSteps, stepping.CompiledSteps)}
 
     def recording(cls):
         def advance(self, states, *args):

@@ -18,10 +18,11 @@ from hypothesis import strategies as st
 
 from jax_ddqn import checkpoint, make_learner, preset
 from jax_ddqn.evaluate import load_agent
+from jax_ddqn.host_loop import HostSteps
 from jax_ddqn.learner import LearnerState, policy_params
 from jax_ddqn.loop import train
 from jax_ddqn.run_log import read_metrics
-from jax_ddqn.stepping import StepPlan, chunk_ops, host_ops, rl_step
+from jax_ddqn.stepping import StepPlan, chunk_step
 from tests.test_extensions import N_ACTIONS, batch_with_discounts
 
 UPDATES = 4
@@ -143,7 +144,7 @@ def test_learner_state_built_positionally_keeps_no_average():
 
 
 class Acted(Exception):
-    """Raised by a recording act_and_add once it has the params `rl_step` acts with."""
+    """Raised by a recording `learner.act` once it has the params a loop's step acts with."""
 
 
 @pytest.mark.parametrize("act_policy", ["online", "averaged"])
@@ -151,22 +152,23 @@ def test_acting_uses_the_net_act_policy_names_on_both_loops(act_policy):
     """Catches: acting with the online net whatever act_policy says (or the average whatever it says), on the
     host loop's steps or the compiled chunk's."""
     c = averaging(0.5, act_policy=act_policy)
-    learner = make_learner(c, N_ACTIONS)
+    got = []
+
+    def act(params, *rest):
+        got.append(params)
+        raise Acted
+
+    learner = make_learner(c, N_ACTIONS)._replace(act=act)
     state = learner.init(jax.random.PRNGKey(0))
     state = state._replace(averaged_params=jax.tree.map(lambda x: x + 1.0, state.params))
     want = policy_params(state, act_policy)
     run = types.SimpleNamespace(learner=state, replay=None, lanes=types.SimpleNamespace(obs=None), prev_row=None,
-                                act_key=None)  # fmt: skip
+                                act_key=jax.random.PRNGKey(0))  # fmt: skip
     plan = StepPlan(*([0] * len(StepPlan._fields)))
-    got = []
-
-    def act_and_add(params, *rest):
-        got.append(params)
-        raise Acted
-
-    for ops in (host_ops(c, learner), chunk_ops(c, learner, xla_step=None)):
-        with pytest.raises(Acted):
-            rl_step(ops._replace(act_and_add=act_and_add), None, run, plan)
+    with pytest.raises(Acted), jax.disable_jit():  # the host step's jitted dispatch run as Python: params as given
+        HostSteps(c, None, learner, 0).advance([run], 0, 0, 0)
+    with pytest.raises(Acted):
+        chunk_step(c, learner, None, None, run, plan)
     assert len(got) == 2 and all(params is want for params in got)
 
 
