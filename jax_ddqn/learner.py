@@ -423,7 +423,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
             state, buffer, metrics = prioritized_sample_and_update(state, buffer, sample_rng, shift_key, now)
         else:
             batch = replay.sample(buffer, sample_rng, c.batch_size, c.frame_stack, **windows(now))
-            state, metrics = update(state, shifted(batch, shift_key))
+            state, metrics, _ = weighted_update(state, shifted(batch, shift_key), None)
         return state, buffer, with_horizon(metrics, now)
 
     def learn(state: LearnerState, buffer: replay.ReplayState):

@@ -179,21 +179,23 @@ def unstack(tree, num_seeds: int) -> list:
 
 
 def over_seeds(chunk: Callable, num_seeds: int) -> Callable:
-    """A run's chunk as one over a list of runs: one run as itself, S seeds vmapped over a stacked leading axis
+    """A run's chunk as one over a list of runs, their replays passed apart (so the jitted call can donate them
+    and not the learners, which the NaN guard keeps): one run as itself, S seeds vmapped over a stacked leading axis
     (stacked and unstacked inside the jitted call, so each run keeps ordinary arrays of its own, at the cost of
     copying the replays in and out once per chunk). The plan is shared: every seed is at the same step, so
-    `learn` stays a real branch, not a select of both. -> (handle, [RunState], Finished [R, ...])."""
+    `learn` stays a real branch, not a select of both. (handle, [ReplayState], [RunState], plan) -> (handle,
+    [RunState], Finished [R, ...])."""
     if num_seeds == 1:
 
-        def one(handle, states, plan):
-            handle, state, out = chunk(handle, states[0], plan)
+        def one(handle, buffers, states, plan):
+            handle, state, out = chunk(handle, states[0]._replace(replay=buffers[0]), plan)
             return handle, [state], jax.tree.map(lambda x: x[None], out)
 
         return one
     vmapped = jax.vmap(chunk, in_axes=(None, 0, None), out_axes=(None, 0, 0))
 
-    def seeds(handle, states, plan):
-        handle, state, out = vmapped(handle, stack(states), plan)
+    def seeds(handle, buffers, states, plan):
+        handle, state, out = vmapped(handle, stack([s._replace(replay=b) for s, b in zip(states, buffers)]), plan)
         return handle, unstack(state, num_seeds), out
 
     return seeds
@@ -259,10 +261,7 @@ class CompiledSteps:
     def __init__(self, c: Config, envs: list[AtariVectorEnv], run_chunk: Callable, handle, rows_in_buffer: int):
         self.config, self.envs, self.chunk = c, envs, compiled_chunk_iterations(c)
 
-        def donating_replay(handle, buffers, states, plan):  # the learner is not donated: the NaN guard keeps it
-            return run_chunk(handle, [s._replace(replay=b) for s, b in zip(states, buffers)], plan)
-
-        self.run_chunk = jax.jit(donating_replay, donate_argnums=1)
+        self.run_chunk = jax.jit(run_chunk, donate_argnums=1)  # the replays only: the NaN guard keeps the learner
         self.handle, self.rows_in_buffer, self.first = handle, rows_in_buffer, True
 
     def advance(self, states: list[RunState], iteration: int, env_steps: int, episodes_learning: int) -> Stepped:
