@@ -163,9 +163,12 @@ def hard_copy_due(update_count: jax.Array, c: Config) -> jax.Array:
     return due
 
 
-def restart_if_due(due: jax.Array, opt_state: optax.OptState, fresh: optax.OptState) -> optax.OptState:
-    """`fresh` (the optimizer's init: moments zero, counts 0) where `due`, else `opt_state`, leaf by leaf."""
-    return jax.tree.map(lambda new, old: jnp.where(due, new, old), fresh, opt_state)
+def restart_if_due(
+    due: jax.Array, optimizer: optax.GradientTransformation, opt_state: optax.OptState, params: chex.ArrayTree
+) -> optax.OptState:
+    """`optimizer.init(params)` (moments zero, counts 0) where `due`, else `opt_state`, under `lax.cond` as
+    `reset_if_due`: the other updates skip the init."""
+    return jax.lax.cond(due, lambda o: optimizer.init(params), lambda o: o, opt_state)
 
 
 def update_target(online, target, update_count: jax.Array, c: Config):
@@ -325,7 +328,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         update_count = state.update_count + 1
         target_params = update_target(params, state.target_params, update_count, c)
         if c.adam_restart_on_sync:
-            opt_state = restart_if_due(hard_copy_due(update_count, c), opt_state, optimizer.init(params))
+            opt_state = restart_if_due(hard_copy_due(update_count, c), optimizer, opt_state, params)
         if c.reset_every_updates:
             params, target_params, opt_state = reset_if_due(params, target_params, opt_state, update_count, rng)
         averaged = state.averaged_params
