@@ -201,13 +201,14 @@ def seed_median_figures(refs: list[str], bar: float, kind: str = "eval") -> tupl
     return None if soonest and median(known + soonest) != latest else latest
 
 
-def seed_median(refs: list[str], bar: float, kind: str = "eval") -> str:
-    """`seed_median_figures` as a cell, or why there is none."""
+def seed_median(refs: list[str], bar: float, kind: str = "eval", minutes: bool = True) -> str:
+    """`seed_median_figures` as a cell, or why there is none; without `minutes` where the seeds ran on machines or
+    under loads whose minutes do not compare."""
     figures = seed_median_figures(refs, bar, kind)
     if figures is None:
         running = sum(progress(r)[0] == "partial" and first_at(evaluations(r, kind), bar) is None for r in refs)
         return f"pending ({running} seed(s) still running)"
-    steps, minutes = figures
+    steps, minutes_to = figures
     if not np.isfinite(steps):
         missed = [
             r for r in refs if progress(r)[0] in ("done", "stopped") and first_at(evaluations(r, kind), bar) is None
@@ -215,4 +216,4 @@ def seed_median(refs: list[str], bar: float, kind: str = "eval") -> str:
         ends = sorted({progress(r)[1] // 1000 for r in missed})
         by = f"{ends[0]}k" if len(ends) == 1 else f"the end ({ends[0]}k-{ends[-1]}k)"
         return f"not reached by {by} on {len(missed)} of {len(refs)} seeds"
-    return f"{steps / 1000:.0f}k, {minutes:.0f} min"
+    return f"{steps / 1000:.0f}k, {minutes_to:.0f} min" if minutes else f"{steps / 1000:.0f}k"

@@ -57,16 +57,17 @@ def every_20(refs: list[str], total: int) -> tuple[str, bool | None]:
     ran = [r for r in refs if rundata.progress(r)[1] >= total]
     at_20 = [r for r in refs if rundata.first_steps_to(r, 20) <= total]
     text = f"{len(at_20)} of {len(refs)} seeds so far; {len(ran)} ran to {total / 1000:.0f}k"
-    if len([r for r in ran if r not in at_20]):
+    if any(r not in at_20 for r in ran):
         return text, False
     return text, True if len(ran) >= SEEDS_NEEDED and len(at_20) == len(refs) else None
 
 
 def median_18(refs: list[str]) -> tuple[str, bool | None]:
-    """The median seed's first >= 18 in agent steps, against 100k, once SEEDS_NEEDED seeds are in."""
+    """The median seed's first >= 18 in agent steps (its minutes left out: the arms ran on other machines and
+    loads), against 100k, once SEEDS_NEEDED seeds are in."""
     if not refs:
         return "no seed started", None
-    figures, text = rundata.seed_median_figures(refs, BAR), rundata.seed_median(refs, BAR)
+    figures, text = rundata.seed_median_figures(refs, BAR), rundata.seed_median(refs, BAR, minutes=False)
     if figures is None or len(refs) < SEEDS_NEEDED:
         return text, None
     return text, bool(figures[0] <= 100_000)
