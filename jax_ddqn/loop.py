@@ -188,7 +188,9 @@ class Run:
 
 def train(c: Config, *, resume: bool = False) -> dict:
     """Train per `c` (one run, or num_seeds side by side), as the module docstring lists the steps; with `resume`,
-    continue from the run directory's latest checkpoint. -> the run's summary (of each seed's, under "seeds")."""
+    continue from the run directory's latest checkpoint. -> one shape for one seed or many: the run directory, the
+    agent steps and the reason it stopped (its seeds step and stop together), and under "seeds" each seed's summary
+    (`finish`: its own directory, episodes and last evaluation)."""
     with holding_run_dirs():
         runs, steps = set_up(c, resume)
         progress = Progress(c, len(runs), runs[0].counters.env_steps)
@@ -208,9 +210,12 @@ def train(c: Config, *, resume: bool = False) -> dict:
         summaries = {k: finish(runs[k], reasons[k] or fine) for k in order}
     finally:
         steps.close()
-    if c.num_seeds == 1:
-        return summaries[0]
-    return dict(run_dir=default_run_dir(c), seeds=[summaries[k] for k in range(len(runs))])
+    return dict(
+        run_dir=default_run_dir(c),
+        env_steps=runs[0].counters.env_steps,
+        reason=(reasons[0] or fine).value,
+        seeds=[summaries[k] for k in range(len(runs))],
+    )
 
 
 def set_up(c: Config, resume: bool) -> tuple[list[Run], HostSteps | CompiledSteps]:

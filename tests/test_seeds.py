@@ -12,6 +12,7 @@ and from then on the two runs are two samples of the same seed's distribution ra
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -41,16 +42,35 @@ RTOL, ATOL = 1e-4, 1e-6
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """A 2-seed run (seeds 0 and 1) and a single run of seed 1, each stopped at FIRST and resumed to TOTAL by
-    the CLI (the multi-seed one through its top directory)."""
+def first_legs(tmp_path_factory):
+    """A 2-seed run (seeds 0 and 1) and a single run of seed 1, each trained to FIRST: {name: (config, what
+    `train` returned)}."""
     root = tmp_path_factory.mktemp("seeds")
     multi = preset("tiny", seed=0, num_seeds=2, total_env_steps=FIRST, run_dir=str(root / "multi"), **TINY)
     single = preset("tiny", seed=1, total_env_steps=FIRST, run_dir=str(root / "single"), **TINY)
-    for c in (multi, single):
-        train(c)
+    return {name: (c, train(c)) for name, c in (("multi", multi), ("single", single))}
+
+
+@pytest.fixture(scope="module")
+def runs(first_legs):
+    """The two runs of `first_legs`, each resumed to TOTAL by the CLI (the multi-seed one through its top
+    directory)."""
+    for c, _ in first_legs.values():
         assert train_cli.main(["--resume", c.run_dir, "--total-steps", str(TOTAL), "--no-progress"]) == 0
-    return root / "multi", root / "single"
+    return tuple(Path(first_legs[name][0].run_dir) for name in ("multi", "single"))
+
+
+def test_train_returns_one_shape_for_one_seed_or_many(first_legs):
+    """The same keys at the top and for each seed, whatever num_seeds is. Catches: a single run's summary returned
+    bare (no "seeds"), or a multi-seed one without the agent steps and reason its seeds share."""
+    (multi_config, multi), (single_config, single) = first_legs["multi"], first_legs["single"]
+    assert multi.keys() == single.keys() == {"run_dir", "env_steps", "reason", "seeds"}
+    assert (multi["run_dir"], single["run_dir"]) == (multi_config.run_dir, single_config.run_dir)
+    assert multi["env_steps"] == single["env_steps"] == FIRST and multi["reason"] == single["reason"] == "done"
+    assert [s["run_dir"] for s in multi["seeds"]] == [f"{multi_config.run_dir}/s{k}" for k in (0, 1)]
+    assert [s["run_dir"] for s in single["seeds"]] == [single_config.run_dir]
+    assert multi["seeds"][0].keys() == single["seeds"][0].keys()
+    assert all(s["env_steps"] == FIRST and s["reason"] == "done" for s in multi["seeds"] + single["seeds"])
 
 
 def episodes(run_dir) -> list[tuple]:
