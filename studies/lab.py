@@ -6,6 +6,7 @@
     python studies/lab.py report [--committed]        # every STUDY/README.md, results.md/.json, README's table
     python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
     python studies/lab.py pair STUDY/RUN STUDY/RUN    # two runs side by side, each pinned to one core, niced
+    nohup python studies/lab.py stop STUDY/RUN --after-eval 300k &  # SIGTERM it once that evaluation is logged
     python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 150k]  # paired seeds, interval, verdict
 
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
@@ -20,19 +21,24 @@ so in the run's notes). A done or ended run's carry goes, but for a checkpoint a
 from __future__ import annotations
 
 import argparse
+import fcntl
 import importlib
 import json
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as a script: `python studies/lab.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from jax_ddqn import checkpoint
+from jax_ddqn import checkpoint, run_lock
 from jax_ddqn.machine import describe, machine_info
+from jax_ddqn.run_log import read_metrics
 from studies import compare, figures, pages, rundata
 from studies.metrics import METRICS, MetricError
 from studies.plans import ROOT, PlanError, RunPlan, every_run, find, runs, studies
@@ -162,6 +168,47 @@ def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
     return pids
 
 
+def trainer(run: RunPlan) -> int | None:
+    """The PID of the process training in the run's live directory on this machine (the holder of its run lock,
+    jax_ddqn/run_lock.py, which writes "pid N on HOST" into it), or None when no process holds it."""
+    lock = run.live / run_lock.LOCK_FILE
+    if not lock.is_file():
+        return None
+    with open(lock) as held:
+        try:
+            fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            words = held.read().split()
+            here = words[:1] == ["pid"] and words[2:] == ["on", socket.gethostname()]
+            return int(words[1]) if here else None
+        fcntl.flock(held, fcntl.LOCK_UN)  # free: nothing trains there
+        return None
+
+
+def stop(run: RunPlan, after_eval: int | None, poll_s: float = 10.0) -> str:
+    """SIGTERM the run's training process (it checkpoints, then exits) now, or once its evaluation at agent step
+    `after_eval` is in metrics.jsonl: a candidate that has missed its study's target can end on the step its pages
+    compare at, its core given to the next, without anyone watching for that evaluation."""
+    pid = trainer(run)
+    if pid is None:
+        raise PlanError(
+            f"{run.name} is not training on this machine (no process holds {run.live / run_lock.LOCK_FILE})"
+        )
+    if after_eval is not None and after_eval % run.eval_every:
+        raise PlanError(
+            f"{run.name} evaluates every {run.eval_every:,} agent steps; --after-eval {after_eval:,} is none"
+        )
+    while after_eval is not None and not any(
+        r["kind"] == "eval" and r["env_step"] == after_eval for r in read_metrics(run.live)
+    ):
+        if trainer(run) != pid:
+            raise PlanError(f"{run.name}'s process {pid} ended before its {after_eval:,} evaluation")
+        time.sleep(poll_s)
+    os.kill(pid, signal.SIGTERM)
+    when = f"after its {after_eval:,} evaluation" if after_eval is not None else "now"
+    return f"{run.study}/{run.name}: SIGTERM to PID {pid} {when}; it checkpoints and exits"
+
+
 def report() -> list[Path]:
     """Every study's page (STUDY/report.py), the shipped agents' pages (studies/agents.py), then the results
     index and the README's table built from them, and the lab page's noise and comparisons (studies/noise.py)."""
@@ -188,6 +235,9 @@ def main(argv: list[str] | None = None) -> None:
     pair = sub.add_parser("pair", help="start two runs side by side, each pinned to one core")
     pair.add_argument("a", help="STUDY/RUN")
     pair.add_argument("b", help="STUDY/RUN")
+    stop_cmd = sub.add_parser("stop", help="SIGTERM a run's training process, now or after one evaluation")
+    stop_cmd.add_argument("run", help="STUDY/RUN")
+    stop_cmd.add_argument("--after-eval", type=figures.steps, help="agent steps: 300k (default: now)")
     compare_cmd = sub.add_parser("compare", help="two arms (STUDY/ARM: its runs ARM-s<seed>) on paired seeds")
     compare_cmd.add_argument("a", help="STUDY/ARM, e.g. extensions/fast")
     compare_cmd.add_argument("b", help="STUDY/ARM, e.g. data_efficient/warm2k-rr2")
@@ -210,6 +260,8 @@ def main(argv: list[str] | None = None) -> None:
         a, b = find(args.a), find(args.b)
         for run, pid in zip((a, b), start_pair(a, b)):
             print(f"{run.study}/{run.name}: PID {pid} on core {(a, b).index(run)}, log runs/{run.name}.log")
+    elif args.what == "stop":
+        print(stop(find(args.run), args.after_eval))
     elif args.what == "compare":
         print(compare.report(compare.paired(args.a, args.b, args.metric, args.budget, args.seeds)))
     else:

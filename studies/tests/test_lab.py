@@ -9,6 +9,7 @@ import json
 import shutil
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -399,3 +400,43 @@ def test_every_seed_at_20_by_500k_is_measured_only_once_every_seed_ran_there(mon
     assert index.every_20_by_500k(["a", "b", "c"])[1:] == ("2 of 3 seeds", False)
     first_20["b"] = 500_000
     assert index.every_20_by_500k(["a", "b", "c"])[1:] == ("3 of 3 seeds", True)
+
+
+def test_stop_sigterms_the_runs_trainer_once_its_evaluation_is_logged(tmp_path, monkeypatch):
+    """`lab.py stop RUN --after-eval STEP` ends a run on the step its pages compare at: the process that holds the
+    run's lock gets SIGTERM (train.py checkpoints, then exits) only after the evaluation at STEP is in metrics.jsonl.
+    Catches: a stop before that evaluation (at an earlier one), a stop of a directory nothing trains in, a wait for
+    a step that is not on the evaluation grid."""
+    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
+    run = plans.RunPlan("s", "a-s0", ("--seed", "0"), 2_000, 500)
+    with pytest.raises(plans.PlanError, match="not training on this machine"):
+        lab.stop(run, None)
+    run.live.mkdir(parents=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from jax_ddqn.run_lock import "
+         "lock_run_dir; lock_run_dir(Path(sys.argv[1])); print('held', flush=True); time.sleep(60)", str(run.live)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline() == "held\n"
+        assert lab.trainer(run) == holder.pid
+        with pytest.raises(plans.PlanError, match="every 500 agent steps"):
+            lab.stop(run, 750)
+        metrics = run.live / "metrics.jsonl"
+        metrics.write_text(json.dumps({"kind": "eval", "env_step": 500}) + "\n")
+        polls = []
+
+        def sleep(_):  # each poll: the trainer still runs; the 1,000 evaluation is written at the third
+            assert holder.poll() is None
+            polls.append(1)
+            if len(polls) == 3:
+                metrics.write_text(metrics.read_text() + json.dumps({"kind": "eval", "env_step": 1_000}) + "\n")
+
+        monkeypatch.setattr(lab, "time", types.SimpleNamespace(sleep=sleep))
+        assert "SIGTERM to PID" in lab.stop(run, 1_000)
+        assert len(polls) == 3 and holder.wait(timeout=10) == -15
+    finally:
+        holder.kill()
+        holder.wait()
+        holder.stdout.close()
+    assert lab.trainer(run) is None  # the lock went with the process
