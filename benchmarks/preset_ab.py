@@ -31,8 +31,9 @@ ROOT = Path(__file__).resolve().parents[1]
 LOG_EVERY = 1_000  # agent steps per timed window: a 10k-step leg gives 9 windows past the compiling one
 
 
-def leg(name: str, steps: int) -> dict:
-    """A fresh run of preset `name`: its warm-up, then `steps` agent steps of learning."""
+def leg(name: str, steps: int, flags: tuple[str, ...] = (), tree: Path = ROOT) -> dict:
+    """A fresh run of preset `name` (with train.py `flags`, from the checkout `tree`): its warm-up, then `steps`
+    agent steps of learning."""
     learn_from = preset(name).warmup_env_steps
     total = learn_from + steps
     with tempfile.TemporaryDirectory() as tmp:
@@ -54,8 +55,9 @@ def leg(name: str, steps: int) -> dict:
                 "--no-progress",
                 "--run-dir",
                 str(run),
+                *flags,
             ],
-            cwd=ROOT,
+            cwd=tree,
             check=True,
             capture_output=True,
         )

@@ -1,0 +1,103 @@
+"""Whole-buffer copies in the compiled loop's chunk: how many `copy` instructions XLA's optimized program for one
+chunk makes of the replay's frames array, [capacity / num_envs, num_envs, H, W] uint8. Each runs once per env
+step of every lane (the chunk is a scan over them): at `fast`'s 10k transitions a copy is 17.6 MB, at 100k 176 MB.
+A `lax.cond` around `replay.add` made two (one per branch); the masked add (`replay.add(..., where=)`) makes none.
+
+    python benchmarks/buffer_copies.py                          # fast, 10k transitions
+    python benchmarks/buffer_copies.py --replay-capacity 100000
+    python benchmarks/buffer_copies.py --against ../old-checkout --rounds 2   # and ms per agent step, both trees
+
+With --against, it also times `fast` training from this checkout and another one (a worktree at the commit before
+the change, say), leg by leg alternately as benchmarks/preset_ab.py does, and writes
+benchmarks/results/buffer-copies-<capacity>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.preset_ab import leg  # noqa: E402
+from jax_ddqn.config import Config, preset  # noqa: E402
+from jax_ddqn.loop import set_up  # noqa: E402
+from jax_ddqn.run_dir import run_info  # noqa: E402
+from jax_ddqn.run_lock import holding_run_dirs  # noqa: E402
+from jax_ddqn.stepping import plan_steps  # noqa: E402
+
+
+def chunk_program(c: Config) -> str:
+    """The optimized HLO text of the compiled loop's jitted chunk for `c` (a fresh run in a temporary directory)."""
+    with tempfile.TemporaryDirectory() as run_dir, holding_run_dirs():
+        runs, steps = set_up(Config(**{**vars(c), "run_dir": run_dir}), False)
+        try:
+            plan, _ = plan_steps(c, 0, 0, steps.chunk, steps.rows_in_buffer, True, 0)
+            buffers, rest = [r.state.replay for r in runs], [r.state._replace(replay=None) for r in runs]
+            return steps.run_chunk.lower(steps.handle, buffers, rest, plan).compile().as_text()
+        finally:
+            steps.close()
+            for run in runs:
+                run.log.close()
+
+
+def frame_copies(c: Config) -> list[str]:
+    """The chunk's `copy` instructions whose result is the whole frames array."""
+    shape = f"u8[{c.replay_capacity // c.num_envs},{c.num_envs},{c.screen_size},{c.screen_size}]"
+    return [
+        line.strip() for line in chunk_program(c).splitlines() if re.search(rf"= {re.escape(shape)}\S* copy\(", line)
+    ]
+
+
+def timed(capacity: int, against: Path, steps: int, rounds: int) -> dict:
+    """ms per agent step of `fast` at `capacity` from this checkout and from `against`, legs alternating."""
+    flags, legs = ("--replay-capacity", str(capacity)), []
+    for r in range(rounds):
+        for tree in (ROOT, against) if r % 2 == 0 else (against, ROOT):
+            legs.append(leg("fast", steps, flags, tree) | {"round": r, "tree": str(tree)})
+            print(f"round {r} {tree}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
+    ms = {
+        str(t): statistics.median(1000 / g["steps_per_s"] for g in legs if g["tree"] == str(t)) for t in (ROOT, against)
+    }
+    return dict(ms_per_agent_step=ms, this_over_against=ms[str(ROOT)] / ms[str(against)], legs=legs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="fast")
+    parser.add_argument("--replay-capacity", type=int, default=None)
+    parser.add_argument("--against", type=Path, help="another checkout to time beside this one")
+    parser.add_argument("--steps", type=int, default=5_000, help="learning agent steps per timed leg")
+    parser.add_argument("--rounds", type=int, default=2)
+    args = parser.parse_args()
+    overrides = {} if args.replay_capacity is None else {"replay_capacity": args.replay_capacity}
+    c = preset(args.preset, progress=False, **overrides)
+    copies = frame_copies(c)
+    size = c.replay_capacity * c.screen_size**2 / 1e6
+    print(f"{args.preset}, {c.replay_capacity:,} transitions: {len(copies)} copies of the frames ({size:.1f} MB each)")
+    for line in copies:
+        print("  " + line[:140])
+    if args.against is None:
+        return
+    result = dict(
+        command=" ".join(["python", "benchmarks/buffer_copies.py", *sys.argv[1:]]),
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        replay_capacity=c.replay_capacity,
+        frame_copies=len(copies),
+        **timed(c.replay_capacity, args.against.resolve(), args.steps, args.rounds),
+        **run_info(),
+    )  # run_info names the commit and machine
+    out = ROOT / f"benchmarks/results/buffer-copies-{c.replay_capacity}.json"
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"this tree / {args.against} per agent step: {result['this_over_against']:.3f}  (wrote {out})")
+
+
+if __name__ == "__main__":
+    main()
