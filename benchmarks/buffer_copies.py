@@ -1,7 +1,10 @@
 """Whole-buffer copies in the compiled loop's chunk: how many `copy` instructions XLA's optimized program for one
 chunk makes of the replay's frames array, [capacity / num_envs, num_envs, H, W] uint8. Each runs once per env
 step of every lane (the chunk is a scan over them): at `fast`'s 10k transitions a copy is 17.6 MB, at 100k 176 MB.
-A `lax.cond` around `replay.add` made two (one per branch); the masked add (`replay.add(..., where=)`) makes none.
+A `lax.cond` around `replay.add` made two (one per branch), and so did the chunk's `lax.cond(active)` around the
+whole step; the masked add (`replay.add(..., where=)`) and a loop over the active steps make none. Whether the
+copies cost time is what --against measures: at 100k transitions on a Zen 5 the two programs timed alike
+(benchmarks/results/buffer-copies-100000.json).
 
     python benchmarks/buffer_copies.py                          # fast, 10k transitions
     python benchmarks/buffer_copies.py --replay-capacity 100000
@@ -18,6 +21,7 @@ import argparse
 import json
 import re
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -91,6 +95,9 @@ def main() -> None:
         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         replay_capacity=c.replay_capacity,
         frame_copies=len(copies),
+        against_commit=subprocess.run(
+            ["git", "-C", str(args.against), "rev-parse", "HEAD"], capture_output=True, text=True
+        ).stdout.strip(),
         **timed(c.replay_capacity, args.against.resolve(), args.steps, args.rounds),
         **run_info(),
     )  # run_info names the commit and machine

@@ -99,8 +99,9 @@ def add(
 
     `where` (a traced bool) false leaves the state as it was, with no branch: slot write_index is written again
     with what it holds, the counts stay, and the tree's three refreshed leaves are ones that hold 0 already. The
-    compiled loop adds so: under a `lax.cond`, XLA on CPU copied the whole buffer on every step
-    (benchmarks/buffer_copies.py counts the copies).
+    compiled loop adds so: under a `lax.cond`, XLA's program for the chunk held two copies of the whole buffer
+    per step (benchmarks/buffer_copies.py counts them; at 100k transitions on a Zen 5 they cost no time that a
+    side-by-side run could tell, benchmarks/results/buffer-copies-100000.json).
     """
     if state.priority is not None and frame_stack is None:
         raise ValueError("a prioritized buffer's add needs frame_stack= (which slots have a full stack behind them)")

@@ -125,8 +125,8 @@ def chunk_step(c: Config, learner: Learner, env_step: Callable, handle, state: R
 def make_chunk(c: Config, learner: Learner, env_step: Callable) -> Callable:
     """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): the plan's active steps (a prefix:
     the last chunk's tail lies past total_env_steps) as `chunk_step`s in a loop; an inactive step's Finished is
-    zeros. A loop of the active count, not a scan of T steps each under `lax.cond(active)`: XLA on CPU copied the
-    whole replay through a cond's branches on every step (benchmarks/buffer_copies.py counts the copies)."""
+    zeros. A loop of the active count, not a scan of T steps each under `lax.cond(active)`, whose branches XLA's
+    program copied the whole replay through on every step (benchmarks/buffer_copies.py counts the copies)."""
     step = partial(chunk_step, c, learner, env_step)
 
     def chunk(handle, state: RunState, plan: StepPlan):

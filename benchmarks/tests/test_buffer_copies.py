@@ -1,6 +1,8 @@
 """The compiled loop's chunk copies no whole replay buffer: XLA's optimized program for it (benchmarks/buffer_copies.py)
 has no `copy` of the frames array, for uniform and prioritized replay. A `lax.cond` around the add, or around the
-whole step, made two per env step (17.6 MB each at `fast`'s 10k transitions, found at 2 per step and removed)."""
+whole step, made two per env step (17.6 MB each at `fast`'s 10k transitions); timed side by side at 100k on a Zen 5
+they cost no measurable time (benchmarks/results/buffer-copies-100000.json):
+this keeps the program plain, not fast."""
 
 from __future__ import annotations
 
