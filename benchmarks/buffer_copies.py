@@ -1,18 +1,18 @@
 """Whole-buffer copies in the compiled loop's chunk: how many `copy` instructions XLA's optimized program for one
-chunk makes of the replay's frames array, [capacity / num_envs, num_envs, H, W] uint8. Each runs once per env
-step of every lane (the chunk is a scan over them): at `fast`'s 10k transitions a copy is 17.6 MB, at 100k 176 MB.
-A `lax.cond` around `replay.add` made two (one per branch), and so did the chunk's `lax.cond(active)` around the
-whole step; the masked add (`replay.add(..., where=)`) and a loop over the active steps make none. Whether the
-copies cost time is what --against measures: at 100k transitions on a Zen 5 the two programs timed alike
-(benchmarks/results/buffer-copies-100000.json).
+chunk makes of the replay's frames array, [capacity / num_envs, num_envs, H, W] uint8, each inside the scan over
+env steps. The `lax.cond` around `replay.add` in `stepping.chunk_step` makes two (one per branch): 17.6 MB each at
+`fast`'s 10k transitions, 176 MB at 100k.
 
     python benchmarks/buffer_copies.py                          # fast, 10k transitions
     python benchmarks/buffer_copies.py --replay-capacity 100000
-    python benchmarks/buffer_copies.py --against ../old-checkout --rounds 2   # and ms per agent step, both trees
+    python benchmarks/buffer_copies.py --against ../other-checkout --rounds 2   # and ms per agent step, both trees
 
-With --against, it also times `fast` training from this checkout and another one (a worktree at the commit before
-the change, say), leg by leg alternately as benchmarks/preset_ab.py does, and writes
-benchmarks/results/buffer-copies-<capacity>.json.
+With --against, it also times `fast` training from this checkout and another one, leg by leg alternately as
+benchmarks/preset_ab.py does, and writes benchmarks/results/buffer-copies-<capacity>.json. Whether the copies
+cost time was measured so (that JSON): commit a45b679, whose chunk had none (a masked add, `replay.add(...,
+where=)`, and a `fori_loop` over the active steps instead of `lax.cond(active)`), against a4b68d4, whose chunk
+had two, at 100k transitions on a Zen 5 (its ms_per_agent_step and legs). Without the copies training was not
+faster there, so that change was taken back and the chunk keeps its conds.
 """
 
 from __future__ import annotations

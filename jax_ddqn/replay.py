@@ -89,19 +89,11 @@ def for_config(c) -> ReplayState:
     return init(c.replay_capacity, c.num_envs, frame, c.frame_stack, prioritized=c.per_alpha > 0)
 
 
-def add(
-    state: ReplayState, row: StepRow, *, frame_stack: int | None = None, where: bool | jax.Array = True
-) -> ReplayState:
+def add(state: ReplayState, row: StepRow, *, frame_stack: int | None = None) -> ReplayState:
     """Write one row for all lanes, overwriting the oldest once full. O(1) in capacity under donation.
 
     A prioritized buffer needs `frame_stack` (static) to keep its tree's zeros where a slot has no full
     stack behind it; the state holds only arrays, so it cannot carry that number itself.
-
-    `where` (a traced bool) false leaves the state as it was, with no branch: slot write_index is written again
-    with what it holds, the counts stay, and the tree's three refreshed leaves are ones that hold 0 already. The
-    compiled loop adds so: under a `lax.cond`, XLA's program for the chunk held two copies of the whole buffer
-    per step (benchmarks/buffer_copies.py counts them; at 100k transitions on a Zen 5 they cost no time that a
-    side-by-side run could tell, benchmarks/results/buffer-copies-100000.json).
     """
     if state.priority is not None and frame_stack is None:
         raise ValueError("a prioritized buffer's add needs frame_stack= (which slots have a full stack behind them)")
@@ -112,8 +104,7 @@ def add(
     w = state.write_index
 
     def put(buffer, value):
-        value = jnp.where(where, value.astype(buffer.dtype), buffer[w])
-        return jax.lax.dynamic_update_index_in_dim(buffer, value, w, axis=0)
+        return jax.lax.dynamic_update_index_in_dim(buffer, value.astype(buffer.dtype), w, axis=0)
 
     new = ReplayState(
         frames=put(state.frames, row.frame),
@@ -122,8 +113,8 @@ def add(
         done=put(state.done, row.done),
         valid=put(state.valid, row.valid),
         first=put(state.first, row.first),
-        write_index=jnp.where(where, (w + 1) % slots, w),
-        size=jnp.where(where, jnp.minimum(state.size + 1, slots), state.size),
+        write_index=(w + 1) % slots,
+        size=jnp.minimum(state.size + 1, slots),
         priority=state.priority,
         max_priority=state.max_priority,
     )
@@ -143,8 +134,7 @@ def _refresh_priorities(state: ReplayState, w: jax.Array, frame_stack: int) -> s
     leaves keeps the invariant; rows that stay sampleable keep the priorities the learner gave them. Before
     the buffer is full the third row is one that was never sampleable (zeroed again, harmlessly). The rows
     coincide in corner cases (once full, frame_stack = 1 makes the third row w itself; at size frame_stack
-    it is w - 1), and then the same rule gives them the same value, as `sum_tree.update` needs. After an add
-    with `where` false (nothing written) none of the three is sampleable, so each gets the 0 it holds.
+    it is w - 1), and then the same rule gives them the same value, as `sum_tree.update` needs.
     """
     slots, lanes = state.action.shape
     oldest = (state.write_index - state.size) % slots

@@ -112,7 +112,8 @@ def chunk_step(c: Config, learner: Learner, env_step: Callable, handle, state: R
     its branches `lax.cond`s; `x` is this step's plan entry and `env_step` steps the env `handle` names."""
     params = policy_params(state.learner, c.act_policy)
     actions = act(learner, params, state.lanes.obs, state.act_key, x.iteration, x.epsilon)
-    buffer = replay.add(state.replay, state.prev_row, frame_stack=c.frame_stack, where=x.add_prev)
+    add = partial(replay.add, frame_stack=c.frame_stack)
+    buffer = jax.lax.cond(x.add_prev, add, lambda b, _: b, state.replay, state.prev_row)
     learner_state, buffer, metrics = jax.lax.cond(
         x.learn, learner.learn, lambda s, b: (s, b, state.metrics), state.learner, buffer
     )
@@ -123,23 +124,25 @@ def chunk_step(c: Config, learner: Learner, env_step: Callable, handle, state: R
 
 
 def make_chunk(c: Config, learner: Learner, env_step: Callable) -> Callable:
-    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): the plan's active steps (a prefix:
-    the last chunk's tail lies past total_env_steps) as `chunk_step`s in a loop; an inactive step's Finished is
-    zeros. A loop of the active count, not a scan of T steps each under `lax.cond(active)`, whose branches XLA's
-    program copied the whole replay through on every step (benchmarks/buffer_copies.py counts the copies)."""
+    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `chunk_step`s of one run in a
+    scan; a step past the plan's end (inactive) does nothing."""
     step = partial(chunk_step, c, learner, env_step)
 
+    def idle(handle, state, x):
+        lanes = state.lanes.episode_length.shape
+        return (
+            handle,
+            state,
+            Finished(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
+        )
+
     def chunk(handle, state: RunState, plan: StepPlan):
-        lanes = (plan.active.shape[0], *state.lanes.episode_length.shape)  # [T, N]
-        out = Finished(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32))
+        def body(carry, x):
+            *carry, out = jax.lax.cond(x.active, step, idle, *carry, x)
+            return tuple(carry), out
 
-        def body(t, carry):
-            handle, state, out = carry
-            handle, state, finished = step(handle, state, jax.tree.map(lambda x: x[t], plan))
-            return handle, state, jax.tree.map(lambda o, f: o.at[t].set(f), out, finished)
-
-        active = jnp.sum(plan.active, dtype=jnp.int32)
-        return jax.lax.fori_loop(0, active, body, (handle, state, out))
+        (handle, state), out = jax.lax.scan(body, (handle, state), plan)
+        return handle, state, out
 
     return chunk
 

@@ -302,30 +302,3 @@ def test_uniform_sampling_is_uniform_over_valid_transitions():
     assert counts[~valid.astype(bool)].sum() == 0
     observed = counts[valid.astype(bool)]
     assert chisquare(observed).pvalue > 1e-3
-
-
-@functools.cache
-def jitted_masked_add(frame_stack: int):
-    return jax.jit(functools.partial(replay.add, frame_stack=frame_stack))
-
-
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lengths=st.lists(st.integers(1, 9), min_size=1, max_size=3), steps=st.integers(0, 40), prioritized=st.booleans())
-def test_an_add_where_false_leaves_the_buffer_as_it_was_and_where_true_is_add(lengths, steps, prioritized):
-    """The compiled loop adds with `where=` (a traced bool) instead of a `lax.cond`, which copied the whole buffer
-    every step. Catches: a masked add that still writes the row, moves the write index or the size, or sets the
-    tree's refreshed leaves (prioritized) when nothing is added; one that differs from `add` when it adds."""
-    state, _, _ = fill([[n] * 3 for n in lengths], 2, 6, steps, prioritized=prioritized)
-    rng, lanes = np.random.default_rng(steps), len(lengths)
-    row = replay.StepRow(
-        frame=jnp.asarray(rng.integers(1, 255, (lanes, 4, 4)), jnp.uint8),
-        action=jnp.asarray(rng.integers(0, 4, lanes), jnp.int32),
-        reward=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], lanes), jnp.float32),
-        done=jnp.asarray(rng.random(lanes) < 0.5),
-        valid=jnp.asarray(rng.random(lanes) < 0.5),
-        first=jnp.asarray(rng.random(lanes) < 0.5),
-    )
-    kept = jitted_masked_add(2)(state, row, where=jnp.asarray(False))
-    jax.tree.map(np.testing.assert_array_equal, kept, state)
-    added = jitted_masked_add(2)(state, row, where=jnp.asarray(True))
-    jax.tree.map(np.testing.assert_array_equal, added, jitted_add(2)(state, row))
