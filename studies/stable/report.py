@@ -38,7 +38,7 @@ def seed_text(ref: str) -> str:
     ran = f"{reached / 1000:.0f}k" + ("" if state == "done" else f", {state}")
     if not np.isfinite(first):
         return f"{ref.rpartition('-')[2]}: no 18 ({ran})"
-    low = low_text(lowest_eval_after_first(ref, BAR)) or "none after it"
+    low = low_text(lowest_eval_after_first(ref, BAR)) or "none yet"
     return f"{ref.rpartition('-')[2]}: 18 at {first / 1000:.0f}k, lowest after {low} ({ran})"
 
 
