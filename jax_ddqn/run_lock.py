@@ -34,10 +34,10 @@ def lock_run_dir(run_dir: Path) -> None:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         lock.seek(0)
-        holder = lock.read().strip() or "a process that did not say which"
+        who = lock.read().strip() or "a process that did not say which"
         lock.close()
         raise RunDirInUseError(
-            f"run directory {run_dir} is in use by another training process ({holder}); let it finish or stop it "
+            f"run directory {run_dir} is in use by another training process ({who}); let it finish or stop it "
             f"first (kill -TERM <pid> saves a checkpoint, then --resume continues), or train into another "
             f"--run-dir"
         ) from None
@@ -45,6 +45,22 @@ def lock_run_dir(run_dir: Path) -> None:
     lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
     lock.flush()
     _held[key] = lock
+
+
+def holder_pid(run_dir: Path) -> int | None:
+    """The PID of the process on this machine that holds `run_dir` (as `lock_run_dir` wrote it into the lock), or
+    None when no process holds it, or one on another host does."""
+    path = run_dir / LOCK_FILE
+    if not path.is_file():
+        return None
+    with open(path) as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            words = lock.read().split()  # "pid N on HOST"
+            return int(words[1]) if words[:1] == ["pid"] and words[2:] == ["on", socket.gethostname()] else None
+        fcntl.flock(lock, fcntl.LOCK_UN)  # free: nothing holds it
+        return None
 
 
 @contextlib.contextmanager

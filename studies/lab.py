@@ -21,13 +21,11 @@ so in the run's notes). A done or ended run's carry goes, but for a checkpoint a
 from __future__ import annotations
 
 import argparse
-import fcntl
 import importlib
 import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -168,28 +166,11 @@ def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
     return pids
 
 
-def trainer(run: RunPlan) -> int | None:
-    """The PID of the process training in the run's live directory on this machine (the holder of its run lock,
-    jax_ddqn/run_lock.py, which writes "pid N on HOST" into it), or None when no process holds it."""
-    lock = run.live / run_lock.LOCK_FILE
-    if not lock.is_file():
-        return None
-    with open(lock) as held:
-        try:
-            fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            words = held.read().split()
-            here = words[:1] == ["pid"] and words[2:] == ["on", socket.gethostname()]
-            return int(words[1]) if here else None
-        fcntl.flock(held, fcntl.LOCK_UN)  # free: nothing trains there
-        return None
-
-
 def stop(run: RunPlan, after_eval: int | None, poll_s: float = 10.0) -> str:
-    """SIGTERM the run's training process (it checkpoints, then exits) now, or once its evaluation at agent step
-    `after_eval` is in metrics.jsonl: a candidate that has missed its study's target can end on the step its pages
-    compare at, its core given to the next, without anyone watching for that evaluation."""
-    pid = trainer(run)
+    """SIGTERM the run's training process (the holder of its run lock; it checkpoints, then exits) now, or once its
+    evaluation at agent step `after_eval` is in metrics.jsonl: a candidate that has missed its study's target can
+    end on the step its pages compare at, its core given to the next, without anyone watching for that evaluation."""
+    pid = run_lock.holder_pid(run.live)
     if pid is None:
         raise PlanError(
             f"{run.name} is not training on this machine (no process holds {run.live / run_lock.LOCK_FILE})"
@@ -201,7 +182,7 @@ def stop(run: RunPlan, after_eval: int | None, poll_s: float = 10.0) -> str:
     while after_eval is not None and not any(
         r["kind"] == "eval" and r["env_step"] == after_eval for r in read_metrics(run.live)
     ):
-        if trainer(run) != pid:
+        if run_lock.holder_pid(run.live) != pid:
             raise PlanError(f"{run.name}'s process {pid} ended before its {after_eval:,} evaluation")
         time.sleep(poll_s)
     os.kill(pid, signal.SIGTERM)

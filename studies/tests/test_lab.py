@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import train
-from jax_ddqn import checkpoint, replay
+from jax_ddqn import checkpoint, replay, run_lock
 from jax_ddqn.config import ADDED_FIELDS, from_dict, to_dict
 from jax_ddqn.learner import LearnerState
 from jax_ddqn.run_dir import RESUME_CHANGES
@@ -419,7 +419,7 @@ def test_stop_sigterms_the_runs_trainer_once_its_evaluation_is_logged(tmp_path, 
     )  # fmt: skip
     try:
         assert holder.stdout.readline() == "held\n"
-        assert lab.trainer(run) == holder.pid
+        assert run_lock.holder_pid(run.live) == holder.pid
         with pytest.raises(plans.PlanError, match="every 500 agent steps"):
             lab.stop(run, 750)
         metrics = run.live / "metrics.jsonl"
@@ -439,4 +439,4 @@ def test_stop_sigterms_the_runs_trainer_once_its_evaluation_is_logged(tmp_path, 
         holder.kill()
         holder.wait()
         holder.stdout.close()
-    assert lab.trainer(run) is None  # the lock went with the process
+    assert run_lock.holder_pid(run.live) is None  # the lock went with the process
