@@ -1,7 +1,7 @@
 """Whole-buffer copies in the compiled loop's chunk: how many `copy` instructions XLA's optimized program for one
 chunk makes of the replay's frames array, [capacity / num_envs, num_envs, H, W] uint8, each inside the scan over
-env steps. The `lax.cond` around `replay.add` in `stepping.chunk_step` makes two (one per branch): 17.6 MB each at
-`fast`'s 10k transitions, 176 MB at 100k.
+env steps. The `lax.cond` around `replay.add` in `stepping.chunk_step` makes two (one per branch); it prints their
+size.
 
     python benchmarks/buffer_copies.py                          # fast, 10k transitions
     python benchmarks/buffer_copies.py --replay-capacity 100000
@@ -18,19 +18,20 @@ faster there, so that change was taken back and the chunk keeps its conds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.preset_ab import leg  # noqa: E402
+from benchmarks.preset_ab import alternating, leg  # noqa: E402
 from jax_ddqn.config import Config, preset  # noqa: E402
 from jax_ddqn.loop import set_up  # noqa: E402
 from jax_ddqn.run_dir import run_info  # noqa: E402
@@ -41,7 +42,7 @@ from jax_ddqn.stepping import plan_steps  # noqa: E402
 def chunk_program(c: Config) -> str:
     """The optimized HLO text of the compiled loop's jitted chunk for `c` (a fresh run in a temporary directory)."""
     with tempfile.TemporaryDirectory() as run_dir, holding_run_dirs():
-        runs, steps = set_up(Config(**{**vars(c), "run_dir": run_dir}), False)
+        runs, steps = set_up(dataclasses.replace(c, run_dir=run_dir), False)
         try:
             plan, _ = plan_steps(c, 0, 0, steps.chunk, steps.rows_in_buffer, True, 0)
             buffers, rest = [r.state.replay for r in runs], [r.state._replace(replay=None) for r in runs]
@@ -62,14 +63,8 @@ def frame_copies(c: Config) -> list[str]:
 
 def timed(capacity: int, against: Path, steps: int, rounds: int) -> dict:
     """ms per agent step of `fast` at `capacity` from this checkout and from `against`, legs alternating."""
-    flags, legs = ("--replay-capacity", str(capacity)), []
-    for r in range(rounds):
-        for tree in (ROOT, against) if r % 2 == 0 else (against, ROOT):
-            legs.append(leg("fast", steps, flags, tree) | {"round": r, "tree": str(tree)})
-            print(f"round {r} {tree}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
-    ms = {
-        str(t): statistics.median(1000 / g["steps_per_s"] for g in legs if g["tree"] == str(t)) for t in (ROOT, against)
-    }
+    flags = ("--replay-capacity", str(capacity))
+    legs, ms = alternating({str(tree): partial(leg, "fast", steps, flags, tree) for tree in (ROOT, against)}, rounds)
     return dict(ms_per_agent_step=ms, this_over_against=ms[str(ROOT)] / ms[str(against)], legs=legs)
 
 

@@ -21,6 +21,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 from jax_ddqn.config import preset
@@ -65,6 +67,17 @@ def leg(name: str, steps: int, flags: tuple[str, ...] = (), tree: Path = ROOT) -
     return dict(preset=name, learning_steps=steps, steps_per_s=statistics.median(sps[1:]), records=sps)
 
 
+def alternating(arms: dict[str, Callable[[], dict]], rounds: int) -> tuple[list[dict], dict[str, float]]:
+    """Each arm's leg once per round, the order flipped every round so drift in the machine's speed hits both. ->
+    the legs (each with its "arm" and "round") and each arm's median ms per agent step."""
+    names, legs = list(arms), []
+    for r in range(rounds):
+        for name in names if r % 2 == 0 else names[::-1]:
+            legs.append(arms[name]() | {"arm": name, "round": r})
+            print(f"round {r} {name}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
+    return legs, {name: statistics.median(1000 / g["steps_per_s"] for g in legs if g["arm"] == name) for name in names}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs=2, default=["ddqn", "fast"])
@@ -73,14 +86,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/preset-ab.json")
     args = ap.parse_args()
     base, other = args.presets
-    legs = []
-    for r in range(args.rounds):
-        for name in (base, other) if r % 2 == 0 else (other, base):
-            legs.append(leg(name, args.steps) | {"round": r})
-            print(f"round {r} {name}: {1000 / legs[-1]['steps_per_s']:.2f} ms per agent step", flush=True)
-    ms = {
-        name: statistics.median(1000 / g["steps_per_s"] for g in legs if g["preset"] == name) for name in (base, other)
-    }
+    legs, ms = alternating({name: partial(leg, name, args.steps) for name in (base, other)}, args.rounds)
     result = dict(
         command=" ".join(["python", "benchmarks/preset_ab.py", *sys.argv[1:]]),
         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
