@@ -18,7 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +35,40 @@ from jax_ddqn.run_log import METRICS_FILE
 
 # Shipped agents (pretrained/pong) are committed files: evaluating one must leave them byte-for-byte as they are.
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
+
+
+class Played(NamedTuple):
+    """One step of `play`, every lane's: the obs it acted on, what it did, and what came of it."""
+
+    obs: np.ndarray  # [E, C, H, W] uint8: the frames acted on
+    actions: np.ndarray  # [E] int32
+    playing: np.ndarray  # [E] bool: the lane's first episode goes on here (the step counts toward it)
+    reward: np.ndarray  # [E] float32: the step's reward as the learner sees it (clipped if training clips)
+    returns: np.ndarray  # [E] float64: each lane's first episode's return once it ended, NaN before
+    lengths: np.ndarray  # [E] int64: those episodes' lengths in agent steps, 0 before
+
+
+def play(c: Config, params, envs: AtariEnvs, *, eps: float, seed: int) -> Iterator[Played]:
+    """Step `envs` (one eval episode per lane, no life-loss terminals) with the net `params` epsilon-greedy at
+    `eps`, its key `seed` folded with the step, until every lane's first episode has ended: `evaluate` summarises
+    these steps, and a probe can read them one by one."""
+    learner = make_learner(c, envs.n_actions)
+    act = jax.jit(learner.act)
+    key = jax.random.PRNGKey(seed)
+    obs = envs.reset()
+    returns = np.full(envs.num_envs, np.nan)
+    lengths = np.zeros(envs.num_envs, np.int64)
+    step = 0
+    while np.isnan(returns).any():
+        actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
+        playing = np.isnan(returns) & ~envs.lanes.obs_is_final
+        acted_on = obs
+        obs, row, finished = envs.step(actions)
+        first_time = np.isnan(returns[finished.lanes])
+        new = finished.lanes[first_time]
+        returns[new], lengths[new] = finished.returns[new], finished.lengths[new]
+        yield Played(acted_on, actions, playing, np.asarray(row.reward), returns.copy(), lengths.copy())
+        step += 1
 
 
 def evaluate(
@@ -55,30 +91,17 @@ def evaluate(
     `overestimation` = their difference. Q is the mean network's (no weight noise)."""
     envs = AtariEnvs(c, episodes, seed, training=False, sticky_action_prob=sticky_action_prob, noop_max=noop_max)
     learner = make_learner(c, envs.n_actions)
-    act = jax.jit(learner.act)
     q_of_actions = jax.jit(lambda p, o, a: jnp.take_along_axis(learner.q_values(p, o), a[:, None], axis=-1)[:, 0])
-    key = jax.random.PRNGKey(seed)
-    obs = envs.reset()
-    returns = np.full(episodes, np.nan)
-    lengths = np.zeros(episodes, np.int64)
     action_counts = np.zeros(envs.n_actions, np.int64)
     q_taken, rewards, playing_steps = [], [], []  # per step, [episodes] each: only with value_estimates
-    step = 0
-    while np.isnan(returns).any():
-        actions = np.asarray(act(params, jnp.asarray(obs), jax.random.fold_in(key, step), eps))
-        playing = np.isnan(returns) & ~envs.lanes.obs_is_final
-        action_counts += np.bincount(actions[playing], minlength=envs.n_actions)
+    for step in play(c, params, envs, eps=eps, seed=seed):
+        action_counts += np.bincount(step.actions[step.playing], minlength=envs.n_actions)
         if value_estimates:
-            q_taken.append(np.asarray(q_of_actions(params, jnp.asarray(obs), jnp.asarray(actions))))
-            playing_steps.append(playing)
-        obs, row, finished = envs.step(actions)
-        if value_estimates:
-            rewards.append(np.asarray(row.reward))
-        first_time = np.isnan(returns[finished.lanes])
-        new = finished.lanes[first_time]
-        returns[new], lengths[new] = finished.returns[new], finished.lengths[new]
-        step += 1
+            q_taken.append(np.asarray(q_of_actions(params, jnp.asarray(step.obs), jnp.asarray(step.actions))))
+            playing_steps.append(step.playing)
+            rewards.append(step.reward)
     envs.close()
+    returns, lengths = step.returns, step.lengths
     total = max(action_counts.sum(), 1)
     result = dict(
         game=c.game,
