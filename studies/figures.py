@@ -14,6 +14,13 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[protocols pretrained/pong/eval-protocols.json]]  every protocol of such a result as a table, a row each
     [[snapshots data_efficient/probes/mdqn-s0-100k-snapshots.json]]  a committed `studies/snapshots.py` result:
                                   each snapshot's mean and games won, in step order: 100k -8.9 (3 of 10 won), ...
+    [[falls stable/probes/eps15-s0-300k-falls.json]]  a committed `studies/falls.py` result as a table, a row
+                                  per game, lowest return first: length, the paddle's share of steps at each edge of
+                                  its range, its mean row, the up and down actions' shares, mean max Q, the realised
+                                  return-to-go, action gap
+    [[fallssplit stable/probes/eps15-s0-300k-falls.json]]  its lost games (-15 or lower) against its won ones, a
+                                  row per measure (edge share, the commoner direction's share, action gap, max Q):
+                                  each side's range and whether every lost game lies beyond every won one
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -175,6 +182,70 @@ def _snapshots(path: str) -> str:
         f"{_step_text(e['env_step'])} {e['mean']:.1f} ({sum(r > 0 for r in e['returns'])} of {len(e['returns'])} won)"
         for e in held
     )
+
+
+# Pong's paddle moves up on RIGHT and down on LEFT (FIRE alongside or not).
+UP, DOWN = ("RIGHT", "RIGHTFIRE"), ("LEFT", "LEFTFIRE")
+LOST_AT = -15  # a game this low or lower is "lost" in the falls figures: at most 6 points won
+
+
+def _edge(game: dict) -> float:
+    return game["paddle_at_top"] + game["paddle_at_bottom"]
+
+
+def _share(game: dict, names: tuple[str, ...]) -> float:
+    return sum(game["actions"].get(n, 0) for n in names) / max(sum(game["actions"].values()), 1)
+
+
+def _falls(path: str) -> str:
+    held = _committed(path, "studies/falls.py")
+    lines = [
+        "| return | length | paddle at the top | at the bottom | mean row | up | down | mean max Q | realised "
+        "return-to-go | action gap |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for g in sorted(held["games"], key=lambda g: g["returned"]):
+        lines.append(
+            f"| {g['returned']:g} | {g['length']} | {g['paddle_at_top']:.0%} | {g['paddle_at_bottom']:.0%} | "
+            f"{g['paddle_mean_row']:.1f} | {_share(g, UP):.0%} | {_share(g, DOWN):.0%} | {g['mean_max_q']:.2f} | "
+            f"{g['mean_return_to_go']:.2f} | {g['mean_action_gap']:.3f} |"
+        )
+    return "\n".join(lines)
+
+
+def _span(values: list[float], form: str) -> str:
+    """Sorted values as their range, `form` each end (one end where both read alike)."""
+    low, high = form.format(values[0]), form.format(values[-1])
+    return low if low == high else f"{low} to {high}"
+
+
+def _falls_split(path: str) -> str:
+    """The lost games against the won ones, measure by measure, each range and whether they overlap."""
+    games = _committed(path, "studies/falls.py")["games"]
+    lost = [g for g in games if g["returned"] <= LOST_AT]
+    won = [g for g in games if g["returned"] > 0]
+    if not lost or not won:
+        raise FigureError(f"{path} has {len(lost)} game(s) at {LOST_AT} or lower and {len(won)} won: it needs both")
+    measures = [
+        ("steps with the paddle at an edge of its range", _edge, "{:.0%}"),
+        ("steps pressing its commoner way (up or down)", lambda g: max(_share(g, UP), _share(g, DOWN)), "{:.0%}"),
+        ("mean action gap", lambda g: g["mean_action_gap"], "{:.3f}"),
+        ("mean max Q", lambda g: g["mean_max_q"], "{:.2f}"),
+        ("mean realised return-to-go", lambda g: g["mean_return_to_go"], "{:.2f}"),
+    ]
+    lines = [
+        f"| per game | the {len(lost)} lost ({LOST_AT:g} or lower) | the {len(won)} won | apart? |",
+        "| --- | --- | --- | --- |",
+    ]
+    for label, measure, form in measures:
+        a, b = sorted(map(measure, lost)), sorted(map(measure, won))
+        apart = (
+            "every lost game above every won one"
+            if a[0] > b[-1]
+            else ("every lost game below every won one" if a[-1] < b[0] else "they overlap")
+        )
+        lines.append(f"| {label} | {_span(a, form)} | {_span(b, form)} | {apart} |")
+    return "\n".join(lines)
 
 
 def _first(run: str, bar: str) -> str:
@@ -339,6 +410,8 @@ FIGURES: dict[str, Callable[..., str]] = {
     "protocolgames": lambda path, eps, sticky: _games_text(_one_protocol(path, eps, sticky)["returns"]),
     "protocols": protocols_table,
     "snapshots": _snapshots,
+    "falls": _falls,
+    "fallssplit": _falls_split,
     "agent": _agent,
     "agentbest": _agent_best,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",

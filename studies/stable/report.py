@@ -172,6 +172,7 @@ def build() -> list[Path]:
         evaluations=evaluations_table(refs + fast),
         ms=ms_per_step(refs + fast),
         findings=pages.bullets(findings, plan["candidates"], "none yet"),
+        falls=findings.get("falls", "no probe yet"),
         notes=pages.bullets(notes, refs, "none yet"),
     )
     return [page, figure]
