@@ -54,9 +54,14 @@ def command(run: RunPlan) -> list[str]:
 
 
 def archive(run: RunPlan) -> str | None:
-    """Copy a started run's small files into the repo and, while it is not done, its carry; what it did."""
+    """Copy a started run's small files into the repo and, while it is not done, its carry; what it did. A run with
+    no live directory here that its plan has ended (on another machine's runs/) drops its committed carry."""
     if not (run.live / "metrics.jsonl").exists():
-        return None
+        if not run.ended or not (run.archive / CARRY).is_dir():
+            return None
+        drop_carry(run)
+        state, reached = rundata.progress(run.name)
+        return f"{run.study}/{run.name}: {state} ({reached:,} agent steps), its carry dropped but for what probes read"
     run.archive.mkdir(parents=True, exist_ok=True)
     for file in rundata.KEPT_FILES:
         shutil.copyfile(run.live / file, run.archive / file)

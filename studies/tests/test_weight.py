@@ -7,6 +7,7 @@ it, and every carry the lab ever committed stays in the history."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -103,3 +104,11 @@ def test_archive_drops_an_ended_runs_carry_but_for_a_probed_checkpoint(tmp_path,
     checkpoint.save_best(carry, 500, state, {})
     lab.archive(run)
     assert sorted(p.parent.relative_to(carry) for p in carry.rglob("meta.json")) == [Path(checkpoint.BEST)]
+
+    # Ended where it ran, on a machine whose runs/ this one lacks: archive drops the committed carry all the same.
+    shutil.rmtree(run.live)
+    (run.archive / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
+    checkpoint.save(carry, 1_000, state, {})
+    assert lab.archive(run).startswith("s/a-s0: stopped (1,000 agent steps), its carry dropped")
+    assert sorted(p.parent.relative_to(carry) for p in carry.rglob("meta.json")) == [Path(checkpoint.BEST)]
+    assert lab.archive(plans.RunPlan("s", "b-s0", ("--seed", "1"), 2_000, 500)) is None  # nothing to archive
