@@ -6,6 +6,7 @@
     python studies/lab.py report [--committed]        # every STUDY/README.md, results.md/.json, README's table
     python studies/lab.py returns RUN --every 25000 --after 10000   # training returns and ms per agent step
     python studies/lab.py pair STUDY/RUN STUDY/RUN    # two runs side by side, each pinned to one core, niced
+    nohup python studies/lab.py queue --core 0 STUDY/RUN ... &  # runs one after another on one core, pinned, niced
     nohup python studies/lab.py stop STUDY/RUN --after-eval 300k &  # SIGTERM it once that evaluation is logged
     python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 150k]  # paired seeds, interval, verdict
 
@@ -132,6 +133,50 @@ def start(run: RunPlan) -> None:
     os.execv(cmd[0], cmd)
 
 
+def pinned(run: RunPlan, core: int) -> list[str]:
+    """The command that trains `run` as `run` does, niced and pinned to one core."""
+    return ["nice", "-n", "10", "taskset", "-c", str(core), sys.executable, __file__, "run", f"{run.study}/{run.name}"]
+
+
+def run_log(run: RunPlan) -> Path:
+    """runs/RUN.log, where a run started in the background appends its output."""
+    log = ROOT / "runs" / f"{run.name}.log"
+    log.parent.mkdir(exist_ok=True)
+    return log
+
+
+def check_pinning(core: int) -> None:
+    if core not in os.sched_getaffinity(0):
+        raise PlanError(f"core {core} is not one this process may use: {sorted(os.sched_getaffinity(0))}")
+    if shutil.which("taskset") is None:
+        raise PlanError("the lab pins each run with taskset (util-linux), which this machine lacks")
+
+
+def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
+    """Train `queue`'s runs one after another on one core, each pinned and niced as `pair` runs it, its output
+    appended to runs/RUN.log: a core's plan for a session, so it is not idle between two runs while nobody watches.
+    A run another process is training (a `pair` started it) is waited for; one done or ended is passed over. A run
+    that stops short of its total (`stop`, SIGTERM, a NaN) ends the queue there, so the next run does not take the
+    core of one that was meant to stop. -> what the queue did, a line."""
+    check_pinning(core)
+    for run in queue:
+        waited = False
+        while run_lock.holder_pid(run.live) is not None:
+            waited = True
+            time.sleep(poll_s)
+        state, reached = rundata.progress(run.name)
+        if state in ("done", "stopped"):
+            continue
+        if waited:
+            return f"{run.study}/{run.name} stopped {state} at {reached:,} agent steps while queued: the queue ends"
+        with open(run_log(run), "a") as out:
+            code = subprocess.run(pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT).returncode
+        state, reached = rundata.progress(run.name)
+        if state != "done":
+            return f"{run.study}/{run.name} exited {code}, {state} at {reached:,} agent steps: the queue ends"
+    return f"the queue's {len(queue)} run(s) are done or ended"
+
+
 def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
     """Start two runs, the arms of a pair, side by side in the background, each `run` pinned to one core (`taskset
     -c 0` and `-c 1`) and niced, its output appended to runs/RUN.log: a pinned pair did more agent steps per second
@@ -140,33 +185,19 @@ def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
     train.py)."""
     if a.name == b.name:
         raise PlanError(f"pair needs two runs; {a.name} was named twice")
-    if len(os.sched_getaffinity(0)) < 2:
-        raise PlanError(f"pair pins its runs to cores 0 and 1; this process may use {len(os.sched_getaffinity(0))}")
-    if shutil.which("taskset") is None:
-        raise PlanError("pair pins each run with taskset (util-linux), which this machine lacks")
+    for core in (0, 1):
+        check_pinning(core)
     for run in (a, b):
         state, reached = rundata.progress(run.name)
         if state in ("done", "stopped"):
             raise PlanError(f"{run.name} is {state} at {reached:,} agent steps; pair starts runs that can go on")
     pids = []
     for core, run in enumerate((a, b)):
-        log = ROOT / "runs" / f"{run.name}.log"
-        log.parent.mkdir(exist_ok=True)
-        cmd = [
-            "nice",
-            "-n",
-            "10",
-            "taskset",
-            "-c",
-            str(core),
-            sys.executable,
-            __file__,
-            "run",
-            f"{run.study}/{run.name}",
-        ]
-        with open(log, "a") as out:
+        with open(run_log(run), "a") as out:
             pids.append(
-                subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True).pid
+                subprocess.Popen(
+                    pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+                ).pid
             )
     return pids
 
@@ -221,6 +252,9 @@ def main(argv: list[str] | None = None) -> None:
     pair = sub.add_parser("pair", help="start two runs side by side, each pinned to one core")
     pair.add_argument("a", help="STUDY/RUN")
     pair.add_argument("b", help="STUDY/RUN")
+    queue_cmd = sub.add_parser("queue", help="train runs one after another on one core, pinned and niced")
+    queue_cmd.add_argument("runs", nargs="+", help="STUDY/RUN ..., in the order to train them")
+    queue_cmd.add_argument("--core", type=int, required=True, help="the core to pin them to: 0 or 1")
     stop_cmd = sub.add_parser("stop", help="SIGTERM a run's training process, now or after one evaluation")
     stop_cmd.add_argument("run", help="STUDY/RUN")
     stop_cmd.add_argument("--after-eval", type=figures.steps, help="agent steps: 300k (default: now)")
@@ -246,6 +280,8 @@ def main(argv: list[str] | None = None) -> None:
         a, b = find(args.a), find(args.b)
         for run, pid in zip((a, b), start_pair(a, b)):
             print(f"{run.study}/{run.name}: PID {pid} on core {(a, b).index(run)}, log runs/{run.name}.log")
+    elif args.what == "queue":
+        print(run_queue([find(r) for r in args.runs], args.core), flush=True)
     elif args.what == "stop":
         print(stop(find(args.run), args.after_eval))
     elif args.what == "compare":

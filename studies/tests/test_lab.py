@@ -440,3 +440,51 @@ def test_stop_sigterms_the_runs_trainer_once_its_evaluation_is_logged(tmp_path, 
         holder.wait()
         holder.stdout.close()
     assert run_lock.holder_pid(run.live) is None  # the lock went with the process
+
+
+def test_a_queue_trains_its_runs_in_turn_on_one_core_and_ends_at_one_that_stops_short(tmp_path, monkeypatch):
+    """`lab.py queue --core 1 A B C D`: A is being trained by another process (a `pair`), so the queue waits for it;
+    B is done, so it is passed over; C is trained pinned to core 1 and comes out done; D is trained and stops short
+    (a SIGTERM), so the queue ends there and E never starts. Catches: starting a run another process holds, a run
+    trained again once done, a next run started on the core of one that was stopped, a run on another core."""
+    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
+    monkeypatch.setattr(lab, "ROOT", tmp_path)  # the runs' logs
+    monkeypatch.setattr(lab.os, "sched_getaffinity", lambda pid: {0, 1})
+    queue = {name: plans.RunPlan("s", name, ("--seed", "0"), 2_000, 500) for name in ("a", "b", "c", "d", "e")}
+    monkeypatch.setattr(rundata, "find", lambda name: queue[name])
+
+    def reach(name: str, step: int, end: bool) -> None:
+        queue[name].live.mkdir(parents=True, exist_ok=True)
+        records = [{"kind": "train", "env_step": step}] + ([{"kind": "end", "env_step": step}] if end else [])
+        (queue[name].live / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+
+    reach("a", 1_000, end=False)
+    reach("b", 2_000, end=True)
+    polls = []
+
+    def held_by(run_dir):  # a's trainer holds it for two polls, then ends done
+        return 4321 if run_dir == queue["a"].live and len(polls) < 2 else None
+
+    def sleep(_):
+        polls.append(1)
+        if len(polls) == 2:
+            reach("a", 2_000, end=True)
+
+    trained = []
+
+    def train(cmd, **how):
+        trained.append(cmd)
+        name = cmd[-1].split("/")[1]
+        reach(name, 2_000 if name == "c" else 1_500, end=name == "c")
+        return types.SimpleNamespace(returncode=0 if name == "c" else -15)
+
+    monkeypatch.setattr(lab.run_lock, "holder_pid", held_by)
+    monkeypatch.setattr(lab, "time", types.SimpleNamespace(sleep=sleep))
+    monkeypatch.setattr(lab.subprocess, "run", train)
+    said = lab.run_queue(list(queue.values()), core=1)
+    assert said == "s/d exited -15, partial at 1,500 agent steps: the queue ends"
+    assert [cmd[-1] for cmd in trained] == ["s/c", "s/d"] and len(polls) == 2
+    assert all(cmd[:6] == ["nice", "-n", "10", "taskset", "-c", "1"] for cmd in trained)
+    assert sorted(p.name for p in (tmp_path / "runs").glob("*.log")) == ["c.log", "d.log"]
+    with pytest.raises(plans.PlanError, match=r"core 2 is not one this process may use: \[0, 1\]"):
+        lab.run_queue(list(queue.values()), core=2)
