@@ -1,12 +1,13 @@
 """What does a Pong policy do in the games it loses whole? One evaluation replayed, game by game.
 
-    python studies/falls.py RUN/checkpoints/step_N --out studies/STUDY/probes/NAME.json [--seed S] [--episodes 10]
+    python studies/falls.py RUN/checkpoints/step_N --out studies/STUDY/probes/NAME.json [--seed S] [--eps E]
 
 Plays the checkpoint's net as the run's evaluations do (its eval eps, no-op starts and sticky actions), one game
 per lane, with `jax_ddqn.evaluate.play`. --seed defaults to the seed of the run's own evaluation at the
 checkpoint's step (its metrics.jsonl), so the games are that evaluation's, and the JSON says whether their returns
-came out as logged; it names the checkpoint with the commit and machine that trained it (a lab run's live
-checkpoint is not committed: the run's plan remakes it, bit for bit on a machine of the same ISA class).
+came out as logged; --eps other than the run's plays the same no-op starts with other exploration. The JSON names
+the checkpoint with the commit and machine that trained it (a lab run's live checkpoint is not committed: the run's
+plan remakes it, bit for bit on a machine of the same ISA class).
 
 Per game it keeps the return, the length, how often each action was played, the net's mean max_a Q and mean
 action gap (best minus second best Q) beside the mean realised discounted return-to-go G_t of the same steps
@@ -61,8 +62,9 @@ def paddle_rows(frames: np.ndarray, width_native: int = 160) -> np.ndarray:
     return out
 
 
-def probe(path: Path, episodes: int, seed: int | None) -> dict:
+def probe(path: Path, episodes: int, seed: int | None, eps: float | None = None) -> dict:
     c, params, ckpt = load_agent(path)
+    eps = c.eval_eps if eps is None else eps
     if c.game != "pong":
         raise SystemExit(f"error: {ckpt} plays {c.game}; the paddle probe reads Pong's frames only")
     meta = checkpoint.read_meta(ckpt)
@@ -75,7 +77,7 @@ def probe(path: Path, episodes: int, seed: int | None) -> dict:
     envs = AtariEnvs(c, episodes, seed, training=False)
     q_values = jax.jit(make_learner(c, envs.n_actions).q_values)
     actions, playing, rows, max_q, gap, rewards = [], [], [], [], [], []
-    for played in play(c, params, envs, eps=c.eval_eps, seed=seed):
+    for played in play(c, params, envs, eps=eps, seed=seed):
         q = np.sort(np.asarray(q_values(params, played.obs)), axis=-1)  # [E, A]
         actions.append(played.actions)
         playing.append(played.playing)
@@ -105,17 +107,18 @@ def probe(path: Path, episodes: int, seed: int | None) -> dict:
             )
         )
     returns = [g["returned"] for g in games]
+    replayed = logged is not None and logged["seed"] == seed and logged["eps"] == eps  # the logged games, replayed
     return dict(
         checkpoint=str(ckpt.relative_to(ROOT)) if ckpt.is_relative_to(ROOT) else str(ckpt),
         env_step=step,
         trained_at=dict(git_commit=meta.get("git_commit"), machine=meta.get("machine")),
         episodes=episodes,
         seed=seed,
-        eps=c.eval_eps,
+        eps=eps,
         noop_max=c.noop_max,
         sticky_action_prob=c.sticky_action_prob,
-        logged_returns=None if logged is None or logged["seed"] != seed else logged["returns"],
-        reproduced=None if logged is None or logged["seed"] != seed else logged["returns"] == returns,
+        logged_returns=None if not replayed else logged["returns"],
+        reproduced=None if not replayed else logged["returns"] == returns,
         paddle_range_rows=[top, bottom],
         games=games,
     )
@@ -145,10 +148,11 @@ def main() -> None:
     parser.add_argument("checkpoint", type=Path, help="RUN/checkpoints/step_N (or any checkpoint directory)")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=None, help="the games' seed (default: the run's evaluation's)")
+    parser.add_argument("--eps", type=float, default=None, help="exploration (default: the run's eval eps)")
     parser.add_argument("--out", type=Path, required=True, help="the JSON to write")
     args = parser.parse_args()
     result = dict(
-        command=" ".join(sys.argv), **run_info(), **probe(args.checkpoint.resolve(), args.episodes, args.seed)
+        command=" ".join(sys.argv), **run_info(), **probe(args.checkpoint.resolve(), args.episodes, args.seed, args.eps)
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
