@@ -13,7 +13,9 @@ Per game it keeps the return, the length, how often each action was played, the 
 action gap (best minus second best Q) beside the mean realised discounted return-to-go G_t of the same steps
 (the learner's rewards and gamma), and where the agent's paddle stood: its row in the newest frame (the
 right-hand paddle's columns), and the share of the game's steps it spent at the top or the bottom of its range
-(within `EDGE_ROWS` rows of the highest and lowest rows it reached in any game of the probe).
+(within `EDGE_ROWS` rows of the highest and lowest rows it reached in any game of the probe). Where the
+checkpoint was saved with its replay, it counts the replay's transitions the same way, by where the paddle stood,
+with the points they lost and won: what the net was learning from when it played these games.
 
 The figures `[[falls FILE]]` and `[[fallssplit FILE]]` (studies/figures.py) write the games as tables.
 """
@@ -32,7 +34,7 @@ if __package__ in (None, ""):  # run as a script: `python studies/falls.py`
 
 import jax  # noqa: E402
 
-from jax_ddqn import checkpoint  # noqa: E402
+from jax_ddqn import checkpoint, replay  # noqa: E402
 from jax_ddqn.envs import AtariEnvs  # noqa: E402
 from jax_ddqn.evaluate import load_agent, play  # noqa: E402
 from jax_ddqn.learner import make_learner  # noqa: E402
@@ -120,8 +122,32 @@ def probe(path: Path, episodes: int, seed: int | None, eps: float | None = None)
         logged_returns=None if not replayed else logged["returns"],
         reproduced=None if not replayed else logged["returns"] == returns,
         paddle_range_rows=[top, bottom],
+        replay=replay_regions(c, ckpt, top, bottom),
         games=games,
     )
+
+
+def replay_regions(c, ckpt: Path, top: float, bottom: float) -> dict | None:
+    """What the checkpoint's replay (where it was saved with one) held: by where the paddle stood in each slot's
+    frame (the probe's edges), its transitions and the points they lost (reward < 0) and won (> 0) -> {region:
+    {transitions, lost, won}}, or None without a replay."""
+    if not checkpoint.read_meta(ckpt).get("has_replay"):
+        return None
+    buffer = checkpoint.restore_replay(ckpt, replay.for_config(c), put=np.asarray)
+    frames, held = np.asarray(buffer.frames), np.asarray(buffer.valid, bool)
+    held[int(buffer.size) :] = False  # slots never written
+    rows = paddle_rows(frames.reshape((-1, *frames.shape[2:]))).reshape(held.shape)
+    at_top, at_bottom = rows <= top + EDGE_ROWS, rows >= bottom - EDGE_ROWS
+    middle = ~np.isnan(rows) & ~at_top & ~at_bottom
+    reward = np.asarray(buffer.reward)
+    return {
+        name: dict(
+            transitions=int((where & held).sum()),
+            lost=int((where & held & (reward < 0)).sum()),
+            won=int((where & held & (reward > 0)).sum()),
+        )
+        for name, where in (("top", at_top), ("middle", middle), ("bottom", at_bottom), ("all", np.ones_like(held)))
+    }
 
 
 def return_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:

@@ -21,6 +21,8 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[fallssplit stable/probes/eps15-s0-300k-falls.json]]  its lost games (-15 or lower) against its won ones, a
                                   row per measure (edge share, the commoner direction's share, action gap, max Q):
                                   each side's range and whether every lost game lies beyond every won one
+    [[fallsreplay stable/probes/eps15-s0-300k-falls.json]]  the probed checkpoint's replay by where the paddle
+                                  stood (top, middle, bottom, any row): transitions, points lost, points won
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
@@ -248,6 +250,20 @@ def _falls_split(path: str) -> str:
     return "\n".join(lines)
 
 
+def _falls_replay(path: str) -> str:
+    """The probed checkpoint's replay by where the paddle stood: transitions, points lost and won."""
+    held = _committed(path, "studies/falls.py").get("replay")
+    if not held:
+        raise FigureError(f"{path} counted no replay: its checkpoint was saved without one")
+    lines = ["| paddle | transitions | points lost | points won |", "| --- | --- | --- | --- |"]
+    for region in ("top", "middle", "bottom", "all"):
+        r = held[region]
+        lines.append(
+            f"| {'any row' if region == 'all' else region} | {r['transitions']:,} | {r['lost']} | {r['won']} |"
+        )
+    return "\n".join(lines)
+
+
 def _first(run: str, bar: str) -> str:
     hit = rundata.first_at(rundata.evaluations(run), float(bar))
     return "not reached" if hit is None else _step_text(hit["env_step"])
@@ -412,6 +428,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "snapshots": _snapshots,
     "falls": _falls,
     "fallssplit": _falls_split,
+    "fallsreplay": _falls_replay,
     "agent": _agent,
     "agentbest": _agent_best,
     "eval2": lambda run, at: f"{_eval_at(run, at, 'eval2')['mean']:.1f}",

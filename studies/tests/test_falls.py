@@ -10,6 +10,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from jax_ddqn import replay
+from jax_ddqn.config import preset
 from studies import falls, figures
 
 
@@ -98,3 +100,40 @@ def test_the_falls_table_lists_the_games_lowest_first(probe):
     rows = figures.render(f"[[falls {path}]]", "t").splitlines()
     assert rows[2].startswith("| -21 | 800 | 5% | 60% | 20.0 | 22% | 56% | 0.90 | -3.00 | 0.150 |")
     assert rows[3].startswith("| 20 | 800 | 10% | 10% |")
+
+
+def test_replay_regions_count_each_written_slot_by_its_paddle_and_its_points(monkeypatch):
+    """Three slots of two lanes, two of them written: the paddle at the top (a point lost), in the middle (a point
+    won), at the bottom (nothing), and a reset step (not valid); the slot never written, a lost point at the top,
+    does not count either."""
+    c = preset("tiny")
+    frames = np.stack([frame_with_paddle(range(r, r + 4)) for r in (0, 18, 36, 18, 0, 0)]).reshape(3, 2, 42, 42)
+    buffer = replay.for_config(c)._replace(
+        frames=frames,
+        reward=np.array([[-1.0, 1.0], [0.0, -1.0], [-1.0, -1.0]], np.float32),
+        valid=np.array([[True, True], [True, False], [True, True]]),
+        size=np.int32(2),
+    )
+    monkeypatch.setattr(falls.checkpoint, "read_meta", lambda ckpt: {"has_replay": True})
+    monkeypatch.setattr(falls.checkpoint, "restore_replay", lambda ckpt, template, put: buffer)
+    got = falls.replay_regions(c, None, top=1.5, bottom=37.5)
+    assert got == {
+        "top": dict(transitions=1, lost=1, won=0),
+        "middle": dict(transitions=1, lost=0, won=1),
+        "bottom": dict(transitions=1, lost=0, won=0),
+        "all": dict(transitions=3, lost=1, won=1),
+    }
+    monkeypatch.setattr(falls.checkpoint, "read_meta", lambda ckpt: {"has_replay": False})
+    assert falls.replay_regions(c, None, top=1.5, bottom=37.5) is None
+
+
+def test_the_replay_figure_writes_each_region_and_refuses_a_probe_without_one(probe):
+    path = probe([])
+    with pytest.raises(figures.FigureError, match="counted no replay"):
+        figures.render(f"[[fallsreplay {path}]]", "t")
+    held = {r: dict(transitions=1000 * (i + 1), lost=i, won=10 * i) for i, r in enumerate(("top", "middle", "bottom"))}
+    held["all"] = dict(transitions=6000, lost=3, won=30)
+    (figures.ROOT / "studies" / path).write_text(json.dumps(dict(games=[], replay=held)))
+    rows = figures.render(f"[[fallsreplay {path}]]", "t").splitlines()
+    assert rows[2:] == ["| top | 1,000 | 0 | 0 |", "| middle | 2,000 | 1 | 10 |", "| bottom | 3,000 | 2 | 20 |",
+                        "| any row | 6,000 | 3 | 30 |"]  # fmt: skip
