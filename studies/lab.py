@@ -157,7 +157,8 @@ def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
     appended to runs/RUN.log: a core's plan for a session, so it is not idle between two runs while nobody watches.
     A run another process is training (a `pair` started it) is waited for; one done or ended is passed over. A run
     that stops short of its total (`stop`, SIGTERM, a NaN) ends the queue there, so the next run does not take the
-    core of one that was meant to stop. -> what the queue did, a line."""
+    core of one that was meant to stop; a SIGTERM to the queue itself lets its current run go on and starts no other.
+    -> what the queue did, a line."""
     check_pinning(core)
     for run in queue:
         waited = False
