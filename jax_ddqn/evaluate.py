@@ -30,7 +30,7 @@ import tyro
 from jax_ddqn import checkpoint
 from jax_ddqn.config import Config, PolicyNet, from_dict
 from jax_ddqn.envs import AtariEnvs, make_vector_env
-from jax_ddqn.learner import make_learner, policy_params
+from jax_ddqn.learner import Learner, make_learner, policy_params
 from jax_ddqn.run_log import METRICS_FILE
 
 # Shipped agents (pretrained/pong) are committed files: evaluating one must leave them byte-for-byte as they are.
@@ -48,11 +48,10 @@ class Played(NamedTuple):
     lengths: np.ndarray  # [E] int64: those episodes' lengths in agent steps, 0 before
 
 
-def play(c: Config, params, envs: AtariEnvs, *, eps: float, seed: int) -> Iterator[Played]:
-    """Step `envs` (one eval episode per lane, no life-loss terminals) with the net `params` epsilon-greedy at
-    `eps`, its key `seed` folded with the step, until every lane's first episode has ended: `evaluate` summarises
-    these steps, and a probe can read them one by one."""
-    learner = make_learner(c, envs.n_actions)
+def play(learner: Learner, params, envs: AtariEnvs, *, eps: float, seed: int) -> Iterator[Played]:
+    """Step `envs` (one eval episode per lane, no life-loss terminals) with `learner`'s net at `params`,
+    epsilon-greedy at `eps`, its key `seed` folded with the step, until every lane's first episode has ended:
+    `evaluate` summarises these steps, and a probe can read them one by one."""
     act = jax.jit(learner.act)
     key = jax.random.PRNGKey(seed)
     obs = envs.reset()
@@ -94,7 +93,7 @@ def evaluate(
     q_of_actions = jax.jit(lambda p, o, a: jnp.take_along_axis(learner.q_values(p, o), a[:, None], axis=-1)[:, 0])
     action_counts = np.zeros(envs.n_actions, np.int64)
     q_taken, rewards, playing_steps = [], [], []  # per step, [episodes] each: only with value_estimates
-    for step in play(c, params, envs, eps=eps, seed=seed):
+    for step in play(learner, params, envs, eps=eps, seed=seed):
         action_counts += np.bincount(step.actions[step.playing], minlength=envs.n_actions)
         if value_estimates:
             q_taken.append(np.asarray(q_of_actions(params, jnp.asarray(step.obs), jnp.asarray(step.actions))))

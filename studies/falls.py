@@ -36,10 +36,10 @@ import jax  # noqa: E402
 
 from jax_ddqn import checkpoint, replay  # noqa: E402
 from jax_ddqn.envs import AtariEnvs  # noqa: E402
-from jax_ddqn.evaluate import load_agent, play  # noqa: E402
+from jax_ddqn.evaluate import discounted_returns, load_agent, play  # noqa: E402
 from jax_ddqn.learner import make_learner  # noqa: E402
 from jax_ddqn.run_dir import run_info  # noqa: E402
-from jax_ddqn.run_log import METRICS_FILE  # noqa: E402
+from jax_ddqn.run_log import read_metrics  # noqa: E402
 from studies.plans import ROOT  # noqa: E402
 
 # The agent's (right-hand) paddle in Pong's native 160-pixel-wide frame: columns 140-143.
@@ -77,9 +77,10 @@ def probe(path: Path, episodes: int, seed: int | None, eps: float | None = None)
             raise SystemExit(f"error: the run logged no evaluation at {step}; name the games with --seed")
         seed = logged["seed"]
     envs = AtariEnvs(c, episodes, seed, training=False)
-    q_values = jax.jit(make_learner(c, envs.n_actions).q_values)
+    learner = make_learner(c, envs.n_actions)
+    q_values = jax.jit(learner.q_values)
     actions, playing, rows, max_q, gap, rewards = [], [], [], [], [], []
-    for played in play(c, params, envs, eps=eps, seed=seed):
+    for played in play(learner, params, envs, eps=eps, seed=seed):
         q = np.sort(np.asarray(q_values(params, played.obs)), axis=-1)  # [E, A]
         actions.append(played.actions)
         playing.append(played.playing)
@@ -102,7 +103,7 @@ def probe(path: Path, episodes: int, seed: int | None, eps: float | None = None)
                 actions={name: int((actions[on, k] == a).sum()) for a, name in enumerate(envs.action_meanings)},
                 mean_max_q=float(max_q[on, k].mean()),
                 mean_action_gap=float(gap[on, k].mean()),
-                mean_return_to_go=float(return_to_go(rewards[on, k], c.gamma).mean()),
+                mean_return_to_go=float(discounted_returns(rewards[on, k], np.zeros(on.sum()), c.gamma).mean()),
                 paddle_at_top=float(np.mean(at <= top + EDGE_ROWS)),
                 paddle_at_bottom=float(np.mean(at >= bottom - EDGE_ROWS)),
                 paddle_mean_row=float(np.nanmean(at)),
@@ -150,22 +151,9 @@ def replay_regions(c, ckpt: Path, top: float, bottom: float) -> dict | None:
     }
 
 
-def return_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """[T] one whole game's rewards -> G_t = sum_k gamma^k r_(t+k), the game's end terminal."""
-    out, g = np.zeros(len(rewards)), 0.0
-    for t in range(len(rewards) - 1, -1, -1):
-        g = rewards[t] + gamma * g
-        out[t] = g
-    return out
-
-
 def logged_eval(ckpt: Path, step: int) -> dict | None:
     """The run's own evaluation at `step` (RUN/metrics.jsonl, RUN two levels above a checkpoint), if it logged one."""
-    metrics = ckpt.parent.parent / METRICS_FILE
-    if not metrics.is_file():
-        return None
-    evals = [json.loads(line) for line in metrics.read_text().splitlines() if '"kind": "eval"' in line]
-    hits = [e for e in evals if e["env_step"] == step]
+    hits = [r for r in read_metrics(ckpt.parent.parent) if r["kind"] == "eval" and r["env_step"] == step]
     return hits[-1] if hits else None
 
 

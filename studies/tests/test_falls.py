@@ -42,7 +42,8 @@ def test_paddle_rows_is_not_fooled_by_the_other_paddle_or_a_border_at_any_width(
 def test_return_to_go_matches_the_sum_it_names(rewards, gamma):
     rewards = np.array(rewards)
     expected = [sum(gamma**k * r for k, r in enumerate(rewards[t:])) for t in range(len(rewards))]
-    np.testing.assert_allclose(falls.return_to_go(rewards, gamma), expected, rtol=1e-9, atol=1e-9)
+    got = falls.discounted_returns(rewards, np.zeros(len(rewards)), gamma)  # as the probe calls it: one whole game
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
 
 
 def game(returned: float, top: float, bottom: float, down: int, gap: float, q: float, g: float) -> dict:
