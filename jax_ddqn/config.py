@@ -10,7 +10,7 @@ from typing import Annotated, Literal, get_args
 import tyro
 
 # Each choice is named once, as a Literal (tyro's --help and choices); the tuples are for validation messages.
-Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "tiny"]
+Architecture = Literal["nature", "seed-text", "a3c42", "a3c42-slim", "impala", "tiny"]
 ConvImpl = Literal["im2col", "xla"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
@@ -123,8 +123,9 @@ class Config:
     # --- network ---------------------------------------------------------------
     architecture: Architecture = "a3c42"
     """nature: conv 32/64/64 + dense 512 (report's code); seed-text: 64/128/128 + 1024 (report's text);
-    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; tiny: for
-    tests."""
+    a3c42: 4 x conv 32 3x3/2 SAME + dense 256 (made for 42x42); a3c42-slim: the same with 16 channels; impala:
+    IMPALA's ResNet torso, 3 stacks of 16/32/32 channels with 2 residual blocks each, + dense 512 (Dopamine's
+    ImpalaDQNNetwork); tiny: for tests."""
     conv_impl: ConvImpl = "im2col"
     """Same network either way: im2col (slices + matmul, faster on CPU) or XLA's native convolution."""
 
@@ -309,6 +310,12 @@ def validate(c: Config) -> None:
     _require(c.preset in PRESET_NAMES, "preset", c.preset, allowed_presets(c.preset))
     _require(c.architecture in ARCHITECTURES, "architecture", c.architecture, f"must be one of {ARCHITECTURES}")
     _require(c.conv_impl in CONV_IMPLS, "conv_impl", c.conv_impl, f"must be one of {CONV_IMPLS}")
+    _require(
+        not (c.layer_norm and c.architecture == "impala"),
+        "layer_norm",
+        c.layer_norm,
+        "must be off with architecture='impala' (its residual torso has no LayerNorm placement built)",
+    )
     _require(c.eps_schedule in EPS_SCHEDULES, "eps_schedule", c.eps_schedule, f"must be one of {EPS_SCHEDULES}")
     _require(c.loop in LOOPS, "loop", c.loop, f"must be one of {LOOPS}")
     _require(c.target in TARGET_RULES, "target", c.target, f"must be one of {TARGET_RULES}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import chex
@@ -22,6 +23,11 @@ ARCHITECTURE_LAYERS: dict[str, tuple[Sequence[tuple[int, int, int]], int, str]] 
     "a3c42-slim": (((16, 3, 2), (16, 3, 2), (16, 3, 2), (16, 3, 2)), 256, "SAME"),
     "tiny": (((8, 8, 4), (8, 4, 2)), 32, "VALID"),
 }
+# IMPALA's ResNet torso (Espeholt et al. 2018, as Dopamine's ImpalaEncoder builds it): per stack a 3x3 conv of
+# stride 1, a 3x3 max pool of stride 2 and two residual blocks (ReLU, conv, ReLU, conv, plus the block's input),
+# then a ReLU; at 42x42 the maps go 42 -> 21 -> 11 -> 6, so the dense layer sees 6x6x32. The dense width is
+# Dopamine's ImpalaDQNNetwork's.
+IMPALA_STACKS, IMPALA_BLOCKS, IMPALA_HIDDEN = (16, 32, 32), 2, 512
 
 
 class Im2ColConv(nn.Module):
@@ -46,6 +52,19 @@ class Im2ColConv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
         return im2col_conv(x, kernel, s) + bias
+
+
+def max_pool_3x3_stride_2(x: jax.Array) -> jax.Array:
+    """`nn.max_pool(x, (3, 3), (2, 2), "SAME")` of NHWC `x`, as the max of nine strided slices of the map padded
+    with -inf (XLA's SAME split, as `Im2ColConv`): the im2col network's pool, one elementwise op per slice."""
+    (k, s), (h, w) = (3, 2), x.shape[1:3]
+    pads = jax.lax.padtype_to_pads((h, w), (k, k), (s, s), "SAME")
+    x = jnp.pad(x, ((0, 0), *pads, (0, 0)), constant_values=-jnp.inf)
+    out_h, out_w = -(-h // s), -(-w // s)
+    columns = [
+        x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :] for i in range(k) for j in range(k)
+    ]
+    return functools.reduce(jnp.maximum, columns)
 
 
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
@@ -121,6 +140,24 @@ class QNetwork(nn.Module):
         # flax's LayerNorm reduces over the last axis only, as PQN's `nn.LayerNorm()`: channels, for a conv map.
         return nn.relu(nn.LayerNorm(name=f"{name}_norm")(x) if self.layer_norm else x)
 
+    def _conv(self, features: int, kernel: int, stride: int, padding: str, name: str) -> nn.Module:
+        if self.conv_impl == "xla":
+            return nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=name)
+        return Im2ColConv(features, kernel, stride, padding, name=name)
+
+    def _impala_torso(self, x: jax.Array) -> jax.Array:
+        """[B, H, W, C] -> [B, H/8, W/8, 32] (rounded up): IMPALA_STACKS's stacks, then a ReLU."""
+        for s, features in enumerate(IMPALA_STACKS):
+            x = self._conv(features, 3, 1, "SAME", f"stack_{s}")(x)
+            if self.conv_impl == "xla":
+                x = nn.max_pool(x, (3, 3), (2, 2), "SAME")
+            else:
+                x = max_pool_3x3_stride_2(x)
+            for b in range(IMPALA_BLOCKS):
+                inner = self._conv(features, 3, 1, "SAME", f"stack_{s}_block_{b}_0")(nn.relu(x))
+                x = x + self._conv(features, 3, 1, "SAME", f"stack_{s}_block_{b}_1")(nn.relu(inner))
+        return nn.relu(x)
+
     def _hidden(self, x: jax.Array, features: int, name: str, key: jax.Array | None) -> jax.Array:
         return self._norm_relu(self._dense(x, features, name, key), name)
 
@@ -133,15 +170,14 @@ class QNetwork(nn.Module):
     def __call__(self, obs: jax.Array, noise_key: jax.Array | None = None) -> jax.Array:
         chex.assert_rank(obs, 4)
         chex.assert_type(obs, jnp.uint8)
-        convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
         # Scaling inside the net keeps the replay buffer and host transfers in uint8.
         x = jnp.transpose(obs, (0, 2, 3, 1)).astype(jnp.float32) / 255.0  # [B, H, W, C]
-        for i, (features, kernel, stride) in enumerate(convs):
-            if self.conv_impl == "xla":
-                conv = nn.Conv(features, (kernel, kernel), (stride, stride), padding=padding, name=f"conv_{i}")
-            else:
-                conv = Im2ColConv(features, kernel, stride, padding, name=f"conv_{i}")
-            x = self._norm_relu(conv(x), f"conv_{i}")
+        if self.architecture == "impala":
+            x, hidden = self._impala_torso(x), IMPALA_HIDDEN
+        else:
+            convs, hidden, padding = ARCHITECTURE_LAYERS[self.architecture]
+            for i, (features, kernel, stride) in enumerate(convs):
+                x = self._norm_relu(self._conv(features, kernel, stride, padding, f"conv_{i}")(x), f"conv_{i}")
         x = x.reshape((x.shape[0], -1))
         keys = list(jax.random.split(noise_key, 4)) if noise_key is not None else [None] * 4
         n = max(self.num_quantiles, 1)  # outputs per action
@@ -174,7 +210,7 @@ def make_network(
     layer_norm: bool = False,
     num_quantiles: int = 0,
 ) -> QNetwork:
-    if architecture not in ARCHITECTURE_LAYERS:
+    if architecture not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"unknown conv_impl {conv_impl!r}: must be one of {CONV_IMPLS}")

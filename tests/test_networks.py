@@ -39,4 +39,5 @@ def test_rejects_float_input_and_unknown_architecture():
 
 def test_layer_table_has_exactly_the_configurable_architectures():
     # config.Architecture is what the CLI offers; a name missing from the table would fail only at network build.
-    assert tuple(ARCHITECTURE_LAYERS) == ARCHITECTURES
+    # impala is the one built apart, by its own torso (tests/test_impala.py).
+    assert tuple(ARCHITECTURE_LAYERS) == tuple(a for a in ARCHITECTURES if a != "impala")
