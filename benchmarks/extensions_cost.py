@@ -53,6 +53,7 @@ VARIANTS = {
     # Not an extension switch: the encoder #60 names as the next step for Breakout, costed before any run.
     "IMPALA torso (16/32/32, dense 512)": dict(architecture="impala"),
     "IMPALA torso and quantile head": dict(architecture="impala", head="quantile"),
+    "IMPALA torso, XLA's convs": dict(architecture="impala", conv_impl="xla"),
     # Not extensions: the screen the net sees, for a per-game screen default (Breakout's ball keeps more of its
     # contrast on a larger screen: benchmarks/ball_contrast.py).
     "screen 64x64": dict(screen_size=64),
