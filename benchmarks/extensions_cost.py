@@ -53,7 +53,8 @@ VARIANTS = {
     # Not an extension switch: the encoder #60 names as the next step for Breakout, costed before any run.
     "IMPALA torso (16/32/32, dense 512)": dict(architecture="impala"),
     "IMPALA torso and quantile head": dict(architecture="impala", head="quantile"),
-    "IMPALA torso, XLA's convs": dict(architecture="impala", conv_impl="xla"),
+    # XLA's convs run only in the host loop (config.validate); learner.learn is the same in either loop.
+    "IMPALA torso, XLA's convs (host loop)": dict(architecture="impala", conv_impl="xla", loop="host"),
     # Not extensions: the screen the net sees, for a per-game screen default (Breakout's ball keeps more of its
     # contrast on a larger screen: benchmarks/ball_contrast.py).
     "screen 64x64": dict(screen_size=64),
