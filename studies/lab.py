@@ -29,7 +29,9 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as a script: `python studies/lab.py`
@@ -40,7 +42,7 @@ from jax_ddqn.machine import describe, machine_info
 from jax_ddqn.run_log import read_metrics
 from studies import compare, figures, pages, rundata
 from studies.metrics import METRICS, MetricError
-from studies.plans import ROOT, PlanError, RunPlan, every_run, find, runs, studies
+from studies.plans import ROOT, PlanError, RunPlan, every_run, find, runs, settings, studies
 
 CARRY = "carry"  # STUDY/runs/RUN/carry/{checkpoints/step_N, best}: a partial run's learner, no replay
 
@@ -152,15 +154,84 @@ def check_pinning(core: int) -> None:
         raise PlanError("the lab pins each run with taskset (util-linux), which this machine lacks")
 
 
+def settling_eval(evals: list[dict], rule: dict, budget: int) -> dict | None:
+    """The evaluation at which a run has missed its study's stability rule (`stability = { reached, floor }` in
+    plan.toml: after the first evaluation >= reached, none below floor) and has run to `budget`, its plan's largest
+    comparison budget, so the paired comparisons still have it: the fall, or the first evaluation at or past the
+    budget after one. None while the run holds, or has fallen short of the budget."""
+    first = rundata.first_at(evals, rule["reached"])
+    fall = next((e for e in evals if first and e["env_step"] > first["env_step"] and e["mean"] < rule["floor"]), None)
+    if fall is None:
+        return None
+    return next((e for e in evals if e["env_step"] >= max(fall["env_step"], budget)), None)
+
+
+def fall_rule(study: str) -> tuple[dict, int] | None:
+    """The study's stability rule and its comparisons' largest budget, or None where its plan has no rule."""
+    plan = settings(study) if study in studies() else {}
+    if "stability" not in plan:
+        return None
+    return plan["stability"], max((c["budget"] for c in plan.get("comparisons", [])), default=0)
+
+
+def settled_at(run: RunPlan) -> dict | None:
+    """`settling_eval` of the run's evaluations so far under its study's rule (None without one)."""
+    rule = fall_rule(run.study)
+    if rule is None or not run.live.is_dir():
+        return None
+    return settling_eval([r for r in read_metrics(run.live) if r["kind"] == "eval"], *rule)
+
+
+@contextmanager
+def stopped_at_fall(run: RunPlan, poll_s: float):
+    """While the block trains `run`, a watcher SIGTERMs its trainer at the evaluation `settling_eval` names under
+    its study's rule (none where the study has no rule). -> a list that then holds that evaluation, or is empty."""
+    settled, done, watched = [], threading.Event(), fall_rule(run.study) is not None
+
+    def watch() -> None:
+        while not done.wait(poll_s):
+            at = settled_at(run)
+            pid = run_lock.holder_pid(run.live) if at else None
+            if pid is not None:
+                settled.append(at)
+                os.kill(pid, signal.SIGTERM)
+                return
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    if watched:
+        watcher.start()
+    try:
+        yield settled
+    finally:
+        done.set()
+        if watched:
+            watcher.join()
+
+
+def arm(run: RunPlan) -> str:
+    """STUDY/ARM of a run named ARM-s<seed> (the run's own name where it is not)."""
+    return f"{run.study}/{run.name.rpartition('-s')[0] or run.name}"
+
+
 def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
     """Train `queue`'s runs one after another on one core, each pinned and niced as `pair` runs it, its output
     appended to runs/RUN.log: a core's plan for a session, so it is not idle between two runs while nobody watches.
     A run another process is training (a `pair` started it) is waited for; one done or ended is passed over. A run
     that stops short of its total (`stop`, SIGTERM, a NaN) ends the queue there, so the next run does not take the
     core of one that was meant to stop; a SIGTERM to the queue itself lets its current run go on and starts no other.
-    -> what the queue did, a line."""
+    In a study with a stability rule (the stable study's), a run that falls is stopped once it has also reached its
+    plan's comparison budget (`settling_eval`), and the queue goes on past its arm's other runs, as the plan's rule
+    ends a candidate at its first fall. -> what the queue did, a line."""
     check_pinning(core)
+    fallen: dict[str, str] = {}  # STUDY/ARM -> the run of it that fell
     for run in queue:
+        if arm(run) in fallen:
+            print(f"{run.study}/{run.name} passed over: {fallen[arm(run)]} of its arm fell", flush=True)
+            continue
+        if settled_at(run) is not None:
+            fallen[arm(run)] = f"{run.study}/{run.name}"
+            print(f"{run.study}/{run.name} passed over: it fell before the queue came to it", flush=True)
+            continue
         waited = False
         while run_lock.holder_pid(run.live) is not None:
             waited = True
@@ -170,12 +241,22 @@ def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
             continue
         if waited:
             return f"{run.study}/{run.name} stopped {state} at {reached:,} agent steps while queued: the queue ends"
-        with open(run_log(run), "a") as out:
+        with open(run_log(run), "a") as out, stopped_at_fall(run, poll_s) as settled:
             code = subprocess.run(pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT).returncode
         state, reached = rundata.progress(run.name)
+        if settled:
+            fallen[arm(run)] = f"{run.study}/{run.name}"
+            rule, _ = fall_rule(run.study)
+            print(
+                f"{run.study}/{run.name} stopped at its {settled[0]['env_step']:,} evaluation: it fell below "
+                f"{rule['floor']} after its first >= {rule['reached']} ({state} at {reached:,} agent steps; give it "
+                f"an `ended` reason in the plan); its arm's later runs in the queue are passed over",
+                flush=True,
+            )
+            continue
         if state != "done":
             return f"{run.study}/{run.name} exited {code}, {state} at {reached:,} agent steps: the queue ends"
-    return f"the queue's {len(queue)} run(s) are done or ended"
+    return f"the queue's {len(queue)} run(s) are done, ended, fallen or passed over"
 
 
 def start_pair(a: RunPlan, b: RunPlan) -> list[int]:

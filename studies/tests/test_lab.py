@@ -7,8 +7,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import time
 import types
 
 import numpy as np
@@ -488,3 +490,73 @@ def test_a_queue_trains_its_runs_in_turn_on_one_core_and_ends_at_one_that_stops_
     assert sorted(p.name for p in (tmp_path / "runs").glob("*.log")) == ["c.log", "d.log"]
     with pytest.raises(plans.PlanError, match=r"core 2 is not one this process may use: \[0, 1\]"):
         lab.run_queue(list(queue.values()), core=2)
+
+
+def evals_of(*means: float, every: int = 250) -> list[dict]:
+    return [{"kind": "eval", "env_step": every * (k + 1), "mean": m} for k, m in enumerate(means)]
+
+
+RULE = {"reached": 18, "floor": 15}
+
+
+@pytest.mark.parametrize(
+    "means,budget,settles_at",
+    [
+        ((10, 18.5, 16, 15, 19), 1_000, None),  # holds: 15 is not below the floor
+        ((10, 14, 18.5, 16), 500, None),  # 14 came before the first 18: not a fall
+        ((18.5, 12, 16, 17), 750, 750),  # fell at 500, kept on to the budget's evaluation
+        ((18.5, 17, 16, 12, 19), 500, 1_000),  # fell at 1,000, past the budget: stopped there
+        ((18.5, 12), 1_000, None),  # fell, but the budget's evaluation is not in yet
+        ((18.5, 12, 16, 17), 600, 750),  # a budget off the grid: the first evaluation past it
+    ],
+)
+def test_a_run_settles_at_its_fall_or_at_the_budget_after_it(means, budget, settles_at):
+    """Worked by hand, the stability rule's stop: the first evaluation below the floor after the first >= 18, held
+    on to the plan's comparison budget. Catches: a fall counted before the first 18, the floor itself counted as a
+    fall, a stop before the budget's evaluation (which the paired comparisons read), a run that holds stopped."""
+    at = lab.settling_eval(evals_of(*means), RULE, budget)
+    assert (at and at["env_step"]) == settles_at
+
+
+def test_a_queue_stops_a_run_that_fell_and_passes_over_its_arm(tmp_path, monkeypatch):
+    """`lab.py queue --core 0 x-s0 x-s1 y-s0` in a study whose plan has a stability rule: x-s0 falls after its first
+    18 and is SIGTERMed at the budget's evaluation; x-s1, of the same arm, is passed over; y-s0 trains on. Catches:
+    a fallen run left to train to its total, the queue ending at a run the rule stopped, the arm's next seed started,
+    another arm's run passed over."""
+    lab_dir = tmp_path / "studies"
+    (lab_dir / "s").mkdir(parents=True)
+    (lab_dir / "s" / "plan.toml").write_text(
+        'stability = { reached = 18, floor = 15 }\ncomparisons = [{ metric = "eval_auc", budget = 750 }]\n'
+    )
+    monkeypatch.setattr(plans, "LAB", lab_dir)
+    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
+    monkeypatch.setattr(lab, "ROOT", tmp_path)
+    monkeypatch.setattr(lab.os, "sched_getaffinity", lambda pid: {0, 1})
+    queue = {name: plans.RunPlan("s", name, ("--seed", "0"), 2_000, 250) for name in ("x-s0", "x-s1", "y-s0")}
+    monkeypatch.setattr(rundata, "find", lambda name: queue[name])
+    killed, trained = [], []
+    monkeypatch.setattr(lab.os, "kill", lambda pid, sig: killed.append((pid, sig)))
+    training = []  # the run the fake trainer is in, whose lock it holds (PID 4321) until the SIGTERM
+    monkeypatch.setattr(lab.run_lock, "holder_pid", lambda run_dir: 4321 if training and not killed else None)
+
+    def write(name: str, records: list[dict]) -> None:
+        queue[name].live.mkdir(parents=True, exist_ok=True)
+        (queue[name].live / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+
+    def train(cmd, **how):  # x-s0 falls at 500 and trains on until the watcher's SIGTERM; y-s0 runs to its end
+        name = cmd[-1].split("/")[1]
+        trained.append(name)
+        if name == "y-s0":
+            write(name, [*evals_of(10, 18.5, 12), {"kind": "end", "env_step": 2_000}])
+            return types.SimpleNamespace(returncode=0)
+        write(name, evals_of(10, 18.5, 12, 16))
+        training.append(name)
+        deadline = time.monotonic() + 10
+        while not killed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return types.SimpleNamespace(returncode=-15)
+
+    monkeypatch.setattr(lab.subprocess, "run", train)
+    said = lab.run_queue(list(queue.values()), core=0, poll_s=0.01)
+    assert trained == ["x-s0", "y-s0"] and killed == [(4321, signal.SIGTERM)]
+    assert said == "the queue's 3 run(s) are done, ended, fallen or passed over"
