@@ -228,10 +228,6 @@ def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
         if arm(run) in fallen:
             print(f"{run.study}/{run.name} passed over: {fallen[arm(run)]} of its arm fell", flush=True)
             continue
-        if settled_at(run) is not None:
-            fallen[arm(run)] = f"{run.study}/{run.name}"
-            print(f"{run.study}/{run.name} passed over: it fell before the queue came to it", flush=True)
-            continue
         waited = False
         while run_lock.holder_pid(run.live) is not None:
             waited = True
@@ -239,22 +235,23 @@ def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
         state, reached = rundata.progress(run.name)
         if state in ("done", "stopped"):
             continue
-        if waited:
+        settled = [at] if (at := settled_at(run)) else []  # it fell, trained by another process or an earlier queue
+        if not settled and waited:
             return f"{run.study}/{run.name} stopped {state} at {reached:,} agent steps while queued: the queue ends"
-        with open(run_log(run), "a") as out, stopped_at_fall(run, poll_s) as settled:
-            code = subprocess.run(pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT).returncode
-        state, reached = rundata.progress(run.name)
+        if not settled:
+            with open(run_log(run), "a") as out, stopped_at_fall(run, poll_s) as settled:
+                code = subprocess.run(pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT).returncode
+            state, reached = rundata.progress(run.name)
         if settled:
             fallen[arm(run)] = f"{run.study}/{run.name}"
             rule, _ = fall_rule(run.study)
             print(
-                f"{run.study}/{run.name} stopped at its {settled[0]['env_step']:,} evaluation: it fell below "
+                f"{run.study}/{run.name} settled at its {settled[0]['env_step']:,} evaluation: it fell below "
                 f"{rule['floor']} after its first >= {rule['reached']} ({state} at {reached:,} agent steps; give it "
                 f"an `ended` reason in the plan); its arm's later runs in the queue are passed over",
                 flush=True,
             )
-            continue
-        if state != "done":
+        elif state != "done":
             return f"{run.study}/{run.name} exited {code}, {state} at {reached:,} agent steps: the queue ends"
     return f"the queue's {len(queue)} run(s) are done, ended, fallen or passed over"
 

@@ -519,10 +519,11 @@ def test_a_run_settles_at_its_fall_or_at_the_budget_after_it(means, budget, sett
 
 
 def test_a_queue_stops_a_run_that_fell_and_passes_over_its_arm(tmp_path, monkeypatch):
-    """`lab.py queue --core 0 x-s0 x-s1 y-s0` in a study whose plan has a stability rule: x-s0 falls after its first
-    18 and is SIGTERMed at the budget's evaluation; x-s1, of the same arm, is passed over; y-s0 trains on. Catches:
-    a fallen run left to train to its total, the queue ending at a run the rule stopped, the arm's next seed started,
-    another arm's run passed over."""
+    """`lab.py queue --core 0 w-s0 w-s1 x-s0 x-s1 y-s0` in a study whose plan has a stability rule: w-s0, trained by
+    another process, reached the budget after a fall while the queue waited, so the queue passes over w-s1; x-s0
+    falls after its first 18 and is SIGTERMed at the budget's evaluation; x-s1, of the same arm, is passed over;
+    y-s0 trains on. Catches: a fallen run left to train to its total, the queue ending at a run the rule stopped,
+    the arm's next seed started, another arm's run passed over."""
     lab_dir = tmp_path / "studies"
     (lab_dir / "s").mkdir(parents=True)
     (lab_dir / "s" / "plan.toml").write_text(
@@ -532,16 +533,19 @@ def test_a_queue_stops_a_run_that_fell_and_passes_over_its_arm(tmp_path, monkeyp
     monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
     monkeypatch.setattr(lab, "ROOT", tmp_path)
     monkeypatch.setattr(lab.os, "sched_getaffinity", lambda pid: {0, 1})
-    queue = {name: plans.RunPlan("s", name, ("--seed", "0"), 2_000, 250) for name in ("x-s0", "x-s1", "y-s0")}
+    names = ("w-s0", "w-s1", "x-s0", "x-s1", "y-s0")
+    queue = {name: plans.RunPlan("s", name, ("--seed", "0"), 2_000, 250) for name in names}
     monkeypatch.setattr(rundata, "find", lambda name: queue[name])
-    killed, trained = [], []
-    monkeypatch.setattr(lab.os, "kill", lambda pid, sig: killed.append((pid, sig)))
-    training = []  # the run the fake trainer is in, whose lock it holds (PID 4321) until the SIGTERM
-    monkeypatch.setattr(lab.run_lock, "holder_pid", lambda run_dir: 4321 if training and not killed else None)
+    killed, trained, training, polls = [], [], [], []
 
     def write(name: str, records: list[dict]) -> None:
         queue[name].live.mkdir(parents=True, exist_ok=True)
         (queue[name].live / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+
+    def holder(run_dir):  # w-s0's own trainer holds it for two polls; the fake trainer's run until its SIGTERM
+        if run_dir == queue["w-s0"].live:
+            return 999 if len(polls) < 2 else None
+        return 4321 if training and not killed else None
 
     def train(cmd, **how):  # x-s0 falls at 500 and trains on until the watcher's SIGTERM; y-s0 runs to its end
         name = cmd[-1].split("/")[1]
@@ -556,7 +560,16 @@ def test_a_queue_stops_a_run_that_fell_and_passes_over_its_arm(tmp_path, monkeyp
             time.sleep(0.01)
         return types.SimpleNamespace(returncode=-15)
 
+    def sleep(_):  # w-s0's budget evaluation (750) comes in while the queue waits; then `stop` ends it
+        polls.append(1)
+        if len(polls) == 2:
+            write("w-s0", evals_of(18.5, 12, 16))
+
+    write("w-s0", evals_of(18.5, 12))
+    monkeypatch.setattr(lab.run_lock, "holder_pid", holder)
+    monkeypatch.setattr(lab.os, "kill", lambda pid, sig: killed.append((pid, sig)))
+    monkeypatch.setattr(lab, "time", types.SimpleNamespace(sleep=sleep))
     monkeypatch.setattr(lab.subprocess, "run", train)
     said = lab.run_queue(list(queue.values()), core=0, poll_s=0.01)
-    assert trained == ["x-s0", "y-s0"] and killed == [(4321, signal.SIGTERM)]
-    assert said == "the queue's 3 run(s) are done, ended, fallen or passed over"
+    assert trained == ["x-s0", "y-s0"] and killed == [(4321, signal.SIGTERM)] and len(polls) == 2
+    assert said == "the queue's 5 run(s) are done, ended, fallen or passed over"
