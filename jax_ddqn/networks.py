@@ -46,35 +46,39 @@ class Im2ColConv(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         k, s = self.kernel_size, self.stride
-        if self.padding == "SAME":  # XLA's SAME split: the odd pixel of padding goes after
-            pads = jax.lax.padtype_to_pads(x.shape[1:3], (k, k), (s, s), "SAME")
-            x = jnp.pad(x, ((0, 0), *pads, (0, 0)))
+        if self.padding == "SAME":
+            x = pad_same(x, k, s)
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
         return im2col_conv(x, kernel, s) + bias
 
 
-def max_pool_3x3_stride_2(x: jax.Array) -> jax.Array:
-    """`nn.max_pool(x, (3, 3), (2, 2), "SAME")` of NHWC `x`, as the max of nine strided slices of the map padded
-    with -inf (XLA's SAME split, as `Im2ColConv`): the im2col network's pool, one elementwise op per slice."""
-    (k, s), (h, w) = (3, 2), x.shape[1:3]
-    pads = jax.lax.padtype_to_pads((h, w), (k, k), (s, s), "SAME")
-    x = jnp.pad(x, ((0, 0), *pads, (0, 0)), constant_values=-jnp.inf)
-    out_h, out_w = -(-h // s), -(-w // s)
-    columns = [
+def pad_same(x: jax.Array, k: int, stride: int, value: float = 0.0) -> jax.Array:
+    """NHWC `x` padded with `value` as XLA pads for SAME k x k windows of `stride` (the odd pixel goes after)."""
+    pads = jax.lax.padtype_to_pads(x.shape[1:3], (k, k), (stride, stride), "SAME")
+    return jnp.pad(x, ((0, 0), *pads, (0, 0)), constant_values=value)
+
+
+def strided_windows(x: jax.Array, k: int, stride: int) -> list[jax.Array]:
+    """The k*k strided slices [B, H', W', C] of NHWC `x` that VALID k x k windows of `stride` read, in the
+    kernel's (kh, kw) order: slice (i, j) holds each window's pixel at row i, column j."""
+    (h, w), s = x.shape[1:3], stride
+    out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
+    return [
         x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :] for i in range(k) for j in range(k)
     ]
-    return functools.reduce(jnp.maximum, columns)
+
+
+def max_pool_3x3_stride_2(x: jax.Array) -> jax.Array:
+    """`nn.max_pool(x, (3, 3), (2, 2), "SAME")` of NHWC `x`, as the max of the nine strided windows of the map
+    padded with -inf: the im2col network's pool, one elementwise op per slice."""
+    return functools.reduce(jnp.maximum, strided_windows(pad_same(x, 3, 2, -jnp.inf), 3, 2))
 
 
 def im2col_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    """VALID conv of NHWC `x` with an HWIO `kernel`: k*k strided slices, concatenated, then one matmul."""
-    k, (_, h, w, c), s = kernel.shape[0], x.shape, stride
-    out_h, out_w = (h - k) // s + 1, (w - k) // s + 1
-    columns = [
-        x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :] for i in range(k) for j in range(k)
-    ]
-    patches = jnp.concatenate(columns, axis=-1)  # [B, H', W', k*k*C], ordered as the kernel's (kh, kw, C)
+    """VALID conv of NHWC `x` with an HWIO `kernel`: its k*k strided windows, concatenated, then one matmul."""
+    k, c = kernel.shape[0], x.shape[-1]
+    patches = jnp.concatenate(strided_windows(x, k, stride), axis=-1)  # [B, H', W', k*k*C], the kernel's order
     return jnp.dot(patches, kernel.reshape(k * k * c, -1))
 
 
