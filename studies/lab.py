@@ -174,23 +174,26 @@ def fall_rule(study: str) -> tuple[dict, int] | None:
     return plan["stability"], max((c["budget"] for c in plan.get("comparisons", [])), default=0)
 
 
-def settled_at(run: RunPlan) -> dict | None:
-    """`settling_eval` of the run's evaluations so far under its study's rule (None without one)."""
-    rule = fall_rule(run.study)
+def settled_at(run: RunPlan, rule: tuple[dict, int] | None) -> dict | None:
+    """`settling_eval` of the run's evaluations so far under `rule` (`fall_rule`'s; None: never settled)."""
     if rule is None or not run.live.is_dir():
         return None
     return settling_eval([r for r in read_metrics(run.live) if r["kind"] == "eval"], *rule)
 
 
 @contextmanager
-def stopped_at_fall(run: RunPlan, poll_s: float):
+def stopped_at_fall(run: RunPlan, rule: tuple[dict, int] | None, poll_s: float):
     """While the block trains `run`, a watcher SIGTERMs its trainer at the evaluation `settling_eval` names under
-    its study's rule (none where the study has no rule). -> a list that then holds that evaluation, or is empty."""
-    settled, done, watched = [], threading.Event(), fall_rule(run.study) is not None
+    `rule` (no watcher without one). -> a list that then holds that evaluation, or is empty."""
+    settled = []
+    if rule is None:
+        yield settled
+        return
+    done = threading.Event()
 
     def watch() -> None:
         while not done.wait(poll_s):
-            at = settled_at(run)
+            at = settled_at(run, rule)
             pid = run_lock.holder_pid(run.live) if at else None
             if pid is not None:
                 settled.append(at)
@@ -198,14 +201,12 @@ def stopped_at_fall(run: RunPlan, poll_s: float):
                 return
 
     watcher = threading.Thread(target=watch, daemon=True)
-    if watched:
-        watcher.start()
+    watcher.start()
     try:
         yield settled
     finally:
         done.set()
-        if watched:
-            watcher.join()
+        watcher.join()
 
 
 def arm(run: RunPlan) -> str:
@@ -235,20 +236,22 @@ def run_queue(queue: list[RunPlan], core: int, poll_s: float = 30.0) -> str:
         state, reached = rundata.progress(run.name)
         if state in ("done", "stopped"):
             continue
-        settled = [at] if (at := settled_at(run)) else []  # it fell, trained by another process or an earlier queue
-        if not settled and waited:
+        rule = fall_rule(run.study)
+        at = settled_at(run, rule)  # it fell already, trained by another process or an earlier queue
+        if at is None and waited:
             return f"{run.study}/{run.name} stopped {state} at {reached:,} agent steps while queued: the queue ends"
-        if not settled:
-            with open(run_log(run), "a") as out, stopped_at_fall(run, poll_s) as settled:
+        if at is None:
+            with open(run_log(run), "a") as out, stopped_at_fall(run, rule, poll_s) as settled:
                 code = subprocess.run(pinned(run, core), cwd=ROOT, stdout=out, stderr=subprocess.STDOUT).returncode
+            at = settled[0] if settled else None
             state, reached = rundata.progress(run.name)
-        if settled:
+        if at is not None:
             fallen[arm(run)] = f"{run.study}/{run.name}"
-            rule, _ = fall_rule(run.study)
+            stability, _ = rule
             print(
-                f"{run.study}/{run.name} settled at its {settled[0]['env_step']:,} evaluation: it fell below "
-                f"{rule['floor']} after its first >= {rule['reached']} ({state} at {reached:,} agent steps; give it "
-                f"an `ended` reason in the plan); its arm's later runs in the queue are passed over",
+                f"{run.study}/{run.name} settled at its {at['env_step']:,} evaluation: it fell below "
+                f"{stability['floor']} after its first >= {stability['reached']} ({state} at {reached:,} agent "
+                f"steps; give it an `ended` reason in the plan); its arm's later runs in the queue are passed over",
                 flush=True,
             )
         elif state != "done":
