@@ -71,7 +71,7 @@ def archive(run: RunPlan) -> str | None:
     state, reached = rundata.progress(run.name)
     carry = run.archive / CARRY
     newest = checkpoint.list_checkpoints(run.live)[-1:]
-    if state != "partial":  # done, or ended by its plan: no carry, but for a checkpoint a committed probe reads
+    if state != "partial" or run.no_carry:  # done, ended, or too big to carry: none but what a probe reads
         drop_carry(run)
     else:  # one carry, replaced rather than added to, so the clone does not grow with every leg
         shutil.rmtree(carry, ignore_errors=True)
@@ -80,6 +80,8 @@ def archive(run: RunPlan) -> str | None:
             if (run.live / checkpoint.BEST / "meta.json").is_file():
                 shutil.copytree(run.live / checkpoint.BEST, carry / checkpoint.BEST)
     kept = f", carry {newest[0].name}" if state == "partial" and carry.is_dir() else ""
+    if state == "partial" and run.no_carry:
+        kept = f", no carry: its checkpoints stay in {run.live.relative_to(ROOT)} ({run.no_carry})"
     return f"{run.study}/{run.name}: {state} ({reached:,} agent steps) -> {run.archive.relative_to(ROOT)}{kept}"
 
 
@@ -129,6 +131,12 @@ def start(run: RunPlan) -> None:
         sys.exit(f"{run.name} is {state} at {reached:,} agent steps{': ' + run.ended if run.ended else ''}.")
     if restore_from_carry(run):
         print(f"{run.name}: {run.live.relative_to(ROOT)} rebuilt from {run.archive / CARRY} (no replay)")
+    elif state == "partial" and not run.live.exists():
+        sys.exit(
+            f"{run.name} is partial at {reached:,} agent steps, but this machine has no {run.live.relative_to(ROOT)} "
+            f"and the lab no carry of it ({run.no_carry or 'none was archived'}); it resumes only on the machine "
+            f"whose runs/ holds its checkpoints, or starts over once {run.archive.relative_to(ROOT)} is removed"
+        )
     run.live.parent.mkdir(parents=True, exist_ok=True)
     os.chdir(ROOT)
     cmd = command(run)

@@ -64,6 +64,8 @@ def status_table(planned: dict[str, RunPlan]) -> str:
             cmd = f"python studies/lab.py run {run.study}/{name}"
             if run.cpu:
                 cmd += f"   (on a CPU of family/model {run.cpu} only)"
+            if run.no_carry:
+                cmd += "   (no carry: only where runs/ holds its checkpoints)"
         lines.append(f"{name:<{width}} {state:<12} {reached:>11,}  {cmd}")
     return "\n".join(lines)
 

@@ -33,6 +33,7 @@ class RunPlan:
     compare_with: str = ""  # the run its page sets beside it
     earlier_legs: str = ""  # legs on other CPU models, which config.json (the last leg's) does not record
     ended: str = ""  # why a run of the record stopped short of total_steps and will not go on ("" = it may)
+    no_carry: str = ""  # why a partial run commits no carry, its checkpoints in runs/ alone ("" = it commits one)
 
     @property
     def archive(self) -> Path:

@@ -247,6 +247,32 @@ def test_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path
     assert rundata.progress("a-s0") == ("partial", 1_000)
 
 
+def test_a_run_planned_without_a_carry_commits_none_and_will_not_start_over_unasked(tmp_path, monkeypatch):
+    """A partial run whose plan says `no_carry` archives its config and metrics but no learner (its checkpoints
+    stay in runs/), and on a machine without its live directory `run` refuses in one line instead of training
+    from step 0 over the committed metrics. Catches: a carry archived whatever the plan says, or a silent restart."""
+    monkeypatch.setattr(plans, "LAB", tmp_path / "studies")
+    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
+    monkeypatch.setattr(lab, "ROOT", tmp_path)
+    run = plans.RunPlan("s", "big-s0", ("--seed", "0"), 2_000, 500, no_carry="too big")
+    monkeypatch.setattr(rundata, "find", lambda name: run)
+    run.live.mkdir(parents=True)
+    (run.live / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
+    (run.live / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+    state = LearnerState({"w": np.ones(3)}, {"w": np.zeros(3)}, (), np.int32(7), np.zeros(2, np.uint32))
+    checkpoint.save(run.live, 1_000, state, {"counters": {"env_steps": 1_000}}, replay.init(16, 2, (4, 4), 2))
+    checkpoint.save_best(run.live, 500, state, {})
+
+    assert "no carry: its checkpoints stay in runs/studies/s/big-s0 (too big)" in lab.archive(run)
+    assert not (run.archive / lab.CARRY).exists() and (run.archive / "metrics.jsonl").is_file()
+    assert "(no carry: only where runs/ holds its checkpoints)" in pages.status_table({run.name: run})
+
+    shutil.rmtree(tmp_path / "runs")  # the next session's machine
+    monkeypatch.setattr(lab.os, "execv", lambda *a: pytest.fail("started over from step 0"))
+    with pytest.raises(SystemExit, match="partial at 1,000 agent steps, but this machine has no runs/studies/s/big-s0"):
+        lab.start(run)
+
+
 def test_status_lists_every_planned_run_with_the_command_that_continues_it():
     out = subprocess.run(
         [sys.executable, "studies/lab.py", "status"], capture_output=True, text=True, check=True, cwd=plans.ROOT
