@@ -45,8 +45,9 @@ def chunk_program(c: Config) -> str:
         runs, steps = set_up(dataclasses.replace(c, run_dir=run_dir), False)
         try:
             plan, _ = plan_steps(c, 0, 0, steps.chunk, steps.rows_in_buffer, True, 0)
-            buffers, rest = [r.state.replay for r in runs], [r.state._replace(replay=None) for r in runs]
-            return steps.run_chunk.lower(steps.handle, buffers, rest, plan).compile().as_text()
+            (run,) = runs  # one run's chunk takes its replay apart from its state
+            buffer, rest = run.state.replay, run.state._replace(replay=None)
+            return steps.run_chunk.lower(steps.handle, buffer, rest, plan).compile().as_text()
         finally:
             steps.close()
             for run in runs:

@@ -47,7 +47,7 @@ from jax_ddqn.learner import LearnerState, make_learner, policy_params
 from jax_ddqn.run_dir import Counters, RunDirError, RunStart, open_run, prepare_run_dir, run_info, start_lines
 from jax_ddqn.run_lock import holding_run_dirs
 from jax_ddqn.run_log import RunLogger
-from jax_ddqn.stepping import CompiledSteps, RunState, compiled_steps, zero_metrics
+from jax_ddqn.stepping import CompiledSteps, RunState, Stepped, compiled_steps, zero_metrics
 
 # The progress bar's sps= spans at least this long (once the run has): long enough to even out the host loop's
 # per-step jitter, short enough to follow warm-up's end within seconds.
@@ -197,7 +197,9 @@ def train(c: Config, *, resume: bool = False) -> dict:
         reasons: list[Stop | None] = [None] * len(runs)
         with _StopFlag() as stop, multihost.exit_if_peer_lost(default_run_dir(c), lambda: newest_checkpoint(runs[0])):
             while not any(reasons) and runs[0].counters.env_steps < c.total_env_steps:
-                advance(runs, steps, progress)
+                at = runs[0].counters  # every run is at the same step
+                stepped = steps.advance([run.state for run in runs], at.iteration, at.env_steps, at.episodes_learning)
+                count_stepped(runs, stepped, progress)
                 reasons = [keep_up(run, steps, progress) for run in runs]
                 signalled = multihost.signal_on_any(stop.signal)
                 reasons = [why or (signalled and Stop(signalled)) for why in reasons]
@@ -311,12 +313,9 @@ def start_run(c: Config, start: RunStart, n_actions: int, state: RunState) -> Ru
     )
 
 
-def advance(runs: list[Run], steps: HostSteps | CompiledSteps, progress: Progress) -> None:
-    """One stepper call for every run (an env step, or a compiled chunk of them), and what it did counted."""
-    counters = runs[0].counters  # every run is at the same step
-    stepped = steps.advance(
-        [run.state for run in runs], counters.iteration, counters.env_steps, counters.episodes_learning
-    )
+def count_stepped(runs: list[Run], stepped: Stepped, progress: Progress) -> None:
+    """What one stepper call did for every run (an env step, or a compiled chunk of them), counted: its state, its
+    exploration rate, its counters and the episodes that ended."""
     for run, state, finished in zip(runs, stepped.states, stepped.finished):
         run.state, run.epsilon = state, float(stepped.epsilons[stepped.iterations - 1])
         count(run, stepped.iterations, finished, stepped.epsilons)

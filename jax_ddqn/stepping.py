@@ -124,8 +124,9 @@ def chunk_step(c: Config, learner: Learner, env_step: Callable, handle, state: R
 
 
 def make_chunk(c: Config, learner: Learner, env_step: Callable) -> Callable:
-    """(handle, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `chunk_step`s of one run in a
-    scan; a step past the plan's end (inactive) does nothing."""
+    """(handle, ReplayState, RunState, StepPlan [T]) -> (handle, RunState, Finished [T, N]): T `chunk_step`s of
+    one run in a scan; a step past the plan's end (inactive) does nothing. The replay comes apart from the state
+    (whose own is None), so the jitted call can donate it and not the learner, which the NaN guard keeps."""
     step = partial(chunk_step, c, learner, env_step)
 
     def idle(handle, state, x):
@@ -136,12 +137,12 @@ def make_chunk(c: Config, learner: Learner, env_step: Callable) -> Callable:
             Finished(jnp.zeros(lanes, bool), jnp.zeros(lanes, jnp.float32), jnp.zeros(lanes, jnp.int32)),
         )
 
-    def chunk(handle, state: RunState, plan: StepPlan):
+    def chunk(handle, buffer: replay.ReplayState, state: RunState, plan: StepPlan):
         def body(carry, x):
             *carry, out = jax.lax.cond(x.active, step, idle, *carry, x)
             return tuple(carry), out
 
-        (handle, state), out = jax.lax.scan(body, (handle, state), plan)
+        (handle, state), out = jax.lax.scan(body, (handle, state._replace(replay=buffer)), plan)
         return handle, state, out
 
     return chunk
@@ -179,23 +180,15 @@ def unstack(tree, num_seeds: int) -> list:
 
 
 def over_seeds(chunk: Callable, num_seeds: int) -> Callable:
-    """A run's chunk as one over a list of runs, their replays passed apart (so the jitted call can donate them
-    and not the learners, which the NaN guard keeps): one run as itself, S seeds vmapped over a stacked leading axis
-    (stacked and unstacked inside the jitted call, so each run keeps ordinary arrays of its own, at the cost of
-    copying the replays in and out once per chunk). The plan is shared: every seed is at the same step, so
-    `learn` stays a real branch, not a select of both. (handle, [ReplayState], [RunState], plan) -> (handle,
-    [RunState], Finished [R, ...])."""
-    if num_seeds == 1:
-
-        def one(handle, buffers, states, plan):
-            handle, state, out = chunk(handle, states[0]._replace(replay=buffers[0]), plan)
-            return handle, [state], jax.tree.map(lambda x: x[None], out)
-
-        return one
-    vmapped = jax.vmap(chunk, in_axes=(None, 0, None), out_axes=(None, 0, 0))
+    """A run's chunk as one over S > 1 seeds, vmapped over a stacked leading axis (stacked and unstacked inside the
+    jitted call, so each run keeps ordinary arrays of its own, at the cost of copying the replays in and out once
+    per chunk), their replays passed apart as the chunk's are. The plan is shared: every seed is at the same step,
+    so `learn` stays a real branch, not a select of both. (handle, [ReplayState], [RunState], plan) -> (handle,
+    [RunState], Finished [S, ...])."""
+    vmapped = jax.vmap(chunk, in_axes=(None, 0, 0, None), out_axes=(None, 0, 0))
 
     def seeds(handle, buffers, states, plan):
-        handle, state, out = vmapped(handle, stack([s._replace(replay=b) for s, b in zip(states, buffers)]), plan)
+        handle, state, out = vmapped(handle, stack(buffers), stack(states), plan)
         return handle, unstack(state, num_seeds), out
 
     return seeds
@@ -207,7 +200,7 @@ def over_devices(chunk: Callable, mesh: Mesh) -> Callable:
     lanes, row, acting key, env handle, episodes) SHARDED, one slice each."""
     rep, sharded = parallel.REPLICATED, parallel.SHARDED
     state = RunState(rep, sharded, sharded, sharded, rep, sharded)  # metrics are the global batch's, as the learner
-    return parallel.on_devices(chunk, mesh, (sharded, state, rep), (sharded, state, sharded))
+    return parallel.on_devices(chunk, mesh, (sharded, sharded, state, rep), (sharded, state, sharded))
 
 
 def zero_row(lanes: LaneState) -> replay.StepRow:
@@ -254,9 +247,10 @@ class Stepped(NamedTuple):
 class CompiledSteps:
     """`chunk` `chunk_step`s of every run per `advance` call, inside one jitted scan (see the module doc).
 
-    `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`); `handle` the env's
-    (SHARDED [D, 8] over a mesh, one env per device). Each run's Finished comes back [R, D, T, N] and is read as
-    [R, T, D * N]: a mesh's run has every device's lanes, device by device."""
+    `run_chunk` is `make_chunk`'s chunk composed for the mode (`over_devices`, `over_seeds`): one run's takes its
+    replay and state as they are, S seeds' take lists of them; `handle` the env's (SHARDED [D, 8] over a mesh, one
+    env per device). Each run's Finished comes back [R, D, T, N] and is read as [R, T, D * N]: a mesh's run has
+    every device's lanes, device by device."""
 
     def __init__(self, c: Config, envs: list[AtariVectorEnv], run_chunk: Callable, handle, rows_in_buffer: int):
         self.config, self.envs, self.chunk = c, envs, compiled_chunk_iterations(c)
@@ -268,7 +262,11 @@ class CompiledSteps:
         c = self.config
         plan, rows = plan_steps(c, iteration, env_steps, self.chunk, self.rows_in_buffer, self.first, 0)
         buffers, rest = [s.replay for s in states], [s._replace(replay=None) for s in states]
-        self.handle, states, out = self.run_chunk(self.handle, buffers, rest, plan)
+        if len(states) == 1:
+            self.handle, state, out = self.run_chunk(self.handle, buffers[0], rest[0], plan)
+            states = [state]
+        else:
+            self.handle, states, out = self.run_chunk(self.handle, buffers, rest, plan)
         done = int(plan.active.sum())
         self.rows_in_buffer, self.first = int(rows[done - 1]), False
         runs, t = len(states), self.chunk  # every process's lanes, [R, D, T, N] -> [R, T, D * N]
@@ -295,7 +293,8 @@ def compiled_steps(
     chunk = make_chunk(c, learner, env_step)
     if mesh is not None:
         chunk = over_devices(chunk, mesh)
-    chunk = over_seeds(chunk, c.num_seeds)
+    if c.num_seeds > 1:
+        chunk = over_seeds(chunk, c.num_seeds)
     if mesh is None:  # one env: a run's lanes, or every seed's side by side
         seed = starts[0].env_seed if c.num_seeds == 1 else lane_seeds([s.env_seed for s in starts], c.num_envs)
         handle, lanes = reset_lanes(c, xla_reset, handles[0][0], seed)
