@@ -36,6 +36,7 @@ RST = "tests/test_resets.py::"
 HOR = "tests/test_horizon.py::"
 AVG = "tests/test_policy_average.py::"
 QNT = "tests/test_quantile.py::"
+HLG = "tests/test_hl_gauss.py::"
 
 
 class Mutation(NamedTuple):
@@ -57,8 +58,8 @@ MUTATIONS = [
     Mutation(
         "q_t (the online selection) computed from obs_tm1",
         "jax_ddqn/learner.py",
-        "q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)",
-        "q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t)",
+        "q_t = q_of(network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t))",
+        "q_t = q_of(network.apply(jax.lax.stop_gradient(params), batch.obs_tm1, k_t))",
         (REF + "test_update_matches_the_reference_over_several_steps",),
     ),
     Mutation(
@@ -71,8 +72,8 @@ MUTATIONS = [
     Mutation(
         "MSE instead of Huber",
         "jax_ddqn/learner.py",
-        "weighted_loss(huber(td, c.huber_delta), td,",
-        "weighted_loss(0.5 * td**2, td,",
+        "per_item = huber(td, c.huber_delta)",
+        "per_item = 0.5 * td**2",
         (REF + "test_update_matches_the_reference_over_several_steps",),
     ),
     Mutation(
@@ -673,17 +674,38 @@ MUTATIONS = [
     Mutation(
         "quantile: Q-values from the first quantile, not the mean",
         "jax_ddqn/learner.py",
-        'jnp.mean(out, axis=-1) if c.head == "quantile" else out',
-        'out[..., 0] if c.head == "quantile" else out',
+        "return jnp.mean(out, axis=-1)",
+        "return out[..., 0]",
         (QNT + "test_q_values_and_acting_read_the_mean_over_quantiles",),
     ),
     Mutation(
         "quantile: dueling's advantage centred over the quantiles, not the actions",
         "jax_ddqn/networks.py",
-        "return per_quantile(value.reshape(-1, 1, n), self._per_quantile(advantage))",
-        "advantage = self._per_quantile(advantage)\n"
+        "return per_atom(value.reshape(-1, 1, n), self._per_atom(advantage))",
+        "advantage = self._per_atom(advantage)\n"
         "        return value.reshape(-1, 1, n) + advantage - jnp.mean(advantage, axis=-1, keepdims=True)",
         (QNT + "test_dueling_quantiles_are_value_plus_mean_centred_advantage_per_quantile",),
+    ),
+    Mutation(
+        "hl_gauss: Huber of the mean's td instead of the cross-entropy",
+        "jax_ddqn/learner.py",
+        "per_item = hl_gauss.cross_entropy(logits_taken, hl_gauss.target_probs(target, edges, sigma))",
+        "per_item = huber(td, c.huber_delta)",
+        (HLG + "test_an_update_matches_the_loop_reference_under_jit",),
+    ),
+    Mutation(
+        "hl_gauss: the first action's logits instead of the action taken's",
+        "jax_ddqn/learner.py",
+        "jnp.take_along_axis(out_tm1, batch.action_tm1[:, None, None], axis=1)[:, 0]",
+        "out_tm1[:, 0]",
+        (HLG + "test_an_update_matches_the_loop_reference_under_jit",),
+    ),
+    Mutation(
+        "hl_gauss: Q-values the mean of the logits, not of the histogram",
+        "jax_ddqn/learner.py",
+        "return hl_gauss.histogram_mean(out, edges)",
+        "return jnp.mean(out, axis=-1)",
+        (HLG + "test_q_values_and_acting_read_the_histograms_mean",),
     ),
 ]
 

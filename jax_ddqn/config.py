@@ -15,7 +15,7 @@ ConvImpl = Literal["im2col", "xla"]
 EpsSchedule = Literal["linear", "per-episode"]
 Loop = Literal["compiled", "host"]
 TargetRule = Literal["double", "max", "munchausen"]
-Head = Literal["scalar", "quantile"]
+Head = Literal["scalar", "quantile", "hl_gauss"]
 PolicyNet = Literal["online", "averaged"]
 ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 CONV_IMPLS: tuple[str, ...] = get_args(ConvImpl)
@@ -180,11 +180,21 @@ class Config:
     """target=munchausen: entropy temperature of the target net's softmax policy, in Q units (the paper's 0.03)."""
     head: Head = "scalar"
     """scalar: one Q-value per action; quantile: num_quantiles quantiles of the return per action, learned with the
-    quantile Huber loss (QR-DQN, Dabney et al. 2018), Q their mean (acting, evaluation); target double or max."""
+    quantile Huber loss (QR-DQN, Dabney et al. 2018), Q their mean (acting, evaluation); hl_gauss: a histogram's
+    logits per action, learned by cross-entropy against the scalar target spread as a Gaussian over the bins
+    (HL-Gauss: Imani & White 2018, Farebrother et al. 2024), Q its mean. Either with target double or max."""
     num_quantiles: int = 200
     """head=quantile: quantiles per action, at the midpoints tau_i = (2i - 1) / 2N (Dopamine's QR-DQN: 200)."""
     quantile_kappa: float = 1.0
     """head=quantile: the quantile Huber loss's threshold kappa (Dabney et al.'s and Dopamine's 1)."""
+    hl_gauss_bins: int = 51
+    """head=hl_gauss: bins of each action's histogram, equal over [hl_gauss_min, hl_gauss_max] (C51's 51 atoms)."""
+    hl_gauss_min: float = -10.0
+    """head=hl_gauss: the support's low end; a target below it is clipped to it (C51's support: -10)."""
+    hl_gauss_max: float = 10.0
+    """head=hl_gauss: the support's high end; a target above it is clipped to it (C51's support: 10)."""
+    hl_gauss_sigma_ratio: float = 0.75
+    """head=hl_gauss: the Gaussian's sigma over the bin width (Farebrother et al. 2024's 0.75)."""
     n_step: int = 1
     """Steps of reward summed before bootstrapping, computed at sample time from the flat buffer (1 = one-step)."""
     dueling: bool = False
@@ -324,7 +334,13 @@ def validate(c: Config) -> None:
         c.head == "scalar" or c.target in ("double", "max"),
         "target",
         c.target,
-        "must be 'double' or 'max' with head='quantile' (Munchausen targets are built for the scalar head only)",
+        f"must be 'double' or 'max' with head={c.head!r} (Munchausen targets are built for the scalar head only)",
+    )
+    _require(
+        math.isfinite(c.hl_gauss_min) and math.isfinite(c.hl_gauss_max) and c.hl_gauss_min < c.hl_gauss_max,
+        "hl_gauss_max",
+        c.hl_gauss_max,
+        f"must be finite and above hl_gauss_min={c.hl_gauss_min} (the histogram's support), both finite",
     )
     for name in ("act_policy", "eval_policy", "second_eval_policy"):
         _require(getattr(c, name) in POLICY_NETS, name, getattr(c, name), f"must be one of {POLICY_NETS}")
@@ -379,6 +395,7 @@ def validate(c: Config) -> None:
         "max_episode_frames",
         "n_step",
         "num_quantiles",
+        "hl_gauss_bins",
     ):
         _require(getattr(c, name) > 0, name, getattr(c, name), "must be > 0")
     for name in (
@@ -411,7 +428,7 @@ def validate(c: Config) -> None:
     _require(c.screen_size >= 36, "screen_size", c.screen_size, "must be >= 36 (the conv stack needs it)")
     _require(0.0 <= c.gamma <= 1.0, "gamma", c.gamma, "must be in [0, 1]")
     _require(0.0 < c.target_tau <= 1.0, "target_tau", c.target_tau, "must be in (0, 1]")
-    for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta", "quantile_kappa"):
+    for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta", "quantile_kappa", "hl_gauss_sigma_ratio"):
         v = getattr(c, name)
         _require(math.isfinite(v) and v > 0, name, v, "must be a finite number > 0")
     _require(0.0 < c.lr_decay_factor <= 1.0, "lr_decay_factor", c.lr_decay_factor, "must be in (0, 1]")

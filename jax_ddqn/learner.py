@@ -1,4 +1,5 @@
-"""The learner: targets (double, max, Munchausen; QR-DQN's quantiles), losses, the pure update, sample-and-update."""
+"""The learner: targets (double, max, Munchausen; QR-DQN's quantiles), losses (HL-Gauss's too), the pure update,
+sample-and-update."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jax_ddqn import augment, horizon, prioritized, replay, resets
+from jax_ddqn import augment, hl_gauss, horizon, prioritized, replay, resets
 from jax_ddqn.config import Config, updates_per_iteration, window_steps
 from jax_ddqn.networks import make_network
 
@@ -213,8 +214,10 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         noisy=c.noisy,
         noisy_sigma0=c.noisy_sigma0,
         layer_norm=c.layer_norm,
-        num_quantiles=c.num_quantiles if c.head == "quantile" else 0,
+        num_atoms={"quantile": c.num_quantiles, "hl_gauss": c.hl_gauss_bins}.get(c.head, 0),
     )
+    edges = hl_gauss.bin_edges(c.hl_gauss_min, c.hl_gauss_max, c.hl_gauss_bins)
+    sigma = c.hl_gauss_sigma_ratio * (c.hl_gauss_max - c.hl_gauss_min) / c.hl_gauss_bins
     optimizer = make_optimizer(c)
     schedule = lr_schedule(c)
     num_updates, _ = updates_per_iteration(c)
@@ -276,13 +279,26 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         # PER's priority reads |td|: here each item's quantile loss, as Dopamine's QR-DQN prioritises.
         return loss, (aux, per_item)
 
+    def q_of(out: jax.Array) -> jax.Array:
+        """[B, A] Q-values from the network's outputs: the scalar head's as they are, the mean of the quantile
+        head's N quantiles per action, the mean of the histogram head's K bins per action."""
+        if c.head == "quantile":
+            return jnp.mean(out, axis=-1)
+        if c.head == "hl_gauss":
+            return hl_gauss.histogram_mean(out, edges)
+        return out
+
     def loss_fn(params, target_params, batch: replay.Batch, noise_key, is_weight):
+        """The masked mean loss and (logged means, td [B]). The scalar and histogram heads share the target rules,
+        over Q-values (the histogram's means); the histogram head's loss is HL-Gauss's cross-entropy, its PER
+        priority the scalar head's |td|."""
         if c.head == "quantile":
             return quantile_loss_fn(params, target_params, batch, noise_key, is_weight)
         # Noisy nets: independent noise for the online net at s, at s' and for the target net (None: no noise).
         k_tm1, k_t, k_target = jax.random.split(noise_key, 3) if c.noisy else (None, None, None)
-        q_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A]
-        q_t_target = network.apply(target_params, batch.obs_t, k_target)  # [B, A]
+        out_tm1 = network.apply(params, batch.obs_tm1, k_tm1)  # [B, A], or the histogram's logits [B, A, K]
+        q_tm1 = q_of(out_tm1)  # [B, A]
+        q_t_target = q_of(network.apply(target_params, batch.obs_t, k_target))  # [B, A]
         if c.target == "max":
             target = max_q_targets(
                 rewards=batch.reward_t, dones=batch.done_t, q_next_target=q_t_target, gamma=batch.discount_t
@@ -299,7 +315,7 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
                 tau=c.munchausen_tau,
             )
         else:
-            q_t = network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t)  # [B, A]: online net selects
+            q_t = q_of(network.apply(jax.lax.stop_gradient(params), batch.obs_t, k_t))  # [B, A]: online net selects
             target = double_q_targets(
                 rewards=batch.reward_t,
                 dones=batch.done_t,
@@ -310,7 +326,12 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         target = jax.lax.stop_gradient(target)
         q_taken = jnp.take_along_axis(q_tm1, batch.action_tm1[:, None], axis=-1)[:, 0]  # [B]
         td = target - q_taken
-        loss, aux = weighted_loss(huber(td, c.huber_delta), td, q_taken, target, batch, is_weight)
+        if c.head == "hl_gauss":  # the action taken's logits against the target spread over the bins
+            logits_taken = jnp.take_along_axis(out_tm1, batch.action_tm1[:, None, None], axis=1)[:, 0]  # [B, K]
+            per_item = hl_gauss.cross_entropy(logits_taken, hl_gauss.target_probs(target, edges, sigma))
+        else:
+            per_item = huber(td, c.huber_delta)
+        loss, aux = weighted_loss(per_item, td, q_taken, target, batch, is_weight)
         return loss, (aux, td)
 
     def weighted_update(state: LearnerState, batch: replay.Batch, is_weight: jax.Array | None):
@@ -342,9 +363,8 @@ def make_learner(c: Config, n_actions: int, data_axis: str | None = None) -> Lea
         return state, metrics
 
     def q_values(params, obs, noise_key=None):
-        """[B, A]: the scalar head's outputs, or the mean of the quantile head's N quantiles per action."""
-        out = network.apply(params, obs, noise_key)
-        return jnp.mean(out, axis=-1) if c.head == "quantile" else out
+        """[B, A]: the head's Q-values (`q_of`), as acting and evaluation read them."""
+        return q_of(network.apply(params, obs, noise_key))
 
     def act(params, obs, key, eps):
         noise_key = None

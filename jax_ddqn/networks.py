@@ -127,8 +127,9 @@ class QNetwork(nn.Module):
     `layer_norm` puts a LayerNorm between every conv or hidden dense layer and its ReLU, as PQN's network does
     (Gallici et al. 2024): over the channels at each position of a conv map, over the units of a hidden layer. The
     output layers (q, value, advantage) stay unnormalised. Off, the params tree is the one without the switch.
-    `num_quantiles` N > 0 makes it a quantile head (QR-DQN): [B, n_actions, N] quantiles out, each output layer N
-    times as wide; with dueling, V + A - mean_a A per quantile. 0: the scalar head, its params tree unchanged.
+    `num_atoms` N > 0 gives each action N outputs, [B, n_actions, N] (Dopamine's word for a distributional head's
+    outputs): the quantile head's quantiles (QR-DQN), the histogram head's logits (HL-Gauss); each output layer N
+    times as wide; with dueling, V + A - mean_a A per atom. 0: the scalar head, its params tree unchanged.
     """
 
     n_actions: int
@@ -138,7 +139,7 @@ class QNetwork(nn.Module):
     noisy: bool = False
     noisy_sigma0: float = 0.5
     layer_norm: bool = False
-    num_quantiles: int = 0
+    num_atoms: int = 0
 
     def _norm_relu(self, x: jax.Array, name: str) -> jax.Array:
         # flax's LayerNorm reduces over the last axis only, as PQN's `nn.LayerNorm()`: channels, for a conv map.
@@ -184,23 +185,23 @@ class QNetwork(nn.Module):
                 x = self._norm_relu(self._conv(features, kernel, stride, padding, f"conv_{i}")(x), f"conv_{i}")
         x = x.reshape((x.shape[0], -1))
         keys = list(jax.random.split(noise_key, 4)) if noise_key is not None else [None] * 4
-        n = max(self.num_quantiles, 1)  # outputs per action
+        n = max(self.num_atoms, 1)  # outputs per action
         if not self.dueling:
             q = self._dense(self._hidden(x, hidden, "hidden", keys[0]), self.n_actions * n, "q", keys[1])
-            return self._per_quantile(q)
+            return self._per_atom(q)
         value = self._dense(self._hidden(x, hidden, "value_hidden", keys[0]), n, "value", keys[1])
         advantage = self._dense(
             self._hidden(x, hidden, "advantage_hidden", keys[2]), self.n_actions * n, "advantage", keys[3]
         )
-        if not self.num_quantiles:
+        if not self.num_atoms:
             return dueling_q(value, advantage)
-        # [B, 1, N] and [B, A, N], combined quantile by quantile: the mean is over actions, never over quantiles.
-        per_quantile = jax.vmap(dueling_q, in_axes=-1, out_axes=-1)
-        return per_quantile(value.reshape(-1, 1, n), self._per_quantile(advantage))
+        # [B, 1, N] and [B, A, N], combined atom by atom: the mean is over actions, never over atoms.
+        per_atom = jax.vmap(dueling_q, in_axes=-1, out_axes=-1)
+        return per_atom(value.reshape(-1, 1, n), self._per_atom(advantage))
 
-    def _per_quantile(self, x: jax.Array) -> jax.Array:
-        """[B, A * N] -> [B, A, N] for the quantile head; the scalar head's [B, A] as it is."""
-        return x.reshape(x.shape[0], self.n_actions, self.num_quantiles) if self.num_quantiles else x
+    def _per_atom(self, x: jax.Array) -> jax.Array:
+        """[B, A * N] -> [B, A, N] for a head of N atoms; the scalar head's [B, A] as it is."""
+        return x.reshape(x.shape[0], self.n_actions, self.num_atoms) if self.num_atoms else x
 
 
 def make_network(
@@ -212,7 +213,7 @@ def make_network(
     noisy: bool = False,
     noisy_sigma0: float = 0.5,
     layer_norm: bool = False,
-    num_quantiles: int = 0,
+    num_atoms: int = 0,
 ) -> QNetwork:
     if architecture not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {architecture!r}: must be one of {ARCHITECTURES}")
@@ -226,5 +227,5 @@ def make_network(
         noisy=noisy,
         noisy_sigma0=noisy_sigma0,
         layer_norm=layer_norm,
-        num_quantiles=num_quantiles,
+        num_atoms=num_atoms,
     )

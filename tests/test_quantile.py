@@ -341,7 +341,7 @@ def obs_batch(c, seed, batch=6):
 @pytest.mark.parametrize("dueling,noisy", [(False, False), (True, False), (False, True)])
 def test_the_quantile_head_emits_n_quantiles_per_action(dueling, noisy):
     c = preset("tiny")
-    net = make_network(c.architecture, N_ACTIONS, dueling=dueling, noisy=noisy, num_quantiles=7)
+    net = make_network(c.architecture, N_ACTIONS, dueling=dueling, noisy=noisy, num_atoms=7)
     params = jax.jit(net.init)(jax.random.PRNGKey(0), obs_batch(c, 0))
     theta = jax.jit(net.apply)(params, obs_batch(c, 1), jax.random.PRNGKey(1) if noisy else None)
     assert theta.shape == (6, N_ACTIONS, 7) and theta.dtype == jnp.float32
@@ -352,7 +352,7 @@ def test_dueling_quantiles_are_value_plus_mean_centred_advantage_per_quantile():
     """theta(s, a, i) = V(s, i) + A(s, a, i) - mean_a A(s, a, i), and so V is the mean over the actions. Catches:
     the advantage centred over the quantiles instead of the actions (benchmarks/mutation_check.py)."""
     c = preset("tiny")
-    net = make_network(c.architecture, N_ACTIONS, dueling=True, num_quantiles=5)
+    net = make_network(c.architecture, N_ACTIONS, dueling=True, num_atoms=5)
     obs = obs_batch(c, 2)
     params = net.init(jax.random.PRNGKey(3), obs)
     theta, state = net.apply(params, obs, capture_intermediates=True, mutable=["intermediates"])
@@ -364,11 +364,11 @@ def test_dueling_quantiles_are_value_plus_mean_centred_advantage_per_quantile():
 
 
 def test_the_scalar_heads_params_and_outputs_are_untouched():
-    """num_quantiles 0 is the network as it was: the same tree and values under one key, [B, A] out."""
+    """num_atoms 0 is the network as it was: the same tree and values under one key, [B, A] out."""
     c = preset("tiny")
     obs, key = obs_batch(c, 0), jax.random.PRNGKey(0)
     old = make_network(c.architecture, N_ACTIONS).init(key, obs)
-    new = make_network(c.architecture, N_ACTIONS, num_quantiles=0).init(key, obs)
+    new = make_network(c.architecture, N_ACTIONS, num_atoms=0).init(key, obs)
     jax.tree.map(np.testing.assert_array_equal, old, new)
     assert make_network(c.architecture, N_ACTIONS).apply(old, obs).shape == (6, N_ACTIONS)
 
@@ -401,7 +401,7 @@ def hand_batch(c, seed=0, batch=12, masked=(2, 9)):
 def reference_terms(c, n_actions, params, target_params, batch):
     """(per-item loss [B], target [B, N], theta of the action taken [B, N], online and target theta(s') [B, A, N])
     in float64, from the network's forward pass and the loop references."""
-    net = make_network(c.architecture, n_actions, c.conv_impl, dueling=c.dueling, num_quantiles=c.num_quantiles)
+    net = make_network(c.architecture, n_actions, c.conv_impl, dueling=c.dueling, num_atoms=c.num_quantiles)
     apply = jax.jit(net.apply)
     theta = np.asarray(apply(params, batch.obs_tm1), np.float64)
     online_t = np.asarray(apply(params, batch.obs_t), np.float64)
@@ -453,7 +453,7 @@ def test_q_values_and_acting_read_the_mean_over_quantiles():
     learner = make_learner(c, N_ACTIONS)
     params = learner.init(jax.random.PRNGKey(0)).params
     obs = obs_batch(c, 4, batch=32)
-    net = make_network(c.architecture, N_ACTIONS, num_quantiles=c.num_quantiles)
+    net = make_network(c.architecture, N_ACTIONS, num_atoms=c.num_quantiles)
     theta = np.asarray(jax.jit(net.apply)(params, obs), np.float64)
     q = np.asarray(jax.jit(learner.q_values)(params, obs))
     assert q.shape == (32, N_ACTIONS)
@@ -532,7 +532,7 @@ def test_the_head_is_off_in_every_preset_and_a_cli_flag():
 @pytest.mark.parametrize(
     "fields,message",
     [
-        (dict(head="categorical"), "invalid head='categorical': must be one of ('scalar', 'quantile')"),
+        (dict(head="categorical"), "invalid head='categorical': must be one of ('scalar', 'quantile', 'hl_gauss')"),
         (dict(head="quantile", target="munchausen"), "invalid target='munchausen': must be 'double' or 'max' with"),
         (dict(head="quantile", num_quantiles=0), "invalid num_quantiles=0: must be > 0"),
         (dict(head="quantile", quantile_kappa=0.0), "invalid quantile_kappa=0.0: must be a finite number > 0"),
