@@ -50,6 +50,7 @@ VARIANTS = {
     "n-step 3, annealed from 10 over 100 updates": dict(n_step=3, anneal_horizon_updates=100),
     "averaged policy (tau 0.0002)": dict(policy_average_tau=0.0002, eval_policy="averaged"),
     "quantile head (QR-DQN, 200 quantiles)": dict(head="quantile"),
+    "histogram head (HL-Gauss, 51 bins)": dict(head="hl_gauss"),
     # Not an extension switch: the encoder #60 names as the next step for Breakout, costed before any run.
     "IMPALA torso (16/32/32, dense 512)": dict(architecture="impala"),
     "IMPALA torso and quantile head": dict(architecture="impala", head="quantile"),
