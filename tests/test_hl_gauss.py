@@ -7,8 +7,6 @@ through the CLI. With the head off the update is the recorded one bit for bit (t
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import chex
@@ -20,13 +18,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import train
-from jax_ddqn import ConfigError, hl_gauss, make_learner, preset, replay
+from jax_ddqn import ConfigError, hl_gauss, make_learner, preset
 from jax_ddqn.config import PRESET_NAMES
 from jax_ddqn.evaluate import evaluate, load_agent
 from jax_ddqn.hl_gauss import bin_edges, cross_entropy, histogram_mean, target_probs
 from jax_ddqn.networks import make_network
 from jax_ddqn.run_log import read_metrics
-from tests.test_quantile import hand_batch, obs_batch, planted, two_nets
+from tests.test_quantile import COMPOSING, check_learns_with, hand_batch, obs_batch, planted, train_tiny, two_nets
 
 ROOT = Path(__file__).resolve().parents[1]
 N_ACTIONS = 4
@@ -211,38 +209,12 @@ def test_q_values_and_acting_read_the_histograms_mean():
     np.testing.assert_array_equal(jax.jit(learner.act)(params, obs, jax.random.PRNGKey(0), 0.0), means.argmax(-1))
 
 
-@pytest.mark.parametrize(
-    "switches",
-    [
-        dict(dueling=True, noisy=True),
-        dict(target="max", layer_norm=True, reset_every_updates=2),
-        dict(per_alpha=0.5, n_step=3, augment_pad=2, policy_average_tau=0.01, eval_policy="averaged"),
-    ],
-    ids=["dueling-noisy", "max-layernorm-resets", "per-nstep-shift-average"],
-)
+@pytest.mark.parametrize("switches", COMPOSING.values(), ids=COMPOSING.keys())
 def test_the_head_composes_with_the_other_switches_in_learn(switches):
     """K = 4 sampled updates per call under jit with each combination: finite metrics, every update counted."""
-    c = hl_config(num_envs=4, env_steps_per_update=1, replay_capacity=400, warmup_env_steps=16, **switches)
-    learner = make_learner(c, N_ACTIONS)
-    state = learner.init(jax.random.PRNGKey(0))
-    buffer = replay.init(c.replay_capacity, 4, (42, 42), 4, prioritized=c.per_alpha > 0)
-    rng = np.random.default_rng(0)
-    add = jax.jit(lambda b, r: replay.add(b, r, frame_stack=4))
-    for i in range(16):
-        row = replay.StepRow(
-            jnp.asarray(rng.integers(0, 256, (4, 42, 42), dtype=np.uint8)),
-            jnp.asarray(rng.integers(0, N_ACTIONS, 4), jnp.int32),
-            jnp.asarray(rng.choice([-1.0, 0.0, 1.0], 4), jnp.float32),
-            jnp.asarray(rng.random(4) < 0.1),
-            jnp.ones(4, bool),
-            jnp.full(4, i == 0),
-        )
-        buffer = add(buffer, row)
-    learn = jax.jit(learner.learn)
-    for _ in range(2):
-        state, buffer, metrics = learn(state, buffer)
-    assert int(state.update_count) == 8
-    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    check_learns_with(
+        hl_config(num_envs=4, env_steps_per_update=1, replay_capacity=400, warmup_env_steps=16, **switches)
+    )
 
 
 # --- the config ------------------------------------------------------------------------------------------------------
@@ -287,16 +259,7 @@ def test_a_tiny_histogram_run_trains_checkpoints_and_evaluates(tmp_path):
     """`train.py --head hl_gauss` on real Pong: finite losses logged, and its checkpoint loads as a histogram
     learner whose output layer is 6 actions x K bins wide and which plays an evaluation episode."""
     run_dir = tmp_path / "hl"
-    args = ["--preset", "tiny", "--no-progress", "--head", "hl_gauss", "--hl-gauss-bins", "9"]
-    args += ["--total-steps", "800", "--checkpoint-every", "800", "--log-every-env-steps", "400"]
-    proc = subprocess.run(
-        [sys.executable, "train.py", *args, "--run-dir", str(run_dir)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    train_tiny(run_dir, "--head", "hl_gauss", "--hl-gauss-bins", "9")
     losses = [r["loss"] for r in read_metrics(run_dir) if r["kind"] == "train" and "loss" in r]
     assert losses and np.isfinite(losses).all()
     c, params, _ = load_agent(run_dir)

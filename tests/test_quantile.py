@@ -485,18 +485,26 @@ def test_prioritized_replay_takes_its_priorities_from_each_items_quantile_loss()
     np.testing.assert_allclose(np.asarray(prioritized.get(after.priority, idx)), expected, rtol=1e-5)
 
 
-@pytest.mark.parametrize(
-    "switches",
-    [
-        dict(dueling=True, noisy=True),
-        dict(target="max", layer_norm=True, reset_every_updates=2),
-        dict(per_alpha=0.5, n_step=3, augment_pad=2, policy_average_tau=0.01, eval_policy="averaged"),
-    ],
-    ids=["dueling-noisy", "max-layernorm-resets", "per-nstep-shift-average"],
-)
+# Switches a distributional head composes with, each set in one learn check (`check_learns_with`).
+COMPOSING = {
+    "dueling-noisy": dict(dueling=True, noisy=True),
+    "max-layernorm-resets": dict(target="max", layer_norm=True, reset_every_updates=2),
+    "per-nstep-shift-average": dict(
+        per_alpha=0.5, n_step=3, augment_pad=2, policy_average_tau=0.01, eval_policy="averaged"
+    ),
+}
+
+
+@pytest.mark.parametrize("switches", COMPOSING.values(), ids=COMPOSING.keys())
 def test_the_head_composes_with_the_other_switches_in_learn(switches):
     """K = 4 sampled updates per call under jit with each combination: finite metrics, every update counted."""
-    c = quantile_config(num_envs=4, env_steps_per_update=1, replay_capacity=400, warmup_env_steps=16, **switches)
+    check_learns_with(
+        quantile_config(num_envs=4, env_steps_per_update=1, replay_capacity=400, warmup_env_steps=16, **switches)
+    )
+
+
+def check_learns_with(c) -> None:
+    """Two learn calls of K = 4 updates each under jit on 16 random rows of 4 lanes: finite metrics, 8 updates."""
     learner = make_learner(c, N_ACTIONS)
     state = learner.init(jax.random.PRNGKey(0))
     buffer = replay.init(c.replay_capacity, 4, (42, 42), 4, prioritized=c.per_alpha > 0)
@@ -548,20 +556,24 @@ def test_what_does_not_compose_is_refused_in_one_line(fields, message):
 # --- through the CLI -------------------------------------------------------------------------------------------------
 
 
-def test_a_tiny_quantile_run_of_two_seeds_trains_checkpoints_and_evaluates(tmp_path):
-    """`train.py --head quantile --num-seeds 2` on real Pong: both seeds log finite losses, their checkpoints
-    load as quantile learners whose Q-values are [B, A], and one plays an evaluation episode."""
-    run_dir = tmp_path / "qr"
-    args = ["--preset", "tiny", "--no-progress", "--head", "quantile", "--num-quantiles", "8", "--num-seeds", "2"]
-    args += ["--total-steps", "800", "--checkpoint-every", "800", "--log-every-env-steps", "400"]
+def train_tiny(run_dir: Path, *flags: str) -> None:
+    """`train.py --preset tiny` with `flags` for 800 agent steps, checkpointed at the end, logged every 400."""
+    args = ["--preset", "tiny", "--no-progress", *flags, "--total-steps", "800", "--checkpoint-every", "800"]
     proc = subprocess.run(
-        [sys.executable, "train.py", *args, "--run-dir", str(run_dir)],
+        [sys.executable, "train.py", *args, "--log-every-env-steps", "400", "--run-dir", str(run_dir)],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_a_tiny_quantile_run_of_two_seeds_trains_checkpoints_and_evaluates(tmp_path):
+    """`train.py --head quantile --num-seeds 2` on real Pong: both seeds log finite losses, their checkpoints
+    load as quantile learners whose Q-values are [B, A], and one plays an evaluation episode."""
+    run_dir = tmp_path / "qr"
+    train_tiny(run_dir, "--head", "quantile", "--num-quantiles", "8", "--num-seeds", "2")
     for seed in (0, 1):
         losses = [r["loss"] for r in read_metrics(run_dir / f"s{seed}") if r["kind"] == "train" and "loss" in r]
         assert losses and np.isfinite(losses).all()

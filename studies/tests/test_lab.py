@@ -207,19 +207,12 @@ def test_sections_split_a_markdown_file_by_run(tmp_path, monkeypatch):
     assert pages.sections("s", "notes.md") == {"a-s0": "first\nsecond", "b-s0": "third"}
 
 
-def test_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, monkeypatch):
+def test_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path, live_run):
     """runs/ does not outlive a session's machine: `archive` commits a partial run's newest learner and best/
     without the replay, and `run` rebuilds the run directory from them, so the next session resumes where this
     one stopped instead of starting over (tests/test_reliability.py resumes a checkpoint without replay: the
     buffer refills from empty). A done run keeps no carry."""
-    monkeypatch.setattr(plans, "LAB", tmp_path / "studies")
-    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
-    monkeypatch.setattr(lab, "ROOT", tmp_path)
-    run = plans.RunPlan("s", "a-s0", ("--seed", "0"), 2_000, 500)
-    monkeypatch.setattr(rundata, "find", lambda name: run)
-    run.live.mkdir(parents=True)
-    (run.live / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
-    (run.live / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+    run = live_run("a-s0")
     state = LearnerState(
         params={"w": np.arange(6.0).reshape(2, 3)},
         target_params={"w": np.zeros((2, 3))},
@@ -247,18 +240,11 @@ def test_carry_rebuilds_a_partial_run_to_resume_from_its_newest_learner(tmp_path
     assert rundata.progress("a-s0") == ("partial", 1_000)
 
 
-def test_a_run_planned_without_a_carry_commits_none_and_will_not_start_over_unasked(tmp_path, monkeypatch):
+def test_a_run_planned_without_a_carry_commits_none_and_will_not_start_over_unasked(tmp_path, monkeypatch, live_run):
     """A partial run whose plan says `no_carry` archives its config and metrics but no learner (its checkpoints
     stay in runs/), and on a machine without its live directory `run` refuses in one line instead of training
     from step 0 over the committed metrics. Catches: a carry archived whatever the plan says, or a silent restart."""
-    monkeypatch.setattr(plans, "LAB", tmp_path / "studies")
-    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
-    monkeypatch.setattr(lab, "ROOT", tmp_path)
-    run = plans.RunPlan("s", "big-s0", ("--seed", "0"), 2_000, 500, no_carry="too big")
-    monkeypatch.setattr(rundata, "find", lambda name: run)
-    run.live.mkdir(parents=True)
-    (run.live / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
-    (run.live / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+    run = live_run("big-s0", no_carry="too big")
     state = LearnerState({"w": np.ones(3)}, {"w": np.zeros(3)}, (), np.int32(7), np.zeros(2, np.uint32))
     checkpoint.save(run.live, 1_000, state, {"counters": {"env_steps": 1_000}}, replay.init(16, 2, (4, 4), 2))
     checkpoint.save_best(run.live, 500, state, {})

@@ -73,15 +73,8 @@ def test_every_checkpoint_a_probe_names_in_the_lab_is_there_at_the_probes_steps(
             assert checkpoint.read_meta(named)["env_steps"] == probe["env_steps"], path
 
 
-def test_archive_drops_an_ended_runs_carry_but_for_a_probed_checkpoint(tmp_path, monkeypatch):
-    monkeypatch.setattr(plans, "LAB", tmp_path / "studies")
-    monkeypatch.setattr(plans, "LIVE", tmp_path / "runs/studies")
-    monkeypatch.setattr(lab, "ROOT", tmp_path)
-    run = plans.RunPlan("s", "a-s0", ("--seed", "0"), 2_000, 500, ended="dropped at 1k")
-    monkeypatch.setattr(rundata, "find", lambda name: run)
-    run.live.mkdir(parents=True)
-    (run.live / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
-    (run.live / "metrics.jsonl").write_text(json.dumps({"kind": "train", "env_step": 1_000}) + "\n")
+def test_archive_drops_an_ended_runs_carry_but_for_a_probed_checkpoint(tmp_path, live_run):
+    run = live_run("a-s0", ended="dropped at 1k")
     state = LearnerState(
         params={"w": np.ones(3)},
         target_params={"w": np.zeros(3)},
