@@ -26,6 +26,8 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
+    [[lowestafter fast-s0 18]]    the lowest evaluation after the first >= 18: "-12.2 at 250k", "none after it" or
+                                  "no first >= 18"
     [[best noisy-s0]]             the best evaluation and where: 16.3 at 225k
     [[rank warm2k-s2 100k]]       where that evaluation stands among every one at that step on its study's page (the
                                   main protocol: each run's eval, and its eval2 where that plays the averaged net on
@@ -269,6 +271,13 @@ def _first(run: str, bar: str) -> str:
     return "not reached" if hit is None else _step_text(hit["env_step"])
 
 
+def _lowest_after(run: str, bar: str) -> str:
+    if rundata.first_at(rundata.evaluations(run), float(bar)) is None:
+        return f"no first >= {bar}"
+    hit = rundata.lowest_after_first(run, float(bar))
+    return "none after it" if hit is None else f"{hit['mean']:.1f} at {_step_text(hit['env_step'])}"
+
+
 def _first_minutes(run: str, bar: str) -> str:
     hit = rundata.first_at(rundata.evaluations(run), float(bar))
     if hit is None:
@@ -436,6 +445,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",
     "eval2max": lambda run, at: f"{_eval_at(run, at, 'eval2')['max']:g}",
     "first": _first,
+    "lowestafter": _lowest_after,
     "firstmin": _first_minutes,
     "best": lambda run: rundata.best_eval_text(rundata.evaluations(run)),
     "rank": _rank,

@@ -233,7 +233,7 @@ def default_targets() -> str:
     by_300k = {n: [e for e in rundata.evaluations(n) if e["env_step"] <= 300_000] for n in seeds}
     at_20 = [n for n in seeds if rundata.first_steps_to(n, 20) <= 300_000]
     best = ", ".join(f"{max(e['mean'] for e in by_300k[n]):.1f}" for n in seeds)
-    lows = {n: data_efficient.lowest_eval_after_first(n, 18) for n in seeds}
+    lows = {n: rundata.lowest_after_first(n, 18) for n in seeds}
     held = [n for n, low in lows.items() if low is not None and low["mean"] >= data_efficient.STABLE_FLOOR]
     hit = rundata.first_at(rundata.evaluations(rerun), 18)
     minutes = hit["wall_s"] / 60 if hit else float("inf")

@@ -118,6 +118,14 @@ def first_at(evals: list[dict], bar: float) -> dict | None:
     return next((e for e in evals if e["mean"] >= bar), None)
 
 
+def lowest_after_first(ref: str, bar: float, kind: str = "eval") -> dict | None:
+    """The lowest evaluation record (of `kind`) after the run's first >= bar; None if none came after."""
+    evals = evaluations(ref, kind)
+    hit = first_at(evals, bar)
+    later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
+    return min(later, key=lambda e: e["mean"]) if later else None
+
+
 def first_steps_to(ref: str, bar: float, kind: str = "eval") -> float:
     """Agent steps to the run's first evaluation (of `kind`, as `evaluations`) >= bar; inf if it never got there."""
     hit = first_at(evaluations(ref, kind), bar)

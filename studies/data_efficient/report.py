@@ -27,16 +27,8 @@ def recipes(names: list[str]) -> dict[str, list[str]]:
     return grouped
 
 
-def lowest_eval_after_first(ref: str, bar: float, kind: str = "eval") -> dict | None:
-    """The lowest evaluation record (of `kind`) after the run's first >= bar; None if none came after."""
-    evals = rundata.evaluations(ref, kind)
-    hit = rundata.first_at(evals, bar)
-    later = [e for e in evals if hit is not None and e["env_step"] > hit["env_step"]]
-    return min(later, key=lambda e: e["mean"]) if later else None
-
-
 def low_text(low: dict | None) -> str | None:
-    """An evaluation record of lowest_eval_after_first as its mean and step, marked if below the floor; None for
+    """An evaluation record of rundata.lowest_after_first as its mean and step, marked if below the floor; None for
     None."""
     if low is None:
         return None
@@ -49,7 +41,7 @@ def seed_cell(ref: str, kind: str = "eval") -> str:
     state, reached = rundata.progress(ref)
     first = rundata.first_steps_to(ref, 18, kind)
     at = f"{first / 1000:.0f}k" if np.isfinite(first) else f"not by {reached / 1000:.0f}k"
-    low = low_text(lowest_eval_after_first(ref, 18, kind))
+    low = low_text(rundata.lowest_after_first(ref, 18, kind))
     return f"{ref}: {at}{'' if state == 'done' else f' ({state})'}{'' if low is None else f', then lowest {low}'}"
 
 

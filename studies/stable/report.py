@@ -11,7 +11,7 @@ import numpy as np
 from jax_ddqn.plot import plot_runs
 from studies import compare, pages, rundata
 from studies.compare import RULE
-from studies.data_efficient.report import STABLE_FLOOR, low_text, lowest_eval_after_first
+from studies.data_efficient.report import STABLE_FLOOR, low_text
 from studies.metrics import BAR
 from studies.plans import LAB, find, settings
 
@@ -27,7 +27,7 @@ def arm_refs(arm: str) -> list[str]:
 
 def fell(ref: str) -> bool:
     """Whether an evaluation after the run's first >= 18 is below the floor: a fall, whatever comes later."""
-    low = lowest_eval_after_first(ref, BAR)
+    low = rundata.lowest_after_first(ref, BAR)
     return low is not None and low["mean"] < STABLE_FLOOR
 
 
@@ -38,7 +38,7 @@ def seed_text(ref: str) -> str:
     ran = f"{reached / 1000:.0f}k" + ("" if state == "done" else f", {state}")
     if not np.isfinite(first):
         return f"{ref.rpartition('-')[2]}: no 18 ({ran})"
-    low = low_text(lowest_eval_after_first(ref, BAR)) or "none yet"
+    low = low_text(rundata.lowest_after_first(ref, BAR)) or "none yet"
     return f"{ref.rpartition('-')[2]}: 18 at {first / 1000:.0f}k, lowest after {low} ({ran})"
 
 

@@ -190,6 +190,15 @@ def test_figures_read_the_evaluation_at_a_step_and_refuse_a_step_it_lacks(monkey
         figures.render("[[mean r 75k]]", "t")
 
 
+def test_the_lowest_evaluation_after_the_first_at_a_bar_is_read_after_it_only(monkeypatch):
+    """Catches: the lowest over every evaluation (the -3.0 before the first 18), or from the first itself."""
+    means = {25_000: -3.0, 50_000: 18.5, 75_000: 16.2, 100_000: 17.0, 125_000: 20.0}
+    fake_run(monkeypatch, [{"kind": "eval", "env_step": s, "mean": m, "std": 0.0} for s, m in means.items()])
+    assert figures.render("[[lowestafter r 18]]; [[lowestafter r 19.9]]; [[lowestafter r 21]]", "t") == (
+        "16.2 at 75k; none after it; no first >= 21"
+    )
+
+
 def test_lengths_pair_each_game_with_its_own_length_lowest_score_first(monkeypatch):
     games = dict(returns=[20.0, -21.0, 3.0, -21.0], lengths=[2056, 808, 2616, 757])
     fake_run(monkeypatch, [{"kind": "eval", "env_step": 100_000, "mean": -4.75, "std": 0, **games}])
