@@ -340,7 +340,7 @@ def validate(c: Config) -> None:
         math.isfinite(c.hl_gauss_min) and math.isfinite(c.hl_gauss_max) and c.hl_gauss_min < c.hl_gauss_max,
         "hl_gauss_max",
         c.hl_gauss_max,
-        f"must be finite and above hl_gauss_min={c.hl_gauss_min} (the histogram's support), both finite",
+        f"must be finite and above hl_gauss_min={c.hl_gauss_min}, itself finite (the histogram's support)",
     )
     for name in ("act_policy", "eval_policy", "second_eval_policy"):
         _require(getattr(c, name) in POLICY_NETS, name, getattr(c, name), f"must be one of {POLICY_NETS}")

@@ -71,17 +71,18 @@ def archive(run: RunPlan) -> str | None:
     state, reached = rundata.progress(run.name)
     carry = run.archive / CARRY
     newest = checkpoint.list_checkpoints(run.live)[-1:]
+    kept = ""
     if state != "partial" or run.no_carry:  # done, ended, or too big to carry: none but what a probe reads
         drop_carry(run)
+        if state == "partial":
+            kept = f", no carry: its checkpoints stay in {run.live.relative_to(ROOT)} ({run.no_carry})"
     else:  # one carry, replaced rather than added to, so the clone does not grow with every leg
         shutil.rmtree(carry, ignore_errors=True)
         if newest:
             checkpoint.save_learner_copy(newest[0], carry / "checkpoints")
             if (run.live / checkpoint.BEST / "meta.json").is_file():
                 shutil.copytree(run.live / checkpoint.BEST, carry / checkpoint.BEST)
-    kept = f", carry {newest[0].name}" if state == "partial" and carry.is_dir() else ""
-    if state == "partial" and run.no_carry:
-        kept = f", no carry: its checkpoints stay in {run.live.relative_to(ROOT)} ({run.no_carry})"
+            kept = f", carry {newest[0].name}"
     return f"{run.study}/{run.name}: {state} ({reached:,} agent steps) -> {run.archive.relative_to(ROOT)}{kept}"
 
 
