@@ -13,11 +13,17 @@ from studies import compare, pages, rundata
 from studies.compare import RULE
 from studies.data_efficient.report import STABLE_FLOOR, low_text
 from studies.metrics import BAR
-from studies.plans import LAB, find, settings
+from studies.plans import LAB, find, runs, settings
 
 STUDY = "stable"
 HERE = LAB / STUDY
 SEEDS_NEEDED = 5  # the stability target's seeds, each run to the plan's total_steps
+
+
+def candidates() -> list[str]:
+    """The plan's candidate arms, each ARM of its runs ARM-s<seed>, in the plan's order."""
+    arms = (r.name.rpartition("-s")[0] for r in runs(STUDY).values() if r.role == "candidate")
+    return list(dict.fromkeys(arms))
 
 
 def arm_refs(arm: str) -> list[str]:
@@ -102,7 +108,7 @@ def targets_table(lab: str) -> str:
     plan = settings(STUDY)
     total = plan["total_steps"]
     arms = {plan["baseline"]: arm_refs(plan["baseline"])}
-    arms |= {f"{STUDY}/{c}": arm_refs(f"{STUDY}/{c}") for c in plan["candidates"]}
+    arms |= {f"{STUDY}/{c}": arm_refs(f"{STUDY}/{c}") for c in candidates()}
     started = {arm: refs for arm, refs in arms.items() if refs}
     targets = {
         f"stable: on each of {SEEDS_NEEDED} seeds to {total / 1000:.0f}k, no evaluation below {STABLE_FLOOR} after "
@@ -122,7 +128,7 @@ def targets_table(lab: str) -> str:
         "side on one machine only (`python benchmarks/extensions_cost.py`); the runs' own ms per agent step ran "
         "under different loads (the page's evaluations section) | - |"
     )
-    unstarted = [f"`{STUDY}/{c}`" for c in plan["candidates"] if f"{STUDY}/{c}" not in started]
+    unstarted = [f"`{STUDY}/{c}`" for c in candidates() if f"{STUDY}/{c}" not in started]
     if unstarted:
         lines.append(f"| every target | {', '.join(unstarted)} | no seed started | - |")
     lines.append(
@@ -136,7 +142,7 @@ def comparisons_table() -> str:
     plan = settings(STUDY)
     rows = [
         judged(f"{STUDY}/{candidate}", plan["baseline"], c["metric"], c["budget"])
-        for candidate in plan["candidates"]
+        for candidate in candidates()
         for c in plan["comparisons"]
     ]
     return "\n".join([compare.TABLE_HEAD, *rows])
@@ -155,7 +161,7 @@ def evaluations_table(refs: list[str]) -> str:
 
 def build() -> list[Path]:
     plan = settings(STUDY)
-    refs = [r for candidate in plan["candidates"] for r in arm_refs(f"{STUDY}/{candidate}")]
+    refs = [r for candidate in candidates() for r in arm_refs(f"{STUDY}/{candidate}")]
     fast = arm_refs(plan["baseline"])
     figure = pages.output(HERE / "stable.png")
     plot_runs(
@@ -171,7 +177,7 @@ def build() -> list[Path]:
         comparisons=comparisons_table(),
         evaluations=evaluations_table(refs + fast),
         ms=ms_per_step(refs + fast),
-        findings=pages.bullets(findings, plan["candidates"], "none yet"),
+        findings=pages.bullets(findings, candidates(), "none yet"),
         falls=findings.get("falls", "no probe yet"),
         notes=pages.bullets(notes, refs, "none yet"),
     )
