@@ -43,6 +43,8 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
     [[returns noisy-s0 25k 200k 300k]]  training-return means per 25k from 200k to 300k, lowest to highest:
                                   13.9 to 16.9 (the upper bound is left out; leave it off for the run's end)
     [[return noisy-s0 25k 200k]]  one such mean
+    [[sameuntil decay-s3 fast-s3]] how long two runs' training episodes stay the same: "the same N training
+                                  episodes, to agent step S, then apart" (or "..., all that RUN played")
     [[episodes lean-s0 162.5k 212.5k]]  the lowest and highest training episode score from the first step to
                                   the second (left out): 7 to 21
 
@@ -378,6 +380,25 @@ def _episodes(run: str, start: str, end: str) -> str:
     return f"{min(scores):g} to {max(scores):g}"
 
 
+def _same_until(run: str, other: str) -> str:
+    """How long two runs' training episodes (agent step, score, length) stay the same, in order: where two runs
+    share their learning to some update on one ISA class, the episodes they played before it."""
+    played = {}
+    for name in (run, other):
+        played[name] = [
+            (r["env_step"], r["score"], r["length"]) for r in rundata.records(name) if r["kind"] == "episode"
+        ]
+        if not played[name]:
+            raise FigureError(f"{name} has no training episodes")
+    a, b = played[run], played[other]
+    shorter = run if len(a) <= len(b) else other
+    same = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), len(played[shorter]))
+    if same == 0:
+        return "apart from the first episode"
+    upto = f"the same {same} training episodes, to agent step {a[same - 1][0]:,}"
+    return f"{upto}, all that {shorter} played" if same == len(played[shorter]) else f"{upto}, then apart"
+
+
 def _ms(run: str, after: str | None = None, upto: str | None = None) -> str:
     if upto is None:
         ms = rundata.learning_ms_per_step(run, None if after is None else steps(after))
@@ -457,6 +478,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "returns": _returns,
     "return": _return,
     "episodes": _episodes,
+    "sameuntil": _same_until,
     "cost": _cost,
 }
 

@@ -199,6 +199,36 @@ def test_the_lowest_evaluation_after_the_first_at_a_bar_is_read_after_it_only(mo
     )
 
 
+def test_two_runs_are_the_same_until_their_first_episode_that_differs(monkeypatch):
+    """Catches: counting equal scores alone (b's third game has a's score at another length), stopping at the
+    shorter run's end without saying so, and a run with no episodes read as one that parts at once."""
+
+    def games(*played):
+        return [{"kind": "episode", "env_step": s, "score": g, "length": n} for s, g, n in played]
+
+    trunk = [(800, -21.0, 800), (1_700, -20.0, 900)]
+    runs = {
+        "a": games(*trunk, (2_600, -19.0, 900), (3_400, -21.0, 800)),
+        "b": games(*trunk, (2_650, -19.0, 950)),
+        "c": games(*trunk),
+        "d": games((800, -21.0, 801)),
+        "e": [{"kind": "train", "env_step": 1_000}],
+    }
+    monkeypatch.setattr(rundata, "records", lambda name: runs[name])
+    assert figures.render("[[sameuntil a b]]", "t") == "the same 2 training episodes, to agent step 1,700, then apart"
+    assert (
+        figures.render("[[sameuntil a c]]", "t")
+        == "the same 2 training episodes, to agent step 1,700, all that c played"
+    )
+    assert (
+        figures.render("[[sameuntil c a]]", "t")
+        == "the same 2 training episodes, to agent step 1,700, all that c played"
+    )
+    assert figures.render("[[sameuntil a d]]", "t") == "apart from the first episode"
+    with pytest.raises(figures.FigureError, match="e has no training episodes"):
+        figures.render("[[sameuntil a e]]", "t")
+
+
 def test_lengths_pair_each_game_with_its_own_length_lowest_score_first(monkeypatch):
     games = dict(returns=[20.0, -21.0, 3.0, -21.0], lengths=[2056, 808, 2616, 757])
     fake_run(monkeypatch, [{"kind": "eval", "env_step": 100_000, "mean": -4.75, "std": 0, **games}])
