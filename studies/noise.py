@@ -96,8 +96,15 @@ def arms() -> list[str]:
     return sorted(found)
 
 
-@cache
 def spread(metric_name: str, budget: int) -> Spread:
+    """The arms' spread of a metric at a budget, from the runs as rundata reads them now (live or committed)."""
+    return _spread(metric_name, budget, rundata.READ_LIVE)
+
+
+@cache
+def _spread(metric_name: str, budget: int, read_live: bool) -> Spread:
+    """Cached by whether it read live directories: a page built from the committed copies (the page test, in a
+    checkout with runs training) must not reuse a spread read from them."""
     m, values, used = metrics.metric(metric_name), {}, {}
     for arm in arms():
         got = {}
