@@ -1,14 +1,16 @@
 """Does the same seed give the same run? Compare runs' logged trajectories record by record.
 
-    python benchmarks/trajectory_match.py REFERENCE RUN [RUN ...] [--also REFERENCE RUN ...] [--upto 20000]
+    python benchmarks/trajectory_match.py REFERENCE RUN [RUN ...] [--also REFERENCE RUN ...]
+        [--cores REFERENCE RUN ... [--cores REFERENCE RUN ...]] [--upto 20000]
 
 Each argument is a run directory (or its committed copy) holding config.json and metrics.jsonl. Every run is
 compared with the first: its episode records (agent step, score, length) and learner records (loss, Q of the
 taken actions, |TD|) up to agent step `--upto`, exactly, since a replay of one program on one kind of float
 arithmetic is bit for bit. Writes docs/reproducibility.md: which runs match, and where the first that does not
 departs. `--also` compares a second group the same way, in a table of its own: runs of another ISA class, which
-part from the first group's by design. The probes it was written for are the default preset's seed 0 on several
-commits and machines (the commands are on the page).
+part from the first group's by design. Each `--cores` group is compared the same way too: runs of one ISA class
+and commit on one core or two. The probes it was written for are the default preset's seed 0 on several commits
+and machines, and `fast`'s seed 3 on one machine pinned to one core or not (the commands are on the page).
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ def label(run: Path) -> str:
 def describe_run(run: Path) -> str:
     saved = json.loads((run / "config.json").read_text())
     machine = describe(saved["machine"]) if saved.get("machine") else "machine not recorded (code before e5e1e3a)"
-    return f"commit {saved.get('git_commit', '?')[:7]}, {machine}"
+    usable = saved.get("machine", {}).get("usable_cores")
+    return f"commit {saved.get('git_commit', '?')[:7]}, {machine}" + (f", {usable} usable" if usable else "")
 
 
 def page(runs: list[Path], upto: int) -> str:
@@ -72,10 +75,15 @@ def page(runs: list[Path], upto: int) -> str:
             verdict = f"yes, on the {min(len(own), len(reference))} records both have"
         else:
             i, a, b = diff
-            verdict = (
-                f"no: record {i + 1} ({a[0]} at agent step {a[1]:,}) differs: "
-                f"{', '.join(f'{k} {x} vs {y}' for k, x, y in zip(COMPARED[a[0]], a[1:], b[1:]) if x != y)}"
-            )
+            if a[0] != b[0]:  # another kind of record: the two logs interleave otherwise from here
+                verdict = (
+                    f"no: record {i + 1} is the reference's {a[0]} at agent step {a[1]:,}, here a {b[0]} at {b[1]:,}"
+                )
+            else:
+                verdict = (
+                    f"no: record {i + 1} ({a[0]} at agent step {a[1]:,}) differs: "
+                    f"{', '.join(f'{k} {x} vs {y}' for k, x, y in zip(COMPARED[a[0]], a[1:], b[1:]) if x != y)}"
+                )
         lines.append(f"| {label(run)} | {describe_run(run)} | {len(own)} | {verdict} |")
     return "\n".join(lines)
 
@@ -84,19 +92,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--also", type=Path, nargs="+", default=[], help="a second group: its reference, then its runs")
+    ap.add_argument(
+        "--cores", type=Path, nargs="+", action="append", default=[], help="a group on one ISA class: reference, runs"
+    )
     ap.add_argument("--upto", type=int, default=20_000)
     args = ap.parse_args()
-    PAGE.write_text(full_page(args.runs, args.also, args.upto))
+    PAGE.write_text(full_page(args.runs, args.also, args.cores, args.upto))
     print(f"wrote {PAGE}")
 
 
-def full_page(runs: list[Path], also: list[Path], upto: int) -> str:
+def full_page(runs: list[Path], also: list[Path], cores: list[list[Path]], upto: int) -> str:
     """docs/reproducibility.md: the tables under the command that made them."""
     command = "python benchmarks/trajectory_match.py " + " ".join(label(r) for r in runs)
     if also:
         command += " --also " + " ".join(label(r) for r in also)
+    for group in cores:
+        command += " --cores " + " ".join(label(r) for r in group)
     return PAGE_TEXT.format(
-        table=page(runs, upto), also=page(also, upto) if also else "(none)", command=f"{command} --upto {upto}"
+        table=page(runs, upto),
+        also=page(also, upto) if also else "(none)",
+        cores="\n\n".join(page(group, upto) for group in cores) or "(none)",
+        command=f"{command} --upto {upto}",
     )
 
 
@@ -135,6 +151,30 @@ training run and test runs (which change no number here, only minutes), with the
 at 75aa6a9, the last commit before the one-path stepper (issue #44: one chunk function, seeds as its vmap, devices
 as its shard_map, the RL step written once), and `probe-after-44` at the commit that landed it. Where both replay
 `pretrained/pong` through 20k, the rewrite left the default's trajectory untouched on that ISA class too.
+
+## One ISA class, one core or two (`--cores`)
+
+`fast`'s seed 3 on one AMD EPYC 26/2 (Zen 5, AVX-512), each table against its first row: `studies/extensions/runs/
+fast-s3`, a lab run of an earlier commit on both cores, and then on one core (`taskset -c 0`, as `lab.py queue
+--core N` pins every lab run), the lab run `stable/avg-s3`, pinned as the queue pins it:
+
+{cores}
+
+The probes ran on 2026-12-25 beside two pinned training runs, each to 20k agent steps with
+
+```bash
+python train.py --preset fast --seed 3 --total-steps 20000 --eval-every 0 --checkpoint-every 20000 \\
+    --no-progress --run-dir PROBE   # probe-fast-s3-1core under taskset -c 0; probe-decay-s3-2cores with
+    # --lr-decay-every-updates 150000 --lr-decay-factor 0.25; probe-avg-s3-2cores with
+    # --policy-average-tau 0.0002 --eval-policy averaged
+```
+
+What it shows: XLA's CPU backend splits its work across the threads it has, so on one core its float sums
+partition and round otherwise than on two, and the trajectory parts as it does between ISA classes. A seed names
+a run together with its ISA class and its number of usable cores (config.json records both): a run pinned
+replays a run pinned, and the `fast` seeds that ran on both cores are other samples of the same program.
+Beside that, two recipes that change nothing before some update replay `fast` exactly: the learning-rate decay
+before its first cut, and the Polyak average kept beside the online net (which only evaluations read).
 """
 
 

@@ -7,7 +7,7 @@ per lane, with `jax_ddqn.evaluate.play`. --seed defaults to the seed of the run'
 checkpoint's step (its metrics.jsonl), so the games are that evaluation's, and the JSON says whether their returns
 came out as logged; --eps other than the run's plays the same no-op starts with other exploration. The JSON names
 the checkpoint with the commit and machine that trained it (a lab run's live checkpoint is not committed: the run's
-plan remakes it, bit for bit on a machine of the same ISA class).
+plan remakes it, bit for bit on a machine of the same ISA class, on as many cores).
 
 Per game it keeps the return, the length, how often each action was played, the net's mean max_a Q and mean
 action gap (best minus second best Q) beside the mean realised discounted return-to-go G_t of the same steps
