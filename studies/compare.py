@@ -1,6 +1,6 @@
 """Two recipes compared on paired seeds, under a rule fixed before the runs.
 
-    python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric eval_auc] [--budget 150k] [--seeds 0 1 2]
+    python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric eval_auc] [--budget 300k] [--seeds 0 1 2]
 
 An arm is a recipe's runs in one study, named ARM-s<seed> (fast-s0, fast-s1, ...; a rerun such as fast-s0-25-1
 is not one of them). The two arms must share their seed list: seed k of one is paired with seed k of the other,
@@ -38,7 +38,7 @@ from studies.plans import every_run, studies
 # What `compare` measures unless told: the metric and budget the noise table (studies/noise.py) gives the most
 # power per agent step of the ones measured.
 PRIMARY_METRIC = "train_auc"
-BUDGET = 150_000  # agent steps
+BUDGET = 300_000  # agent steps
 BOOTSTRAP_REPS = 5_000
 BOOTSTRAP_SEED = 0  # the pages' intervals regenerate to the same digits
 

@@ -8,7 +8,7 @@
     python studies/lab.py pair STUDY/RUN STUDY/RUN    # two runs side by side, each pinned to one core, niced
     nohup python studies/lab.py queue --core 0 STUDY/RUN ... &  # runs one after another on one core, pinned, niced
     nohup python studies/lab.py stop STUDY/RUN --after-eval 300k &  # SIGTERM it once that evaluation is logged
-    python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 150k]  # paired seeds, interval, verdict
+    python studies/lab.py compare STUDY/ARM STUDY/ARM [--metric M --budget 300k]  # paired seeds, interval, verdict
 
 A run trains in runs/studies/STUDY/RUN, an ordinary run directory (config.json with commit and machine,
 metrics.jsonl, checkpoints with the replay), by `python train.py` with the plan's flags. runs/ is not in git and
@@ -272,8 +272,8 @@ def start_pair(a: RunPlan, b: RunPlan) -> list[int]:
     """Start two runs, the arms of a pair, side by side in the background, each `run` pinned to one core (`taskset
     -c 0` and `-c 1`) and niced, its output appended to runs/RUN.log: a pinned pair did more agent steps per second
     than one run at a time on both cores (docs/pinned-pairs.md), and a pair so run shares its machine's ISA class
-    and speed. -> their PIDs, each of which takes SIGTERM as `run`'s does (nice, taskset and `run` exec into
-    train.py)."""
+    and speed (pinned, a run replays only runs pinned too: docs/reproducibility.md). -> their PIDs, each of which
+    takes SIGTERM as `run`'s does (nice, taskset and `run` exec into train.py)."""
     if a.name == b.name:
         raise PlanError(f"pair needs two runs; {a.name} was named twice")
     for core in (0, 1):
