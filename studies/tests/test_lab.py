@@ -215,16 +215,14 @@ def test_two_runs_are_the_same_until_their_first_episode_that_differs(monkeypatc
         "e": [{"kind": "train", "env_step": 1_000}],
     }
     monkeypatch.setattr(rundata, "records", lambda name: runs[name])
-    assert figures.render("[[sameuntil a b]]", "t") == "the same 2 training episodes, to agent step 1,700, then apart"
-    assert (
-        figures.render("[[sameuntil a c]]", "t")
-        == "the same 2 training episodes, to agent step 1,700, all that c played"
-    )
-    assert (
-        figures.render("[[sameuntil c a]]", "t")
-        == "the same 2 training episodes, to agent step 1,700, all that c played"
-    )
-    assert figures.render("[[sameuntil a d]]", "t") == "apart from the first episode"
+    agreed = "the same 2 training episodes, to agent step 1,700"
+    expected = {
+        "a b": f"{agreed}, then apart",
+        "a c": f"{agreed}, all that c played",
+        "c a": f"{agreed}, all that c played",
+        "a d": "apart from the first episode",
+    }
+    assert {pair: figures.render(f"[[sameuntil {pair}]]", "t") for pair in expected} == expected
     with pytest.raises(figures.FigureError, match="e has no training episodes"):
         figures.render("[[sameuntil a e]]", "t")
 
