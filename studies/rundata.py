@@ -101,17 +101,26 @@ def protocol_text(ref: str, kind: str = "eval") -> str:
     return "; ".join(text(*protocol) for protocol in sorted(seen)) or "-"  # one a run, unless a resume changed it
 
 
+def _games(e: dict) -> tuple:
+    """What fixes an evaluation's games: its step, eps, sticky actions and seed."""
+    return e["env_step"], e["eps"], e["sticky_action_prob"], e["seed"]
+
+
 def averaged_at_main_protocol(ref: str) -> bool:
     """Whether each of the run's second evaluations plays the averaged net (config second_eval_policy) on the games
     of the first one at its step (the same eps, sticky actions and seed) while the first plays the online net: one
     learner's two nets on the same games, so that eval2 is the recipe "this run's, with the average played"."""
-
-    def games(e: dict) -> tuple:
-        return e["env_step"], e["eps"], e["sticky_action_prob"], e["seed"]
-
-    online = {games(e) for e in evaluations(ref) if e.get("policy", "online") == "online"}
+    online = {_games(e) for e in evaluations(ref) if e.get("policy", "online") == "online"}
     second = evaluations(ref, "eval2")
-    return bool(second) and all(e.get("policy") == "averaged" and games(e) in online for e in second)
+    return bool(second) and all(e.get("policy") == "averaged" and _games(e) in online for e in second)
+
+
+def other_net_on_same_games(ref: str) -> bool:
+    """Whether each of the run's second evaluations played the games of its first one at that step with the other
+    net (online against averaged): one training, its two nets judged on the same games."""
+    played = {_games(e): e.get("policy", "online") for e in evaluations(ref)}
+    second = [(_games(e), e.get("policy", "online")) for e in evaluations(ref, "eval2")]
+    return bool(second) and all(games in played and played[games] != net for games, net in second)
 
 
 def first_at(evals: list[dict], bar: float) -> dict | None:

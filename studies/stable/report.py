@@ -37,14 +37,14 @@ def fell(ref: str) -> bool:
     return low is not None and low["mean"] < STABLE_FLOOR
 
 
-def seed_text(ref: str) -> str:
-    """One seed's first >= 18, the lowest evaluation after it and how far it ran."""
+def seed_text(ref: str, kind: str = "eval") -> str:
+    """One seed's first >= 18 in its evaluations of `kind`, the lowest of them after it and how far it ran."""
     state, reached = rundata.progress(ref)
-    first = rundata.first_steps_to(ref, BAR)
+    first = rundata.first_steps_to(ref, BAR, kind)
     ran = f"{reached / 1000:.0f}k" + ("" if state == "done" else f", {state}")
     if not np.isfinite(first):
         return f"{ref.rpartition('-')[2]}: no 18 ({ran})"
-    low = low_text(rundata.lowest_after_first(ref, BAR)) or "none yet"
+    low = low_text(rundata.lowest_after_first(ref, BAR, kind)) or "none yet"
     return f"{ref.rpartition('-')[2]}: 18 at {first / 1000:.0f}k, lowest after {low} ({ran})"
 
 
@@ -148,6 +148,19 @@ def comparisons_table() -> str:
     return "\n".join([compare.TABLE_HEAD, *rows])
 
 
+def two_nets_table(refs: list[str]) -> str:
+    """The runs of `refs` whose second evaluation (eval2) played their other net on the first one's games: a row
+    each, the two nets' first >= 18 and lowest evaluation after it, one training judged twice."""
+    lines = ["| run | eval | its seed | eval2 | its seed |", "| --- | --- | --- | --- | --- |"]
+    lines += [
+        f"| {r} | {rundata.protocol_text(r)} | {seed_text(r)} | {rundata.protocol_text(r, 'eval2')} | "
+        f"{seed_text(r, 'eval2')} |"
+        for r in refs
+        if rundata.other_net_on_same_games(r)
+    ]
+    return "\n".join(lines) if len(lines) > 2 else "no run yet"
+
+
 def evaluations_table(refs: list[str]) -> str:
     """Every evaluation mean of `refs`, a row per agent step, a column per run."""
     at = {r: {e["env_step"]: e["mean"] for e in rundata.evaluations(r)} for r in refs}
@@ -175,6 +188,7 @@ def build() -> list[Path]:
         STUDY,
         targets=targets_table("../"),
         comparisons=comparisons_table(),
+        two_nets=two_nets_table(refs),
         evaluations=evaluations_table(refs + fast),
         ms=ms_per_step(refs + fast),
         findings=pages.bullets(findings, candidates(), "none yet"),

@@ -59,3 +59,29 @@ def test_every_seed_at_20_by_the_end(fake_runs):
     assert report.every_20(refs, TOTAL)[1] is False
     fake_runs["x-s2"] = curve(-20, 19.9, to=300_000)  # still running: it may yet
     assert report.every_20(refs, TOTAL)[1] is None
+
+
+def test_two_nets_table_judges_each_net_of_a_run_that_played_both_on_the_same_games(monkeypatch):
+    """A run whose eval2 played its other net on eval's games gets a row, each net's first 18 and lowest after it;
+    eval2 on other games (another seed), or the same net twice, gets none. Figures by hand."""
+
+    def evals(kind, policy, means, seed=7):
+        return [
+            {"kind": kind, "env_step": 25_000 * (k + 1), "mean": m, "eps": 0.01, "sticky_action_prob": 0.0,
+             "seed": seed + k, "policy": policy}
+            for k, m in enumerate(means)
+        ]  # fmt: skip
+
+    data = {
+        "a-s0": evals("eval", "averaged", [18.5, 19.0, 18.1]) + evals("eval2", "online", [12.0, 18.0, 3.5]),
+        "b-s0": evals("eval", "online", [18.5, 19.0, 18.1]) + evals("eval2", "averaged", [9.0, 9.5, 10.0], seed=8),
+        "c-s0": evals("eval", "online", [18.5, 19.0, 18.1]) + evals("eval2", "online", [9.0, 9.5, 10.0]),
+    }
+    monkeypatch.setattr(rundata, "records", data.__getitem__)
+    monkeypatch.setattr(rundata, "progress", lambda ref: ("partial", 75_000))
+    assert [r for r in data if rundata.other_net_on_same_games(r)] == ["a-s0"]
+    assert report.two_nets_table(list(data)).splitlines()[2:] == [
+        "| a-s0 | eps 0.01, no sticky actions, averaged net | s0: 18 at 25k, lowest after 18.1 at 75k (75k, partial) "
+        "| eps 0.01, no sticky actions | s0: 18 at 50k, lowest after 3.5 at 75k (< 15) (75k, partial) |"
+    ]
+    assert report.two_nets_table(["b-s0", "c-s0"]) == "no run yet"
