@@ -23,7 +23,8 @@ the data. Steps are written as agent steps: 75k, 1M or 75000.
                                   each side's range and whether every lost game lies beyond every won one
     [[fallsreplay stable/probes/eps15-s0-300k-falls.json]]  the probed checkpoint's replay by where the paddle
                                   stood (top, middle, bottom, any row): transitions, points lost, points won
-    [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games)
+    [[eval2 sticky-s0 200k]]      the second protocol's mean (eval2pm: +- std; eval2min, eval2max: its games;
+                                  games2: its returns, as games)
     [[first fast-s0 18]]          agent steps to the first evaluation >= 18: 150k, or "not reached"
     [[firstmin fast-s0 18]]       its minutes, evaluations included: 43
     [[lowestafter fast-s0 18]]    the lowest evaluation after the first >= 18: "-12.2 at 250k", "none after it" or
@@ -120,8 +121,8 @@ def _games_text(scores: list[float]) -> str:
     return ", ".join(f"{s:g}" + (f" x{n}" if n > 1 else "") for s, n in sorted(Counter(scores).items()))
 
 
-def _games(run: str, at: str) -> str:
-    scores = _eval_at(run, at).get("returns")
+def _games(run: str, at: str, kind: str = "eval") -> str:
+    scores = _eval_at(run, at, kind).get("returns")
     if not scores:
         raise FigureError(f"{run}'s evaluation at {at} records no games")
     return _games_text(scores)
@@ -465,6 +466,7 @@ FIGURES: dict[str, Callable[..., str]] = {
     "eval2pm": lambda run, at: _pm(_eval_at(run, at, "eval2")),
     "eval2min": lambda run, at: f"{_eval_at(run, at, 'eval2')['min']:g}",
     "eval2max": lambda run, at: f"{_eval_at(run, at, 'eval2')['max']:g}",
+    "games2": lambda run, at: _games(run, at, "eval2"),
     "first": _first,
     "lowestafter": _lowest_after,
     "firstmin": _first_minutes,

@@ -236,6 +236,12 @@ def test_lengths_pair_each_game_with_its_own_length_lowest_score_first(monkeypat
         figures.render("[[lengths r 100k]]", "t")
 
 
+def test_games_and_games2_read_their_own_evaluation_kind(monkeypatch):
+    first = {"kind": "eval", "env_step": 100_000, "mean": 0.0, "std": 0, "returns": [20.0, -21.0, 20.0]}
+    fake_run(monkeypatch, [first, {**first, "kind": "eval2", "returns": [-21.0, -21.0, 5.0]}])
+    assert figures.render("[[games r 100k]]; [[games2 r 100k]]", "t") == "-21, 20 x2; -21 x2, 5"
+
+
 def test_sections_split_a_markdown_file_by_run(tmp_path, monkeypatch):
     (tmp_path / "s").mkdir()
     (tmp_path / "s/notes.md").write_text("# Notes\n\nintro\n\n## a-s0\n\nfirst\nsecond\n\n## b-s0\n\nthird\n")
