@@ -47,6 +47,15 @@ def run_info() -> dict:
     return dict(versions=versions, git_commit=commit or None, machine=machine_info())
 
 
+def earlier_legs(config_path: Path) -> list[dict]:
+    """The legs a resumed run ran before this one, oldest first, each as run_info() gave it (commit, versions,
+    machine): config.json's own fields are the newest leg's, so a resume moves them here rather than lose them."""
+    if not config_path.exists():
+        return []
+    old = json.loads(config_path.read_text())
+    return [*old.get("earlier_legs", []), {k: old.get(k) for k in ("versions", "git_commit", "machine")}]
+
+
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
     """Create the run directory, or check that it holds this same run; writes config.json with `info` (run_info()).
     Of several processes, each its own (`multihost.process_dir`), which it returns."""
@@ -67,8 +76,9 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
             shutil.rmtree(old_output, ignore_errors=True)
         (run_dir / "metrics.jsonl").unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
+    legs = earlier_legs(config_path) if resume else []
     tmp = config_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(dict(config=to_dict(c), **info), indent=1))
+    tmp.write_text(json.dumps(dict(config=to_dict(c), **info, **({"earlier_legs": legs} if legs else {})), indent=1))
     tmp.replace(config_path)
     return run_dir
 

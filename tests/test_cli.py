@@ -85,8 +85,14 @@ def test_resume_continues_step_count_and_appends_metrics(trained_run, tmp_path):
     import shutil
 
     shutil.copytree(trained_run, resumed)
+    first_leg = json.loads((resumed / "config.json").read_text())
+    first_leg["git_commit"] = "0" * 40  # as if the first leg ran at another commit
+    (resumed / "config.json").write_text(json.dumps(first_leg))
     # The run trained on the compiled loop; the host loop continues the same learner.
     out = run("train.py", "--resume", str(resumed), "--total-steps", "3000", "--loop", "host", "--no-progress").stdout
+    config = json.loads((resumed / "config.json").read_text())
+    assert config["earlier_legs"] == [{k: first_leg[k] for k in ("versions", "git_commit", "machine")}]
+    assert config["git_commit"] != "0" * 40 and config["machine"] == first_leg["machine"]
     assert "resumed at 2000 env steps with the replay buffer restored" in out  # saved by default
     records = read_metrics(resumed)
     starts = [r for r in records if r["kind"] == "start"]
