@@ -51,11 +51,26 @@ def label(run: Path) -> str:
     return str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run)
 
 
-def describe_run(run: Path) -> str:
+def first_leg(run: Path) -> tuple[dict, str]:
+    """The run_info of the leg that wrote the run's first records (config.json keeps a resumed run's earlier legs),
+    and a note where that is not the config's own: a run resumed before config.json kept its legs says its commit
+    and machine are its last leg's."""
     saved = json.loads((run / "config.json").read_text())
-    machine = describe(saved["machine"]) if saved.get("machine") else "machine not recorded (code before e5e1e3a)"
-    usable = saved.get("machine", {}).get("usable_cores")
-    return f"commit {saved.get('git_commit', '?')[:7]}, {machine}" + (f", {usable} usable" if usable else "")
+    if saved.get("earlier_legs"):
+        return saved["earlier_legs"][0], f" (the first of its {len(saved['earlier_legs']) + 1} legs)"
+    with (run / "metrics.jsonl").open() as lines:
+        starts = [json.loads(line) for line in lines if '"kind": "start"' in line]
+    resumed = [r["env_step"] for r in starts if r["env_step"] > 0]
+    if resumed:
+        return saved, f" (its last leg's, resumed at {resumed[-1] / 1000:g}k; config.json kept no earlier leg)"
+    return saved, ""
+
+
+def describe_run(run: Path) -> str:
+    leg, note = first_leg(run)
+    machine = describe(leg["machine"]) if leg.get("machine") else "machine not recorded (code before e5e1e3a)"
+    usable = leg.get("machine", {}).get("usable_cores")
+    return f"commit {(leg.get('git_commit') or '?')[:7]}, {machine}" + (f", {usable} usable" if usable else "") + note
 
 
 def page(runs: list[Path], upto: int) -> str:

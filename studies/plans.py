@@ -31,7 +31,7 @@ class RunPlan:
     cpu: str = ""  # machine.machine_info()'s cpu_family_model it must run on, or "" for any
     rerun_of: str = ""  # the run this one repeats on another CPU
     compare_with: str = ""  # the run its page sets beside it
-    earlier_legs: str = ""  # legs on other CPU models, which config.json (the last leg's) does not record
+    earlier_legs: str = ""  # earlier legs of a run resumed before config.json kept them (its fields: the last leg)
     ended: str = ""  # why a run of the record stopped short of total_steps and will not go on ("" = it may)
     no_carry: str = ""  # why a partial run commits no carry, its checkpoints in runs/ alone ("" = it commits one)
 
