@@ -58,9 +58,7 @@ def first_leg(run: Path) -> tuple[dict, str]:
     saved = json.loads((run / "config.json").read_text())
     if saved.get("earlier_legs"):
         return saved["earlier_legs"][0], f" (the first of its {len(saved['earlier_legs']) + 1} legs)"
-    with (run / "metrics.jsonl").open() as lines:
-        starts = [json.loads(line) for line in lines if '"kind": "start"' in line]
-    resumed = [r["env_step"] for r in starts if r["env_step"] > 0]
+    resumed = [r["env_step"] for r in read_metrics(run) if r["kind"] == "start" and r["env_step"] > 0]
     if resumed:
         return saved, f" (its last leg's, resumed at {resumed[-1] / 1000:g}k; config.json kept no earlier leg)"
     return saved, ""

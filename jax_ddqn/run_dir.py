@@ -47,13 +47,13 @@ def run_info() -> dict:
     return dict(versions=versions, git_commit=commit or None, machine=machine_info())
 
 
-def earlier_legs(config_path: Path) -> list[dict]:
-    """The legs a resumed run ran before this one, oldest first, each as run_info() gave it (commit, versions,
-    machine): config.json's own fields are the newest leg's, so a resume moves them here rather than lose them."""
+def earlier_legs(config_path: Path, info: dict) -> list[dict]:
+    """The legs a resumed run ran before this one, oldest first, each its fields of run_info() (`info`'s keys):
+    config.json's own are the newest leg's, so a resume moves the old ones here rather than lose them."""
     if not config_path.exists():
         return []
     old = json.loads(config_path.read_text())
-    return [*old.get("earlier_legs", []), {k: old.get(k) for k in ("versions", "git_commit", "machine")}]
+    return [*old.get("earlier_legs", []), {k: old.get(k) for k in info}]
 
 
 def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
@@ -76,7 +76,7 @@ def prepare_run_dir(c: Config, resume: bool, info: dict) -> Path:
             shutil.rmtree(old_output, ignore_errors=True)
         (run_dir / "metrics.jsonl").unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
-    legs = earlier_legs(config_path) if resume else []
+    legs = earlier_legs(config_path, info) if resume else []
     tmp = config_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(dict(config=to_dict(c), **info, **({"earlier_legs": legs} if legs else {})), indent=1))
     tmp.replace(config_path)

@@ -110,9 +110,7 @@ def averaged_at_main_protocol(ref: str) -> bool:
     """Whether each of the run's second evaluations plays the averaged net (config second_eval_policy) on the games
     of the first one at its step (the same eps, sticky actions and seed) while the first plays the online net: one
     learner's two nets on the same games, so that eval2 is the recipe "this run's, with the average played"."""
-    online = {_games(e) for e in evaluations(ref) if e.get("policy", "online") == "online"}
-    second = evaluations(ref, "eval2")
-    return bool(second) and all(e.get("policy") == "averaged" and _games(e) in online for e in second)
+    return other_net_on_same_games(ref) and all(e.get("policy") == "averaged" for e in evaluations(ref, "eval2"))
 
 
 def other_net_on_same_games(ref: str) -> bool:
